@@ -1,0 +1,5 @@
+import sys
+
+from featrecon.cli import main
+
+sys.exit(main())

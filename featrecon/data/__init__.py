@@ -1,0 +1,1 @@
+"""Datasets, file formats and the synthetic renderer. Batch schema: :mod:`featrecon.data.schema`."""

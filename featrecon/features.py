@@ -1,0 +1,59 @@
+"""The dense feature-extractor contract used by the feature reconstruction loss."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from featrecon.errors import PluginError
+
+
+class FeatureExtractor(nn.Module):
+    """A dense descriptor ``F``: images (B, 3, H, W) in [0, 1] -> (B, C, H/s, W/s).
+
+    Subclasses set ``channels`` (C) and ``stride`` (s, feature map = input / s) and
+    implement :meth:`forward`. ``trainable`` extractors (e.g. the depth decoder's own
+    features) receive gradients from the feature loss; frozen ones run in eval mode
+    under ``torch.no_grad``.
+    """
+
+    channels: int = 0
+    stride: int = 1
+    trainable: bool = False
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+@dataclass
+class FeatureContext:
+    """What a feature factory may use: the networks being trained and the config.
+
+    Attributes:
+        depth_net: the depth network under training (or ``None`` outside training).
+        device: where the extractor will run.
+        config: the resolved :class:`featrecon.config.Config` (or ``None``).
+    """
+
+    depth_net: nn.Module | None = None
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    config: Any = None
+
+
+def build_feature(registry, name: str, options: dict, context: FeatureContext) -> FeatureExtractor:
+    """Build feature ``name`` from a registry and check that it honours the contract."""
+    entry = registry.get(name)
+    try:
+        fx = entry.factory(dict(options), context)
+    except PluginError:
+        raise
+    except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:
+        raise PluginError(f"feature {name!r} ({entry.source}) could not be built: {exc}") from exc
+    if not isinstance(fx, FeatureExtractor):
+        raise PluginError(f"feature {name!r} ({entry.source}): factory returned {type(fx).__name__}, "
+                          "expected a featrecon.features.FeatureExtractor")
+    if int(fx.channels) <= 0 or int(fx.stride) <= 0:
+        raise PluginError(f"feature {name!r}: channels and stride must be positive, got {fx.channels}, {fx.stride}")
+    return fx

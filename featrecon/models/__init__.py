@@ -1,0 +1,1 @@
+"""featrecon.models"""

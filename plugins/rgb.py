@@ -1,0 +1,20 @@
+"""``rgb``: the identity feature (3 channels, stride 1): the photometric loss itself."""
+import torch
+
+from featrecon import hookimpl
+from featrecon.features import FeatureExtractor
+
+
+class RGBFeature(FeatureExtractor):
+    channels = 3
+    stride = 1
+    trainable = False
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return images
+
+
+@hookimpl
+def featrecon_register_features(registry):
+    registry.add("rgb", lambda options, context: RGBFeature(), channels=3, stride=1, trainable=False,
+                 description="identity (raw RGB)")
