@@ -1,0 +1,87 @@
+"""Visual odometry network: two RGB frames -> relative pose T_ref_to_live.
+
+``VONet(live, ref)`` with ``live`` = I_t and ``ref`` = I_t+1, each ``(B, 3, H, W)`` RGB in
+[0, 1] (normalised inside with the ImageNet mean/std, as in :class:`DepthNet`), returns
+
+* ``"pose_vec"``: ``(B, 6)`` ``[u, v]``, axis-angle ``u`` (rad) then translation part ``v``;
+* ``"T"``: ``(B, 4, 4)`` = ``pose_vec_to_mat(pose_vec, pose_convention)``, the transform
+  T_ref_to_live = T_{t+1 -> t}: it maps points of the reference camera (t+1) into the
+  live camera (t).
+
+Architecture (paper / released Caffe): input ``concat([live, ref])`` (6 ch); convs 16 k7,
+32 k5, 64 k3, 128 k3, 256 k3, 256 k3, all stride 2 with padding k//2, each + ReLU, no BN;
+FC 512 -> ReLU -> FC 512 -> ReLU -> FC 6. To accept any resolution the last conv map
+is adaptive-average-pooled to ``pool_size`` before the FCs. The default ``(3, 10)`` is
+exactly the conv map size at 160x608, where the pooling is the identity and the net is
+the Caffe one (flatten + FC); at other sizes the map is resampled onto that grid.
+The last FC is zero-initialised (weights and bias): the initial pose is exactly identity.
+
+``output_scale`` multiplies the raw FC output: a float, a pair ``(rot, trans)`` or 6
+numbers. ``1.0`` (default) is the paper/Caffe model (no scaling); e.g. ``(0.01, 0.1)``
+damps early updates when training from scratch with a large learning rate.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from featrecon.geometry import pose_vec_to_mat
+from featrecon.models.depth_net import ImageNormalizer
+
+__all__ = ["VONet"]
+
+_CONVS = ((16, 7), (32, 5), (64, 3), (128, 3), (256, 3), (256, 3))
+
+
+def _scale_vector(output_scale) -> torch.Tensor:
+    """float | (rot, trans) | 6 numbers -> (6,) tensor."""
+    if isinstance(output_scale, (int, float)):
+        return torch.full((6,), float(output_scale))
+    vals = [float(v) for v in output_scale]
+    if len(vals) == 2:
+        return torch.tensor([vals[0]] * 3 + [vals[1]] * 3)
+    if len(vals) == 6:
+        return torch.tensor(vals)
+    raise ValueError(f"output_scale must be a number, (rot, trans) or 6 numbers, got {output_scale!r}")
+
+
+class VONet(nn.Module):
+    """Pose network; see the module docstring.
+
+    Args:
+        pose_convention: ``"se3"`` (paper, group exponential), ``"caffe"`` ([R | R v]) or
+            ``"rt"`` ([R | v]); see :func:`featrecon.geometry.pose_vec_to_mat`.
+        output_scale: multiplier on the raw 6-vector (1.0 = paper).
+        pool_size: (h, w) grid the last conv map is average-pooled to before the FCs.
+    """
+
+    def __init__(self, pose_convention: str = "se3", output_scale=1.0, pool_size=(3, 10)) -> None:
+        super().__init__()
+        if pose_convention not in ("se3", "caffe", "rt"):
+            raise ValueError(f"pose_convention must be 'se3', 'caffe' or 'rt', got {pose_convention!r}")
+        self.pose_convention = pose_convention
+        self.normalize = ImageNormalizer()
+        layers, c_in = [], 6
+        for c_out, k in _CONVS:
+            layers += [nn.Conv2d(c_in, c_out, k, stride=2, padding=k // 2), nn.ReLU(inplace=True)]
+            c_in = c_out
+        self.convs = nn.Sequential(*layers)
+        self.pool_size = (int(pool_size[0]), int(pool_size[1]))
+        self.fc1 = nn.Linear(c_in * self.pool_size[0] * self.pool_size[1], 512)
+        self.fc2 = nn.Linear(512, 512)
+        self.fc3 = nn.Linear(512, 6)
+        for m in self.modules():
+            if isinstance(m, (nn.Conv2d, nn.Linear)):
+                nn.init.kaiming_uniform_(m.weight, nonlinearity="relu")
+                nn.init.zeros_(m.bias)
+        nn.init.zeros_(self.fc3.weight)
+        nn.init.zeros_(self.fc3.bias)
+        self.register_buffer("output_scale", _scale_vector(output_scale), persistent=False)
+
+    def forward(self, live: torch.Tensor, ref: torch.Tensor) -> dict:
+        x = self.convs(self.normalize(torch.cat([live, ref], 1)))
+        x = F.adaptive_avg_pool2d(x, self.pool_size).flatten(1)
+        x = F.relu(self.fc2(F.relu(self.fc1(x))))
+        vec = self.fc3(x) * self.output_scale.to(x.dtype)
+        return {"pose_vec": vec, "T": pose_vec_to_mat(vec, self.pose_convention)}
