@@ -104,12 +104,13 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     scale = torch.where(regular, theta / torch.where(regular, sin, torch.ones_like(sin)), 1 + theta**2 / 6)
     out = w * scale[..., None]
     if near_pi.any():
-        # sin ~ 0: recover the axis from the symmetric part (R + I)/2 = n n^T (at pi).
+        # sin ~ 0: recover the axis n from the symmetric part S = (1 - cos) n n^T.
         S = (R + R.transpose(-1, -2)) / 2 - cos[..., None, None] * torch.eye(3, dtype=R.dtype, device=R.device)
         diag = S.diagonal(dim1=-2, dim2=-1)
         k = diag.argmax(-1)
         col = torch.gather(S, -1, k[..., None, None].expand(S.shape[:-1] + (1,))).squeeze(-1)
-        n = col / torch.gather(diag, -1, k[..., None]).clamp_min(1e-12).sqrt()
+        skk = torch.gather(diag, -1, k[..., None])
+        n = col / (skk * (1 - cos[..., None])).clamp_min(1e-24).sqrt()
         sign = torch.where((n * w).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(R.dtype)
         out = torch.where(near_pi[..., None], n * sign * theta[..., None], out)
     return out
@@ -243,5 +244,6 @@ def inverse_warp(
     y = p[:, 1] / zs
     grid = torch.stack([x, y], -1).reshape(B, h, w, 2)
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
-    valid = (z > eps) & (x.abs() <= 1) & (y.abs() <= 1)
+    tol = 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
+    valid = (z > eps) & (x.abs() <= 1 + tol) & (y.abs() <= 1 + tol)
     return warped, valid.reshape(B, 1, h, w)

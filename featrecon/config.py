@@ -1,0 +1,366 @@
+"""Typed configuration: every default is declared once, here, with a comment.
+
+YAML files override only the values that differ (a file may name a ``base:`` YAML file
+of its own, resolved relative to itself), then ``--set a.b=value`` overrides apply.
+Unknown keys are rejected with their path and the nearest valid key; values are
+type-checked against the field types below. The resolved config is stored in every
+checkpoint as plain types (:func:`to_dict`) and rebuilt with :func:`from_dict`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from featrecon.errors import ConfigError
+
+
+@dataclass
+class SyntheticConfig:
+    sequences: int = 6  # rendered sequences; the last `test_sequences` are held out
+    frames: int = 60  # frames per sequence (10 Hz)
+    test_sequences: int = 2  # held-out sequences for validation / evaluation
+    seed: int = 0  # renderer seed (deterministic output)
+    clean: bool = False  # switch off every photometric nuisance (exposure, noise, vignetting)
+
+
+@dataclass
+class DataConfig:
+    dataset: str = "synthetic"  # registered dataset: synthetic | kitti_raw | kitti_odometry | posed_rgbd | tum
+    root: str = ""  # dataset root; empty for synthetic = render into cache_dir once
+    width: int = 608  # network input width (images are resized, K scaled)
+    height: int = 160  # network input height
+    split: str = ""  # split file or name (kitti_raw: Eigen split file; empty = dataset default)
+    train_sequences: list[str] = field(default_factory=list)  # odometry sequences (empty = 00-08 / synthetic train)
+    test_sequences: list[str] = field(default_factory=list)  # odometry sequences (empty = 09, 10 / synthetic test)
+    num_workers: int = 2  # DataLoader worker processes
+    cache_dir: str = ""  # synthetic render cache (empty = $FEATRECON_CACHE or ~/.cache/featrecon)
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+
+
+@dataclass
+class ModelConfig:
+    encoder: str = "resnet50_1by2"  # resnet50_1by2 | resnet18 | resnet50
+    decoder: str = "bilinear"  # bilinear (released FCN decoder) | learnable (32-ch feature decoder)
+    encoder_weights: str = ""  # local torch state dict for the encoder (no downloads)
+    pose_convention: str = "se3"  # se3 (exp map, paper) | caffe ([R | R v]) | rt ([R | v])
+    vo_output_scale: float = 1.0  # multiplies the VO net's raw 6-vector (1.0 = paper)
+    checkpoint_encoder: bool = False  # gradient checkpointing of encoder stages
+
+
+@dataclass
+class LossConfig:
+    weights: list[float] = field(default_factory=lambda: [1.0, 0.1, 10.0])  # [l_ir, l_fr, l_ds]
+    stereo: bool = True  # stereo reconstruction (I_R,t+1 -> I_L,t+1)
+    temporal: bool = True  # temporal reconstruction (I_L,t -> I_L,t+1, pose from the VO net)
+    reduction: str = "sum"  # sum (released code: sum over C*H*W / batch) | mean (per pixel)
+    smoothness: str = "paper"  # paper (|dD| exp(-|dI|)) | caffe (central diff, exp(-0.33 sum|dI|))
+    mask: bool = True  # ignore pixels that project outside the live view (paper/code: no mask)
+
+
+@dataclass
+class FeatureConfig:
+    name: str = ""  # registered feature plugin for the feature loss; empty = none
+    weights: str = ""  # checkpoint / weights file the feature needs
+    detach: bool = False  # trainable features: stop gradients through the feature loss
+    options: dict = field(default_factory=dict)  # plugin-specific options
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 200000  # total iterations
+    batch_size: int = 8  # samples per step (per process under DDP)
+    lr: float = 1e-3  # Adam learning rate
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam betas
+    eps: float = 1e-8  # Adam epsilon
+    weight_decay: float = 0.0  # L2 weight decay (released code: 1e-4)
+    schedule: str = "plateau"  # plateau | step | none
+    lr_step: int = 80000  # step schedule: multiply lr by lr_gamma every lr_step iterations
+    lr_gamma: float = 0.1  # step/plateau decay factor
+    plateau_patience: int = 3  # plateau: validation rounds without improvement before decay
+    min_lr: float = 1e-6  # plateau: lower bound
+    seed: int = 0  # RNG seed (data order, init)
+    device: str = "cpu"  # cpu | cuda | cuda:N
+    amp: str = "none"  # none | bf16 | fp16 (CUDA only)
+    channels_last: bool = False  # memory format for conv nets
+    compile: bool = False  # torch.compile the networks (falls back when unsupported)
+    deterministic: bool = False  # bit-identical runs on CPU for the same seed
+    init_from: str = ""  # fine-tune: load model weights from this checkpoint
+    log_every: int = 10  # JSONL log / progress-bar update interval (steps)
+    ckpt_every: int = 500  # checkpoint interval (steps); a final one is always written
+    panel_every: int = 500  # PNG panel interval (steps); 0 = off
+    val_every: int = 500  # validation interval (steps); 0 = off
+    val_batches: int = 4  # batches per validation round
+    max_bad_steps: int = 10  # stop after this many consecutive NaN/Inf steps
+    grad_clip: float = 0.0  # clip gradient norm (0 = off)
+
+
+@dataclass
+class EvalConfig:
+    caps: list[str] = field(default_factory=lambda: ["cap50", "cap80"])  # cap50 (1-50 m), cap80 (1e-3-80 m)
+    median_scaling: bool = False  # per-image median scaling (monocular models only)
+    crop: str = "garg"  # garg | none
+    grid_frames: int = 4  # frames shown in the depth PNG grid
+
+
+@dataclass
+class DescriptorConfig:
+    format: str = "posed_rgbd"  # posed_rgbd | tum | kitti_pseudo
+    steps: int = 2000  # training iterations
+    batch_size: int = 4
+    lr: float = 1e-3
+    width: int = 256  # training resolution
+    height: int = 80
+    hypotheses: int = 32  # depth hypotheses sampled along the epipolar line
+    pixels: int = 512  # reference pixels sampled per image
+    min_offset_px: float = 3.0  # negatives at least this far (pixels) from the true match
+    temperature: float = 0.1  # softmax temperature of the matching cost cross-entropy
+    levels: list[int] = field(default_factory=lambda: [0, 1, 2])  # supervised levels (0 = full res)
+    seed: int = 0
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    feature: FeatureConfig = field(default_factory=FeatureConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    descriptor: DescriptorConfig = field(default_factory=DescriptorConfig)
+
+
+# ---------------------------------------------------------------------------- checks
+
+_CHOICES = {
+    "model.encoder": ("resnet50_1by2", "resnet18", "resnet50"),
+    "model.decoder": ("bilinear", "learnable"),
+    "model.pose_convention": ("se3", "caffe", "rt"),
+    "loss.reduction": ("sum", "mean"),
+    "loss.smoothness": ("paper", "caffe"),
+    "train.schedule": ("plateau", "step", "none"),
+    "train.amp": ("none", "bf16", "fp16"),
+    "eval.crop": ("garg", "none"),
+    "descriptor.format": ("posed_rgbd", "tum", "kitti_pseudo"),
+}
+_POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train.eps", "train.lr_step",
+             "descriptor.batch_size", "descriptor.lr", "descriptor.width", "descriptor.height",
+             "descriptor.hypotheses", "descriptor.pixels", "descriptor.temperature",
+             "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
+             "train.max_bad_steps", "train.val_batches")
+_NON_NEGATIVE = ("train.steps", "descriptor.steps", "data.num_workers", "train.weight_decay",
+                 "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
+                 "eval.grid_frames")
+
+
+def validate(cfg: Config) -> Config:
+    """Check value ranges and choices; raises ConfigError naming the key."""
+    for key, choices in _CHOICES.items():
+        if get(cfg, key) not in choices:
+            raise ConfigError(f"{key}: must be one of {', '.join(choices)}, got {get(cfg, key)!r}")
+    for key in _POSITIVE:
+        if not get(cfg, key) > 0:
+            raise ConfigError(f"{key}: must be > 0, got {get(cfg, key)!r}")
+    for key in _NON_NEGATIVE:
+        if get(cfg, key) < 0:
+            raise ConfigError(f"{key}: must be >= 0, got {get(cfg, key)!r}")
+    if len(cfg.loss.weights) != 3 or any(w < 0 for w in cfg.loss.weights):
+        raise ConfigError(f"loss.weights: expected 3 non-negative numbers [l_ir, l_fr, l_ds], got {cfg.loss.weights}")
+    if len(cfg.train.betas) != 2 or not all(0 <= b < 1 for b in cfg.train.betas):
+        raise ConfigError(f"train.betas: expected two numbers in [0, 1), got {cfg.train.betas}")
+    if not (cfg.loss.stereo or cfg.loss.temporal):
+        raise ConfigError("loss.stereo and loss.temporal are both false: nothing to reconstruct")
+    if cfg.data.synthetic.test_sequences >= cfg.data.synthetic.sequences:
+        raise ConfigError("data.synthetic.test_sequences: must be smaller than data.synthetic.sequences")
+    for lvl in cfg.descriptor.levels:
+        if not 0 <= lvl <= 4:
+            raise ConfigError(f"descriptor.levels: levels must be in 0..4, got {lvl}")
+    return cfg
+
+
+# ------------------------------------------------------------------- dict <-> config
+
+def _fields(cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _nearest(key: str, options, prefix: str = "") -> str:
+    close = difflib.get_close_matches(key, list(options), n=1, cutoff=0.5)
+    if close:
+        return f" (did you mean {prefix + close[0]!r}?)"
+    return f" (valid keys under {prefix.rstrip('.') or 'the top level'}: {', '.join(options)})"
+
+
+def _coerce(value: Any, typ: Any, key: str, where: str, from_text: bool = False) -> Any:
+    """Check/convert ``value`` to ``typ``; ``from_text`` allows '1e-3' -> float etc."""
+    origin = typing.get_origin(typ)
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if from_text and isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+    elif typ is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if from_text and isinstance(value, str):
+            try:
+                return int(float(value)) if float(value).is_integer() else _bad(value, typ, key, where)
+            except ValueError:
+                pass
+    elif typ is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):  # YAML 1.1 reads 1e-3 as a string
+            try:
+                return float(value)
+            except ValueError:
+                pass
+    elif typ is str:
+        if isinstance(value, str):
+            return value
+        if from_text and isinstance(value, (int, float)) and not isinstance(value, bool):
+            return str(value)
+    elif origin is list:
+        (item,) = typing.get_args(typ)
+        if from_text and isinstance(value, str):
+            value = [v for v in value.replace(",", " ").split()]
+        if isinstance(value, (list, tuple)):
+            return [_coerce(v, item, f"{key}[{i}]", where, from_text) for i, v in enumerate(value)]
+    elif typ is dict or origin is dict:
+        if isinstance(value, dict):
+            return dict(value)
+    return _bad(value, typ, key, where)
+
+
+def _bad(value, typ, key, where):
+    tname = getattr(typ, "__name__", str(typ).replace("typing.", ""))
+    raise ConfigError(f"{where}{key}: expected {tname}, got {type(value).__name__} {value!r}")
+
+
+def _merge(obj: Any, delta: dict, prefix: str, where: str, explicit: set, from_text: bool = False) -> None:
+    if not isinstance(delta, dict):
+        raise ConfigError(f"{where}{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(delta).__name__}")
+    fields = _fields(type(obj))
+    for k, v in delta.items():
+        key = f"{prefix}{k}"
+        if k not in fields:
+            raise ConfigError(f"{where}unknown config key {key!r}{_nearest(str(k), fields, prefix)}")
+        typ = fields[k]
+        if dataclasses.is_dataclass(typ):
+            _merge(getattr(obj, k), v, key + ".", where, explicit, from_text)
+        else:
+            setattr(obj, k, _coerce(v, typ, key, where, from_text))
+            explicit.add(key)
+
+
+def from_dict(d: dict, where: str = "") -> Config:
+    """Rebuild a Config from plain types (strict: unknown keys are errors)."""
+    cfg = Config()
+    explicit: set = set()
+    _merge(cfg, d, "", where, explicit)
+    return validate(cfg)
+
+
+def to_dict(cfg: Config) -> dict:
+    """Plain-type (YAML/JSON/torch.load(weights_only=True)-safe) copy of the config."""
+    return dataclasses.asdict(cfg)
+
+
+def get(cfg: Config, key: str) -> Any:
+    obj = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def set_value(cfg: Config, key: str, value: Any, explicit: set | None = None, from_text: bool = False) -> None:
+    """Set dotted ``key`` (type-checked); ``from_text`` parses strings as from ``--set``."""
+    parts = key.split(".")
+    delta: Any = value
+    for p in reversed(parts):
+        delta = {p: delta}
+    _merge(cfg, delta, "", "", explicit if explicit is not None else set(), from_text)
+
+
+# ------------------------------------------------------------------------ loading
+
+def _read_yaml(path: Path, chain: tuple = ()) -> dict:
+    if path in chain:
+        raise ConfigError(f"{path}: circular 'base:' reference")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}{line}: invalid YAML ({getattr(exc, 'problem', exc)})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of config sections, got {type(data).__name__}")
+    base = data.pop("base", None)
+    if base:
+        parent = _read_yaml((path.parent / str(base)).resolve(), chain + (path,))
+        data = _deep_merge(parent, data)
+    return data
+
+
+def _deep_merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``'train.lr=1e-4'`` -> ``('train.lr', '1e-4' parsed as YAML)``."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+    key, raw = text.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None,
+                updates: dict | None = None) -> Config:
+    """Defaults <- YAML file (and its bases) <- ``updates`` dict <- ``--set`` overrides.
+
+    The returned config carries ``explicit_keys``: the dotted keys a file or override
+    set, so that automatic adjustments (e.g. a feature's required decoder) can tell
+    a user's explicit choice from a default.
+    """
+    cfg = Config()
+    explicit: set = set()
+    if path:
+        p = Path(path)
+        _merge(cfg, _read_yaml(p.resolve()), "", f"{p}: ", explicit)
+    if updates:
+        _merge(cfg, updates, "", "", explicit)
+    for text in overrides or []:
+        key, value = parse_override(text)
+        if key.startswith("feature.") and key.split(".")[1] not in _fields(FeatureConfig):
+            # plugin-specific feature options: feature.foo=1 -> feature.options.foo
+            cfg.feature.options[key.split(".", 1)[1]] = value
+            explicit.add(key)
+            continue
+        set_value(cfg, key, value, explicit, from_text=True)
+    validate(cfg)
+    cfg.explicit_keys = explicit  # type: ignore[attr-defined]
+    return cfg
+
+
+def dump_yaml(cfg: Config) -> str:
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=False)

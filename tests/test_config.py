@@ -1,0 +1,63 @@
+"""Config: defaults, YAML deltas with bases, --set overrides, strict keys and types."""
+import pytest
+
+from featrecon.cli import main
+from featrecon.config import Config, from_dict, load_config, to_dict
+from featrecon.errors import ConfigError
+
+
+def test_defaults_follow_the_paper():
+    cfg = load_config()
+    assert cfg.loss.weights == [1.0, 0.1, 10.0]
+    assert (cfg.data.width, cfg.data.height) == (608, 160)
+    assert cfg.train.lr == 1e-3 and cfg.train.betas == [0.9, 0.999] and cfg.train.eps == 1e-8
+
+
+def test_yaml_delta_base_and_overrides(tmp_path):
+    (tmp_path / "base.yaml").write_text("train:\n  steps: 100\n  batch_size: 2\n")
+    (tmp_path / "row.yaml").write_text("base: base.yaml\ntrain:\n  steps: 50\nloss:\n  temporal: false\n")
+    cfg = load_config(tmp_path / "row.yaml", ["train.lr=1e-4", "loss.weights=[1, 0.2, 5]", "feature.foo=3"])
+    assert cfg.train.steps == 50 and cfg.train.batch_size == 2
+    assert cfg.loss.temporal is False
+    assert cfg.train.lr == pytest.approx(1e-4) and isinstance(cfg.train.lr, float)
+    assert cfg.loss.weights == [1.0, 0.2, 5.0]
+    assert cfg.feature.options == {"foo": 3}
+    assert {"train.steps", "train.lr", "loss.temporal"} <= cfg.explicit_keys
+    assert "model.decoder" not in cfg.explicit_keys
+
+
+@pytest.mark.parametrize("text, message", [
+    ("train:\n  stepz: 3\n", "unknown config key 'train.stepz' (did you mean 'train.steps'?)"),
+    ("trian:\n  steps: 3\n", "unknown config key 'trian' (did you mean 'train'?)"),
+    ("train:\n  steps: many\n", "train.steps: expected int"),
+    ("data:\n  width: -5\n", "data.width: must be > 0"),
+    ("model:\n  decoder: fancy\n", "model.decoder: must be one of bilinear, learnable"),
+    ("loss:\n  weights: [1, 2]\n", "loss.weights: expected 3"),
+    ("train: [1, 2]\n", "train: expected a mapping"),
+    ("train:\n  steps: [\n", "invalid YAML"),
+])
+def test_bad_configs_name_the_key(tmp_path, text, message):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_config(f)
+    assert message in str(exc.value)
+    assert str(f) in str(exc.value) or "must be" in str(exc.value) or "expected 3" in str(exc.value)
+
+
+def test_dict_roundtrip_is_strict():
+    cfg = load_config(None, ["train.steps=7"])
+    assert from_dict(to_dict(cfg)) == cfg
+    d = to_dict(Config())
+    d["model"]["extra"] = 1
+    with pytest.raises(ConfigError, match="model.extra"):
+        from_dict(d)
+
+
+def test_cli_config_show(tmp_path, capsys):
+    assert main(["config", "show", "--set", "train.steps=42"]) == 0
+    out = capsys.readouterr().out
+    assert "steps: 42" in out
+    assert main(["config", "show", "--set", "train.stepz=42"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: unknown config key 'train.stepz' (did you mean 'train.steps'?)"]

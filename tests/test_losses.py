@@ -1,0 +1,56 @@
+"""Losses: analytic values and kornia's smoothness as an oracle."""
+import torch
+from kornia.losses import inverse_depth_smoothness_loss
+
+from featrecon.losses import Objective, edge_aware_smoothness, reconstruction_l1
+
+
+def test_l1_sum_and_mean_reductions():
+    t = torch.zeros(2, 3, 4, 5)
+    s = torch.full((2, 3, 4, 5), 0.5)
+    assert torch.isclose(reconstruction_l1(t, s, reduction="sum"), torch.tensor(0.5 * 3 * 4 * 5))
+    assert torch.isclose(reconstruction_l1(t, s, reduction="mean"), torch.tensor(0.5))
+
+
+def test_l1_mask_excludes_pixels_any_channel_count():
+    t = torch.zeros(1, 32, 4, 4)
+    s = torch.ones(1, 32, 4, 4)
+    s[..., :2, :] = 100.0  # garbage in the masked-out half
+    valid = torch.zeros(1, 1, 4, 4, dtype=torch.bool)
+    valid[..., 2:, :] = True
+    assert torch.isclose(reconstruction_l1(t, s, valid, "sum"), torch.tensor(32.0 * 8))
+    assert torch.isclose(reconstruction_l1(t, s, valid, "mean"), torch.tensor(1.0))
+
+
+def test_smoothness_paper_mean_equals_kornia():
+    g = torch.Generator().manual_seed(0)
+    inv = torch.rand(2, 1, 12, 17, generator=g)
+    img = torch.rand(2, 3, 12, 17, generator=g)
+    ours = edge_aware_smoothness(inv, img, "paper", "mean")
+    assert torch.allclose(ours, inverse_depth_smoothness_loss(inv, img), atol=1e-6)
+
+
+def test_smoothness_constant_depth_is_zero_and_ramp_is_analytic():
+    img = torch.zeros(1, 3, 6, 8)  # flat image: weights exp(0) = 1
+    assert edge_aware_smoothness(torch.ones(1, 1, 6, 8), img) == 0
+    ramp = torch.arange(8.0).expand(1, 1, 6, 8) * 0.1  # |dx| = 0.1, dy = 0
+    # sum: 0.1 per horizontal difference, 6 rows x 7 differences
+    assert torch.isclose(edge_aware_smoothness(ramp, img, "paper", "sum"), torch.tensor(0.1 * 6 * 7))
+    # caffe: central difference 0.5*(0.2) = 0.1 on the 6 x 6 interior columns
+    assert torch.isclose(edge_aware_smoothness(ramp, img, "caffe", "sum"), torch.tensor(0.1 * 6 * 6))
+
+
+def test_smoothness_edges_reduce_weight():
+    inv = torch.zeros(1, 1, 4, 6)
+    inv[..., 3:] = 1.0  # depth edge between columns 2 and 3
+    img_flat = torch.zeros(1, 3, 4, 6)
+    img_edge = img_flat.clone()
+    img_edge[..., 3:] = 1.0  # image edge at the same place
+    assert edge_aware_smoothness(inv, img_edge) < 0.5 * edge_aware_smoothness(inv, img_flat)
+
+
+def test_objective_weights():
+    obj = Objective(weights=(1.0, 0.1, 10.0))
+    total = obj.combine({"ir": torch.tensor(2.0), "fr": torch.tensor(3.0), "ds": torch.tensor(0.5)})
+    assert torch.isclose(total, torch.tensor(2.0 + 0.3 + 5.0))
+    assert torch.isclose(obj.combine({"ir": torch.tensor(2.0), "ds": torch.tensor(0.5)}), torch.tensor(7.0))

@@ -1,0 +1,97 @@
+"""Plugin discovery through real entry points (test-local distribution metadata)."""
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+
+from featrecon import hookimpl
+from featrecon.errors import PluginError
+from featrecon.features import FeatureContext, FeatureExtractor, build_feature
+from featrecon.plugins import load_plugins
+
+
+def _fake_distribution(root, dist, version, entry_points, modules):
+    """Write an installed-looking distribution (dist-info + modules) under ``root``."""
+    info = root / f"{dist}-{version}.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n")
+    (info / "entry_points.txt").write_text(
+        "[featrecon]\n" + "".join(f"{k} = {v}\n" for k, v in entry_points.items()))
+    for name, src in modules.items():
+        (root / f"{name}.py").write_text(textwrap.dedent(src))
+
+
+GOOD = """
+    import torch
+    from featrecon import hookimpl
+    from featrecon.features import FeatureExtractor
+
+    class Grad(FeatureExtractor):
+        channels, stride, trainable = 2, 1, False
+        def forward(self, x):
+            g = x.mean(1, keepdim=True)
+            return torch.cat([g.diff(dim=-1, prepend=g[..., :1]), g.diff(dim=-2, prepend=g[..., :1, :])], 1)
+
+    @hookimpl
+    def featrecon_register_features(registry):
+        registry.add("fake_grad", lambda options, context: Grad())
+"""
+
+
+@pytest.fixture
+def plugin_env(tmp_path):
+    _fake_distribution(tmp_path, "featrecon_fake", "0.3", {"fake": "fake_plugin", "broken": "broken_plugin"},
+                       {"fake_plugin": GOOD, "broken_plugin": "raise ImportError('deliberately broken')\n"})
+    env = dict(os.environ, PYTHONPATH=str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("FEATRECON_DISABLE_PLUGIN_AUTOLOAD", None)
+    return env
+
+
+def _run(args, env):
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_third_party_plugin_discovered_and_broken_one_reported(plugin_env):
+    r = _run(["plugins"], plugin_env)
+    lines = r.stdout.splitlines()
+    fake = [ln for ln in lines if ln.startswith("fake_grad")]
+    assert fake and fake[0].split()[1:5] == ["2", "1", "no", "featrecon_fake"]
+    rgb = [ln for ln in lines if ln.startswith("rgb ")]
+    assert rgb and rgb[0].split()[1:5] == ["3", "1", "no", "featrecon"]
+    assert any("broken" in ln and "deliberately broken" in ln for ln in lines)
+    assert r.returncode == 1  # a failed plugin is an error worth a non-zero status
+
+
+def test_autoload_can_be_disabled(plugin_env):
+    r = _run(["plugins"], dict(plugin_env, FEATRECON_DISABLE_PLUGIN_AUTOLOAD="1"))
+    assert r.returncode == 0
+    assert "fake_grad" not in r.stdout and "rgb " not in r.stdout
+
+
+class _Direct:
+    @hookimpl
+    def featrecon_register_features(self, registry):
+        registry.add("direct", lambda options, context: torch.nn.Identity())
+
+    @hookimpl
+    def featrecon_register_datasets(self, registry):
+        raise RuntimeError("dataset hook exploded")
+
+
+def test_registry_contract_checks():
+    plugins = load_plugins(extra=[("direct", _Direct())], autoload=True, warn=False)
+    assert "rgb" in plugins.features and "direct" in plugins.features
+    assert any("dataset hook exploded" in f.error for f in plugins.failures)
+    fx = build_feature(plugins.features, "rgb", {}, FeatureContext())
+    x = torch.rand(1, 3, 4, 4)
+    assert isinstance(fx, FeatureExtractor) and torch.equal(fx(x), x)
+    with pytest.raises(PluginError, match="expected a featrecon.features.FeatureExtractor"):
+        build_feature(plugins.features, "direct", {}, FeatureContext())
+    with pytest.raises(PluginError, match=r"unknown feature 'rbg' \(did you mean 'rgb'\?\); known: "):
+        plugins.features.get("rbg")
+    with pytest.raises(PluginError, match="registered twice"):
+        plugins.features.add("rgb", lambda o, c: None)
