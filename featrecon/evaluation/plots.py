@@ -1,0 +1,124 @@
+"""Evaluation plots (PNG). matplotlib is optional: ``pip install featrecon[plots]``.
+
+Figures are drawn with the Agg canvas directly (no pyplot, no global backend state)
+and written atomically (rendered into memory, then :func:`featrecon.io.atomic_write_bytes`).
+"""
+from __future__ import annotations
+
+import io
+import os
+
+import numpy as np
+
+from featrecon.errors import FeatreconError
+from featrecon.io import atomic_write_bytes
+
+__all__ = ["plot_trajectories", "plot_errors_by_length", "plot_depth_grid"]
+
+
+def _figure(w: float, h: float):
+    """A new matplotlib Figure on an Agg canvas (lazy import)."""
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise FeatreconError("plotting needs matplotlib: pip install featrecon[plots]") from None
+    fig = Figure(figsize=(w, h), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_trajectories(gt: np.ndarray, pred: np.ndarray, path: str | os.PathLike,
+                      title: str | None = None) -> None:
+    """Top view (x right, z forward) of (N, 4, 4) gt and estimated poses -> PNG at ``path``."""
+    fig = _figure(6, 6)
+    ax = fig.add_subplot(1, 1, 1)
+    g = np.asarray(gt)[:, :3, 3]
+    p = np.asarray(pred)[:, :3, 3]
+    ax.plot(g[:, 0], g[:, 2], "r-", lw=1.5, label="ground truth")
+    ax.plot(p[:, 0], p[:, 2], "b-", lw=1.0, label="estimate")
+    ax.plot(g[:1, 0], g[:1, 2], "ks", ms=5, label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    if title:
+        ax.set_title(title)
+    _save(fig, path)
+
+
+def plot_errors_by_length(per_length: dict, path: str | os.PathLike, title: str | None = None) -> None:
+    """Two panels like the KITTI devkit: t_err [%] and r_err [deg/100 m] vs segment length.
+
+    ``per_length``: ``{L: {"t_err", "r_err", "n"}}`` (keys may be strings, as after JSON);
+    lengths without segments are left out.
+    """
+    items = sorted(((float(L), v) for L, v in per_length.items() if v.get("n")), key=lambda x: x[0])
+    fig = _figure(10, 4)
+    axes = [fig.add_subplot(1, 2, i) for i in (1, 2)]
+    xs = [L for L, _ in items]
+    for ax, key, label in ((axes[0], "t_err", "translation error [%]"),
+                           (axes[1], "r_err", "rotation error [deg/100 m]")):
+        ax.plot(xs, [v[key] for _, v in items], "bo-", lw=1.5)
+        ax.set_xlabel("path length [m]")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.set_ylim(bottom=0)
+    if title:
+        fig.suptitle(title)
+    _save(fig, path)
+
+
+def _inv(depth: np.ndarray) -> np.ndarray:
+    d = np.asarray(depth, dtype=np.float64)
+    return np.where(d > 0, 1.0 / np.maximum(d, 1e-9), 0.0)
+
+
+def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.png",
+                    cmap: str = "magma") -> None:
+    """Rows of [image | predicted inverse depth | gt inverse depth] -> PNG at ``path``.
+
+    ``images[i]``: (H, W, 3) float RGB in [0, 1]; ``preds[i]``: (h, w) depth in metres;
+    ``gts[i]``: (H', W') depth with 0 = invalid, or None (column left out). Sparse gt
+    (under half the pixels valid, e.g. LiDAR) is drawn as points. Prediction and gt of
+    a row share one colour scale (0 to the 95th percentile of predicted inverse depth).
+    """
+    n = len(images)
+    if n == 0 or len(preds) != n or (gts is not None and len(gts) != n):
+        raise ValueError("plot_depth_grid: need equally many (>= 1) images, predictions and gts")
+    cols = 2 if gts is None else 3
+    h0, w0 = np.asarray(images[0]).shape[:2]
+    fig = _figure(4.0 * cols, n * (4.0 * h0 / max(w0, 1) + 0.4))  # 4 in per panel
+    for r in range(n):
+        inv_p = _inv(preds[r])
+        vmax = float(np.percentile(inv_p, 95)) or 1.0
+        ax = fig.add_subplot(n, cols, r * cols + 1)
+        ax.imshow(np.clip(np.asarray(images[r]), 0, 1))
+        ax.set_title("image" if r == 0 else "", fontsize=9)
+        ax = fig.add_subplot(n, cols, r * cols + 2)
+        ax.imshow(inv_p, cmap=cmap, vmin=0, vmax=vmax)
+        ax.set_title("prediction (1/depth)" if r == 0 else "", fontsize=9)
+        if gts is not None:
+            g = np.asarray(gts[r], dtype=np.float64)
+            ax = fig.add_subplot(n, cols, r * cols + 3)
+            valid = g > 0
+            if valid.mean() < 0.5:
+                ax.imshow(np.zeros(g.shape), cmap="gray", vmin=0, vmax=1)
+                ys, xs = np.nonzero(valid)
+                ax.scatter(xs, ys, c=1.0 / g[valid], s=0.5, cmap=cmap, vmin=0, vmax=vmax, linewidths=0)
+                ax.set_xlim(-0.5, g.shape[1] - 0.5)
+                ax.set_ylim(g.shape[0] - 0.5, -0.5)
+            else:
+                ax.imshow(np.ma.masked_where(~valid, _inv(g)), cmap=cmap, vmin=0, vmax=vmax)
+            ax.set_title("ground truth (1/depth)" if r == 0 else "", fontsize=9)
+        for ax in fig.axes[r * cols:(r + 1) * cols]:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    _save(fig, path)
