@@ -1,0 +1,87 @@
+"""Dataset lookup through the plugin registry, and the one DataLoader factory.
+
+Reproducibility: the loader draws its shuffle order and the workers' base seed from a
+``torch.Generator`` seeded with ``seed``, so the same seed gives the same order (epoch
+after epoch the generator advances: epoch k is the same for the same seed). Each worker
+seeds ``numpy`` and ``random`` from its torch seed (:func:`seed_worker`), so random
+augmentations in ``__getitem__`` are reproducible too and differ between workers.
+
+Distributed: with ``distributed=True`` a ``DistributedSampler`` (seeded with ``seed``)
+splits the data across ranks; the CALLER must call ``loader.sampler.set_epoch(epoch)``
+at the start of every epoch, or every epoch repeats the same order.
+"""
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from featrecon.errors import ConfigError
+
+__all__ = ["SPLITS", "build_dataset", "make_dataloader", "seed_worker"]
+
+SPLITS = ("train", "val", "test")
+
+
+def build_dataset(cfg, split: str, plugins=None, **kwargs) -> Dataset:
+    """Build the dataset named by ``data.dataset`` for ``split`` (train | val | test).
+
+    ``cfg``: a :class:`~featrecon.config.Config` or its :class:`~featrecon.config.DataConfig`;
+    ``plugins``: a loaded :class:`~featrecon.plugins.Plugins` (default: ``load_plugins()``);
+    ``kwargs`` go to the dataset factory.
+    """
+    data_cfg = getattr(cfg, "data", cfg)
+    if split not in SPLITS:
+        raise ConfigError(f"dataset split must be one of {', '.join(SPLITS)}, got {split!r}")
+    if plugins is None:
+        from featrecon.plugins import load_plugins
+
+        plugins = load_plugins()
+    entry = plugins.datasets.get(data_cfg.dataset)  # PluginError naming known datasets
+    return entry.factory(data_cfg, split, **kwargs)
+
+
+def seed_worker(worker_id: int) -> None:
+    """``worker_init_fn``: seed numpy and random from this worker's torch seed."""
+    seed = torch.initial_seed() % 2**32
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def make_dataloader(dataset: Dataset, batch_size: int, shuffle: bool = True, seed: int = 0, num_workers: int = 0,
+                    drop_last: bool = True, distributed: bool = False, prefetch_factor: int = 2) -> DataLoader:
+    """A seeded DataLoader (default collate of the sample schema).
+
+    ``pin_memory`` when CUDA is available; ``persistent_workers`` and ``prefetch_factor``
+    when ``num_workers > 0``. ``distributed``: DistributedSampler over the process group
+    (call ``loader.sampler.set_epoch(epoch)`` every epoch).
+    """
+    if batch_size < 1:
+        raise ConfigError(f"batch size must be >= 1, got {batch_size}")
+    n = len(dataset)
+    if drop_last and n < batch_size and not distributed:
+        raise ConfigError(f"dataset has {n} sample(s), fewer than the batch size {batch_size} (drop_last: no batch)")
+    g = torch.Generator()
+    g.manual_seed(int(seed))
+    sampler = None
+    if distributed:
+        from torch.utils.data.distributed import DistributedSampler
+
+        sampler = DistributedSampler(dataset, shuffle=shuffle, seed=int(seed), drop_last=drop_last)
+    extra = {}
+    if num_workers > 0:
+        extra = {"persistent_workers": True, "prefetch_factor": int(prefetch_factor)}
+    return DataLoader(
+        dataset,
+        batch_size=int(batch_size),
+        shuffle=bool(shuffle) if sampler is None else False,
+        sampler=sampler,
+        num_workers=int(num_workers),
+        drop_last=bool(drop_last),
+        generator=g,
+        worker_init_fn=seed_worker,
+        pin_memory=torch.cuda.is_available(),
+        **extra,
+    )
