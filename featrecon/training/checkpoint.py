@@ -1,0 +1,102 @@
+"""Checkpoints: written atomically, loaded safely, enough to rebuild the models alone.
+
+A checkpoint is a dict of plain types and tensors only, so it loads with
+``torch.load(weights_only=True)`` (a pickle that would execute code is refused):
+
+    {"format": "featrecon-checkpoint", "version": 1, "kind": "depth_vo" | "descriptor",
+     "step": int, "config": <featrecon.config.to_dict(cfg)>, "models": {name: state_dict},
+     "optimizer": state_dict, "scheduler": state_dict, "rng": {...}, "sampler": {...},
+     "metrics": {...}, "featrecon_version": str}
+"""
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from featrecon import __version__
+from featrecon.config import Config, from_dict
+from featrecon.errors import CheckpointError, ConfigError
+from featrecon.io import atomic_write_bytes
+
+FORMAT = "featrecon-checkpoint"
+VERSION = 1
+LATEST = "latest.pt"
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
+    """Serialise ``state`` to memory, then replace ``path`` atomically (temp + fsync + rename)."""
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, "version": VERSION, "featrecon_version": __version__, **state}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, kind: str | None = None, map_location="cpu") -> dict:
+    """Load a featrecon checkpoint with ``weights_only=True``; one-line CheckpointError otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: refused to load: not a plain-data checkpoint ({first[:160]})") from None
+    except Exception as exc:  # truncated zip, garbage bytes, ...
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a featrecon checkpoint (no 'format: {FORMAT}' entry)")
+    if kind is not None and ckpt.get("kind") != kind:
+        raise CheckpointError(f"{path}: expected a {kind!r} checkpoint, got {ckpt.get('kind')!r}")
+    return ckpt
+
+
+def checkpoint_config(ckpt: dict, path: str | os.PathLike = "checkpoint") -> Config:
+    try:
+        return from_dict(ckpt["config"], where=f"{path}: stored config: ")
+    except (KeyError, ConfigError) as exc:
+        raise CheckpointError(f"{path}: stored config is unusable ({exc})") from None
+
+
+def load_state(module: torch.nn.Module, state: dict, what: str, path: str | os.PathLike) -> None:
+    """Strict ``load_state_dict``; a mismatch names the checkpoint and the first keys."""
+    state = {k[7:] if k.startswith("module.") else k: v for k, v in state.items()}
+    try:
+        result = module.load_state_dict(state, strict=False)
+    except RuntimeError as exc:  # size mismatch
+        msg = " ".join(str(exc).split())
+        raise CheckpointError(f"{path}: {what} weights do not fit this model ({msg[:200]})") from None
+    parts = []
+    if result.missing_keys:
+        parts.append(f"missing {', '.join(result.missing_keys[:3])}")
+    if result.unexpected_keys:
+        parts.append(f"unexpected {', '.join(result.unexpected_keys[:3])}")
+    if parts:
+        raise CheckpointError(f"{path}: {what} weights do not fit this model ({'; '.join(parts)})")
+
+
+# ------------------------------------------------------------------ RNG states
+
+def rng_state() -> dict:
+    """Torch, numpy and Python RNG states as plain types / tensors."""
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"key": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
+                  "has_gauss": int(np_state[3]), "gauss": float(np_state[4])},
+        "python": {"version": py_state[0], "state": list(py_state[1]), "gauss": py_state[2]},
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(("MT19937", n["key"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
+

@@ -1,0 +1,139 @@
+"""The trained system: depth net + VO net + the objective, for any feature plugin.
+
+One forward pass on a training batch (schema: :mod:`featrecon.data.schema`):
+
+1. depth net on the reference view I_L,t+1 -> inverse depth, depth;
+2. VO net on [I_L,t, I_L,t+1] -> T_ref_to_temporal (when ``loss.temporal``);
+3. synthesise the reference from each live view with :func:`inverse_warp`;
+4. ``L_ir`` = masked L1 between reference and each synthesised view (summed over views);
+5. ``L_fr`` = the same on dense features F of the three images, extracted once per step
+   (one call on the concatenated batch) and warped with K scaled to the feature stride;
+6. ``L_ds`` = edge-aware smoothness of inverse depth;
+7. ``L = l_ir L_ir + l_fr L_fr + l_ds L_ds``.
+
+The core never names a particular feature: it only uses the
+:class:`~featrecon.features.FeatureExtractor` contract.
+"""
+from __future__ import annotations
+
+import contextlib
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from featrecon.config import Config
+from featrecon.features import FeatureExtractor
+from featrecon.geometry import inverse_warp, scale_intrinsics
+from featrecon.losses import Objective
+from featrecon.models import DepthNet, VONet
+
+
+def build_networks(cfg: Config) -> tuple[DepthNet, VONet | None]:
+    """The depth net and (when the temporal loss is on) the VO net described by ``cfg.model``."""
+    depth_net = DepthNet(encoder=cfg.model.encoder, decoder=cfg.model.decoder,
+                         encoder_weights=cfg.model.encoder_weights,
+                         checkpoint_encoder=cfg.model.checkpoint_encoder)
+    vo_net = VONet(pose_convention=cfg.model.pose_convention, output_scale=cfg.model.vo_output_scale) \
+        if cfg.loss.temporal else None
+    return depth_net, vo_net
+
+
+class DepthVOSystem(nn.Module):
+    """Networks + objective. ``forward(batch) -> (total_loss, terms, outputs)``.
+
+    ``terms`` holds the unweighted loss terms (``ir_stereo``, ``ir_temporal``, ``ir``,
+    ``fr``, ``ds``) as 0-d tensors; ``outputs`` holds what panels/validation need
+    (``inv_depth``, ``depth``, ``T_temporal``, ``warped_stereo``, ``warped_temporal`` and
+    their ``valid_*`` masks).
+    """
+
+    def __init__(self, cfg: Config, depth_net: DepthNet, vo_net: VONet | None,
+                 feature: FeatureExtractor | None = None):
+        super().__init__()
+        self.depth_net = depth_net
+        self.vo_net = vo_net
+        self.feature = feature
+        self.stereo = cfg.loss.stereo
+        self.temporal = cfg.loss.temporal
+        self.mask = cfg.loss.mask
+        self.detach_features = cfg.feature.detach
+        self.objective = Objective(tuple(cfg.loss.weights), cfg.loss.reduction, cfg.loss.smoothness)
+        if feature is not None and not feature.trainable:
+            feature.eval()
+            feature.requires_grad_(False)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.feature is not None and not self.feature.trainable:
+            self.feature.eval()  # frozen extractors always run in eval mode
+        return self
+
+    # ------------------------------------------------------------------ pieces
+    def _features(self, images: torch.Tensor) -> torch.Tensor:
+        fx = self.feature
+        if fx.trainable:
+            f = fx(images)
+            return f.detach() if self.detach_features else f
+        with torch.no_grad():
+            return fx(images)
+
+    def _warp(self, source, depth, T, K_ref, K_src):
+        # geometry always in float32, also under autocast
+        with torch.autocast(device_type=source.device.type, enabled=False):
+            return inverse_warp(source.float(), depth.float(), T.float(), K_ref.float(), K_src.float())
+
+    def forward(self, batch: dict):
+        ref = batch["ref"]
+        out = self.depth_net(ref)
+        inv_depth, depth = out["inv_depth"], out["depth"]
+        K = batch["K"]
+        views = []  # (name, live image, T_ref_to_live, K_live)
+        if self.stereo:
+            views.append(("stereo", batch["live_stereo"], batch["T_ref_to_stereo"], batch["K_stereo"]))
+        if self.temporal:
+            T_t = self.vo_net(batch["live_temporal"], ref)["T"]
+            out["T_temporal"] = T_t
+            views.append(("temporal", batch["live_temporal"], T_t, K))
+
+        terms: dict[str, torch.Tensor] = {}
+        ir = 0.0
+        for name, live, T, K_live in views:
+            warped, valid = self._warp(live, depth, T, K, K_live)
+            mask = valid if self.mask else None
+            term = self.objective.image_term(ref.float(), warped, mask)
+            terms[f"ir_{name}"] = term
+            ir = ir + term
+            out[f"warped_{name}"], out[f"valid_{name}"] = warped, valid
+        terms["ir"] = ir
+
+        if self.feature is not None:
+            images = [ref] + [live for _, live, _, _ in views]
+            feats = self._features(torch.cat(images, 0)).float()
+            f_ref, *f_live = feats.split(ref.shape[0], 0)
+            h, w = f_ref.shape[-2:]
+            sx, sy = w / ref.shape[-1], h / ref.shape[-2]
+            if (h, w) == tuple(inv_depth.shape[-2:]):
+                depth_f = depth
+            else:  # depth at the feature map's resolution: resample inverse depth
+                inv_f = F.interpolate(inv_depth.float(), size=(h, w), mode="bilinear", align_corners=False)
+                depth_f = 1.0 / (inv_f + 1e-4)
+            K_f = scale_intrinsics(K.float(), sx, sy)
+            fr = 0.0
+            for (name, _, T, K_live), f_src in zip(views, f_live):
+                warped_f, valid_f = self._warp(f_src, depth_f, T, K_f, scale_intrinsics(K_live.float(), sx, sy))
+                term = self.objective.feature_term(f_ref, warped_f, valid_f if self.mask else None)
+                terms[f"fr_{name}"] = term
+                fr = fr + term
+            terms["fr"] = fr
+
+        terms["ds"] = self.objective.smoothness_term(inv_depth.float(), ref.float())
+        total = self.objective.combine(terms)
+        return total, terms, out
+
+
+def autocast_context(device: torch.device, amp: str):
+    """Autocast for ``train.amp`` on CUDA (bf16/fp16); a no-op elsewhere."""
+    if amp == "none" or device.type != "cuda":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type="cuda", dtype=torch.bfloat16 if amp == "bf16" else torch.float16)

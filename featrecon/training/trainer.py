@@ -1,0 +1,381 @@
+"""The iteration-based trainer for depth + VO with any feature reconstruction loss.
+
+Run directory layout (``out_dir``)::
+
+    config.yaml      resolved config           run.json       version, git commit, command lines
+    metrics.jsonl    one object per logged step (step, loss, terms, lr, samples/s)
+    val.jsonl        one object per validation round (losses, depth metrics, scale ratio)
+    latest.pt        the latest checkpoint (atomic; always loadable)
+    panels/          step_XXXXXXX.png panels     summary.json   written when the run finishes
+
+Checkpoints hold models, optimiser, scheduler, RNG states, the sampler position and the
+resolved config; ``resume=True`` continues exactly (same data order, same parameters).
+Under ``torchrun`` the trainer uses DistributedDataParallel; rank 0 logs and saves.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+
+from featrecon.config import Config, to_dict
+from featrecon.errors import ConfigError, FeatreconError
+from featrecon.features import FeatureContext, build_feature
+from featrecon.io import atomic_write_text
+from featrecon.plugins import load_plugins
+from featrecon.training import distributed as dist_utils
+from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
+                                           save_checkpoint, set_rng_state)
+from featrecon.training.panels import training_panel, write_png
+from featrecon.training.run_info import write_run_info
+from featrecon.training.sampler import ResumableBatchSampler
+from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
+from featrecon.training.validation import validate
+
+# config sections that must match when resuming a run
+_RESUME_SECTIONS = ("model", "loss", "feature")
+
+
+class NumericalFault(FeatreconError):
+    """Too many consecutive steps with a non-finite loss or gradient."""
+
+
+def resolve_feature_requirements(cfg: Config, plugins) -> Config:
+    """Apply the config values a feature plugin declares it needs (``requires`` metadata).
+
+    A value the user set explicitly to something else is a ConfigError; a default is
+    switched (e.g. ``--feature depth_decoder`` selects the learnable decoder).
+    """
+    from featrecon.config import get, set_value
+
+    if not cfg.feature.name:
+        return cfg
+    entry = plugins.features.get(cfg.feature.name)
+    explicit = getattr(cfg, "explicit_keys", set())
+    for key, value in entry.metadata.get("requires", {}).items():
+        if get(cfg, key) == value:
+            continue
+        if key in explicit:
+            raise ConfigError(f"feature {cfg.feature.name!r} needs {key}={value}, but the config sets "
+                              f"{key}={get(cfg, key)} explicitly")
+        set_value(cfg, key, value)
+    return cfg
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
+
+
+class Trainer:
+    """``Trainer(cfg, out_dir, resume=False).run() -> summary dict``."""
+
+    def __init__(self, cfg: Config, out_dir: str | os.PathLike, resume: bool = False, plugins=None,
+                 quiet: bool = False, datasets: tuple | None = None):
+        self.cfg = cfg
+        self.out = Path(out_dir)
+        self.quiet = quiet
+        self.plugins = plugins or load_plugins()
+        resolve_feature_requirements(cfg, self.plugins)
+        self.rank, self.world, self.device = dist_utils.setup(cfg.train.device)
+        self.is_main = self.rank == 0
+        if cfg.train.deterministic:
+            torch.use_deterministic_algorithms(True)
+            torch.backends.cudnn.benchmark = False
+        torch.manual_seed(cfg.train.seed + self.rank)
+        self.step = 0
+        self.samples = 0  # global samples consumed (sampler position)
+        self.bad_steps = 0
+        self.metrics: dict = {}
+        self._stop_signal: int | None = None
+        self._datasets = datasets
+        latest = self.out / LATEST
+        if latest.exists() and not resume:
+            raise FeatreconError(f"{self.out}: run directory already holds a checkpoint; "
+                                 "pass --resume to continue it or choose another --out")
+        self._resume_from = latest if (resume and latest.exists()) else None
+        self._build()
+
+    # ------------------------------------------------------------------ setup
+    def _build(self) -> None:
+        cfg = self.cfg
+        depth_net, vo_net = build_networks(cfg)
+        feature = None
+        if cfg.feature.name:
+            opts = {"weights": cfg.feature.weights, "detach": cfg.feature.detach, **cfg.feature.options}
+            feature = build_feature(self.plugins.features, cfg.feature.name, opts,
+                                    FeatureContext(depth_net=depth_net, device=self.device, config=cfg))
+        self.system = DepthVOSystem(cfg, depth_net, vo_net, feature).to(self.device)
+        if cfg.train.channels_last:
+            self.system.to(memory_format=torch.channels_last)
+        if cfg.train.init_from and self._resume_from is None:
+            self._init_from(cfg.train.init_from)
+        if cfg.train.compile:
+            self._compile()
+        self.model = dist_utils.wrap_ddp(self.system, self.device) if self.world > 1 else self.system
+        params = [p for p in self.system.parameters() if p.requires_grad]
+        self.params = params
+        self.optimizer = torch.optim.Adam(params, lr=cfg.train.lr, betas=tuple(cfg.train.betas), eps=cfg.train.eps,
+                                          weight_decay=cfg.train.weight_decay)
+        if cfg.train.schedule == "step":
+            self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, cfg.train.lr_step, cfg.train.lr_gamma)
+        elif cfg.train.schedule == "plateau":
+            self.scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
+                self.optimizer, factor=cfg.train.lr_gamma, patience=cfg.train.plateau_patience,
+                min_lr=cfg.train.min_lr)
+        else:
+            self.scheduler = None
+        self.scaler = torch.amp.GradScaler("cuda") if (cfg.train.amp == "fp16" and self.device.type == "cuda") \
+            else None
+        if self._resume_from is not None:
+            self._load_resume(self._resume_from)
+
+    def _compile(self) -> None:
+        try:
+            self.system.depth_net = torch.compile(self.system.depth_net)
+            if self.system.vo_net is not None:
+                self.system.vo_net = torch.compile(self.system.vo_net)
+        except Exception as exc:  # unsupported platform: keep eager mode
+            print(f"warning: torch.compile unavailable ({type(exc).__name__}: {exc}); running eagerly",
+                  file=sys.stderr)
+
+    def _init_from(self, path: str) -> None:
+        ckpt = load_checkpoint(path, kind="depth_vo")
+        load_state(self.system.depth_net, ckpt["models"]["depth_net"], "depth network", path)
+        if self.system.vo_net is not None and "vo_net" in ckpt["models"]:
+            load_state(self.system.vo_net, ckpt["models"]["vo_net"], "VO network", path)
+
+    def _load_resume(self, path: Path) -> None:
+        ckpt = load_checkpoint(path, kind="depth_vo")
+        stored = checkpoint_config(ckpt, path)
+        for sec in _RESUME_SECTIONS:
+            if to_dict(stored)[sec] != to_dict(self.cfg)[sec]:
+                raise ConfigError(f"{path}: cannot resume: the '{sec}' config section differs from the stored run")
+        load_state(self.system.depth_net, ckpt["models"]["depth_net"], "depth network", path)
+        if self.system.vo_net is not None:
+            load_state(self.system.vo_net, ckpt["models"]["vo_net"], "VO network", path)
+        if "feature" in ckpt["models"] and self.system.feature is not None:
+            load_state(self.system.feature, ckpt["models"]["feature"], "feature", path)
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        if self.scheduler is not None and ckpt.get("scheduler"):
+            self.scheduler.load_state_dict(ckpt["scheduler"])
+        if self.scaler is not None and ckpt.get("scaler"):
+            self.scaler.load_state_dict(ckpt["scaler"])
+        set_rng_state(ckpt["rng"])
+        self.step = int(ckpt["step"])
+        self.samples = int(ckpt["sampler"]["samples"])
+        self.bad_steps = int(ckpt.get("bad_steps", 0))
+        self.metrics = dict(ckpt.get("metrics", {}))
+        if self.is_main:
+            for name in ("metrics.jsonl", "val.jsonl"):
+                _truncate_jsonl(self.out / name, self.step)
+
+    def _data(self):
+        from featrecon.data.loader import build_dataset
+
+        if self._datasets is not None:
+            train_ds, val_ds = self._datasets
+        else:
+            train_ds = build_dataset(self.cfg, "train", plugins=self.plugins)
+            val_ds = build_dataset(self.cfg, "val", plugins=self.plugins) if self.cfg.train.val_every else None
+        cfg = self.cfg.train
+        steps_left = max(cfg.steps - self.step, 0)
+        sampler = ResumableBatchSampler(len(train_ds), cfg.batch_size, seed=cfg.seed, rank=self.rank,
+                                        world_size=self.world, start_sample=self.samples, num_steps=steps_left)
+        workers = self.cfg.data.num_workers
+        loader = DataLoader(train_ds, batch_sampler=sampler, num_workers=workers,
+                            pin_memory=self.device.type == "cuda", persistent_workers=False,
+                            prefetch_factor=4 if workers > 0 else None)
+        val_loader = None
+        if val_ds is not None and len(val_ds) > 0:
+            val_loader = DataLoader(val_ds, batch_size=1, shuffle=False, num_workers=0)
+        return loader, val_loader
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        models = {"depth_net": _plain(self.system.depth_net).state_dict()}
+        if self.system.vo_net is not None:
+            models["vo_net"] = _plain(self.system.vo_net).state_dict()
+        fx = self.system.feature
+        if fx is not None and fx.trainable and any(True for _ in fx.parameters()):
+            models["feature"] = fx.state_dict()
+        return {
+            "kind": "depth_vo", "step": self.step, "config": to_dict(self.cfg), "models": models,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
+            "scaler": self.scaler.state_dict() if self.scaler is not None else {},
+            "rng": rng_state(), "sampler": {"samples": self.samples, "world_size": self.world},
+            "bad_steps": self.bad_steps, "metrics": self.metrics,
+        }
+
+    def save(self) -> Path:
+        path = self.out / LATEST
+        if self.is_main:
+            save_checkpoint(path, self.state())
+        return path
+
+    # ------------------------------------------------------------------ loop
+    def _signal(self, signum, frame):  # noqa: ARG002
+        self._stop_signal = signum
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        if self.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            write_run_info(self.out, cfg, "train", {"world_size": self.world, "resumed_at_step": self.step})
+        loader, val_loader = self._data()
+        old_handlers = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)} \
+            if _main_thread() else {}
+        try:
+            return self._loop(loader, val_loader)
+        finally:
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+            dist_utils.cleanup()
+
+    def _loop(self, loader, val_loader) -> dict:
+        cfg = self.cfg.train
+        gbs = cfg.batch_size * self.world
+        bar = None
+        if self.is_main and not self.quiet:
+            from tqdm import tqdm
+            bar = tqdm(total=cfg.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
+                       file=sys.stderr)
+        log_f = open(self.out / "metrics.jsonl", "a") if self.is_main else None
+        consecutive_bad = 0
+        last_good = None
+        t_last, step_last = time.perf_counter(), self.step
+        self.system.train()
+        try:
+            for batch in loader:
+                batch = _to_device(batch, self.device)
+                if cfg.channels_last:
+                    batch = {k: (v.contiguous(memory_format=torch.channels_last) if torch.is_tensor(v) and v.dim() == 4
+                                 else v) for k, v in batch.items()}
+                with autocast_context(self.device, cfg.amp):
+                    total, terms, out = self.model(batch)
+                bad_term = self._apply_step(total, terms)
+                self.step += 1
+                self.samples += gbs
+                if bad_term is None:
+                    consecutive_bad = 0
+                    last_good = self.step
+                else:
+                    self.bad_steps += 1
+                    consecutive_bad += 1
+                    if consecutive_bad >= cfg.max_bad_steps:
+                        ck = self.out / LATEST
+                        where = f"last good checkpoint: {ck}" if ck.exists() else "no checkpoint was written"
+                        raise NumericalFault(f"{consecutive_bad} consecutive steps with non-finite {bad_term} "
+                                             f"(step {self.step}, last finite step {last_good}); {where}")
+                if isinstance(self.scheduler, torch.optim.lr_scheduler.StepLR):
+                    self.scheduler.step()
+                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                    now = time.perf_counter()
+                    rate = (self.step - step_last) * gbs / max(now - t_last, 1e-9)
+                    t_last, step_last = now, self.step
+                    rec = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
+                           "lr": self.optimizer.param_groups[0]["lr"], "samples_per_s": rate,
+                           "bad_steps": self.bad_steps}
+                    if log_f is not None:
+                        log_f.write(json.dumps(rec) + "\n")
+                        log_f.flush()
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{rec['loss']:.4g}", img_s=f"{rate:.1f}")
+                if bar is not None:
+                    bar.update(1)
+                if self.is_main and cfg.panel_every and self.step % cfg.panel_every == 0:
+                    write_png(self.out / "panels" / f"step_{self.step:07d}.png", training_panel(batch, out, self.step))
+                if val_loader is not None and cfg.val_every and self.step % cfg.val_every == 0:
+                    self._validate(val_loader)
+                if self.step % cfg.ckpt_every == 0 and self.step < cfg.steps:
+                    self.save()
+                if self._stop_signal is not None:
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+            if log_f is not None:
+                log_f.close()
+        interrupted = self._stop_signal is not None and self.step < cfg.steps
+        if val_loader is not None and cfg.val_every and not interrupted and self.step % cfg.val_every != 0:
+            self._validate(val_loader)
+        path = self.save()
+        summary = {"step": self.step, "steps": cfg.steps, "finished": self.step >= cfg.steps and not interrupted,
+                   "interrupted_by": self._stop_signal if interrupted else None, "bad_steps": self.bad_steps,
+                   "checkpoint": str(path), "metrics": self.metrics}
+        if self.is_main and summary["finished"]:
+            atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+        return summary
+
+    def _apply_step(self, total: torch.Tensor, terms: dict) -> str | None:
+        """Backward + optimiser step; returns the name of the bad term when skipped."""
+        if not torch.isfinite(total):
+            return next((k for k, v in terms.items() if not torch.isfinite(v)), "loss")
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.scaler is not None:
+            self.scaler.scale(total).backward()
+            self.scaler.unscale_(self.optimizer)
+        else:
+            total.backward()
+        clip = self.cfg.train.grad_clip if self.cfg.train.grad_clip > 0 else math.inf
+        norm = torch.nn.utils.clip_grad_norm_(self.params, clip)
+        if not torch.isfinite(norm):
+            self.optimizer.zero_grad(set_to_none=True)
+            if self.scaler is not None:
+                self.scaler.update()
+                return None  # fp16 overflow: the scaler lowers the scale, not a fault
+            return "gradient"
+        if self.scaler is not None:
+            self.scaler.step(self.optimizer)
+            self.scaler.update()
+        else:
+            self.optimizer.step()
+        return None
+
+    def _validate(self, val_loader) -> None:
+        res = validate(self.system, val_loader, self.device, self.cfg.train.val_batches * self.cfg.train.batch_size,
+                       caps=self.cfg.eval.caps, crop=None if self.cfg.eval.crop == "none" else self.cfg.eval.crop)
+        res["step"] = self.step
+        self.metrics = {"val": res}
+        if isinstance(self.scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau):
+            self.scheduler.step(res["loss"])
+        if self.is_main:
+            with open(self.out / "val.jsonl", "a") as f:
+                f.write(json.dumps(res, default=float) + "\n")
+            if not self.quiet:
+                d = res.get("depth", {})
+                first = next(iter(d.values()), None) if d else None
+                extra = f" abs_rel {first['abs_rel']:.3f} scale {res.get('scale_ratio', float('nan')):.3f}" \
+                    if first and first.get("abs_rel") is not None else ""
+                print(f"\n[val step {self.step}] loss {res['loss']:.4g}{extra}", file=sys.stderr)
+
+
+def _plain(module):
+    """The original module behind torch.compile / DDP wrappers."""
+    return getattr(module, "_orig_mod", module)
+
+
+def _main_thread() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
+def _truncate_jsonl(path: Path, step: int) -> None:
+    """Drop records logged after ``step`` (they belong to the part of the run that is redone)."""
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("step", 0) <= step:
+                keep.append(line)
+        except ValueError:
+            continue  # a line cut by a kill
+    atomic_write_text(path, "".join(k + "\n" for k in keep))
