@@ -137,3 +137,24 @@ def autocast_context(device: torch.device, amp: str):
     if amp == "none" or device.type != "cuda":
         return contextlib.nullcontext()
     return torch.autocast(device_type="cuda", dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
+
+
+def load_trained(path, device="cpu"):
+    """Rebuild the trained networks from a checkpoint alone -> (cfg, depth_net, vo_net or None).
+
+    The networks are in eval mode on ``device``; ``vo_net`` is None for stereo-only runs.
+    """
+    from featrecon.training.checkpoint import checkpoint_config, load_checkpoint, load_state
+
+    ckpt = load_checkpoint(path, kind="depth_vo")
+    cfg = checkpoint_config(ckpt, path)
+    cfg.model.encoder_weights = ""  # the checkpoint holds the trained encoder
+    depth_net, vo_net = build_networks(cfg)
+    load_state(depth_net, ckpt["models"]["depth_net"], "depth network", path)
+    if vo_net is not None:
+        if "vo_net" not in ckpt["models"]:
+            vo_net = None
+        else:
+            load_state(vo_net, ckpt["models"]["vo_net"], "VO network", path)
+            vo_net = vo_net.to(device).eval()
+    return cfg, depth_net.to(device).eval(), vo_net
