@@ -1,10 +1,112 @@
 """Registers the core datasets through ``featrecon_register_datasets``.
 
-Factories import their modules lazily so that listing plugins stays cheap.
+Every factory is ``factory(cfg: DataConfig, split: str, **kwargs) -> Dataset`` with
+``split`` in {train, val, test}; ``kwargs`` go to the dataset class. Factories import
+their modules lazily so that listing plugins stays cheap.
+
+Splits ("val" = held-out frames used for validation during training):
+
+* ``synthetic``: rendered once into ``data.cache_dir`` (default ``$FEATRECON_CACHE`` or
+  ``~/.cache/featrecon``; the renderer adds a subfolder keyed by its settings), then read
+  with the odometry loader: train = the first ``sequences - test_sequences`` sequences,
+  val and test = the last ``data.synthetic.test_sequences``.
+* ``kitti_odometry``: train = ``data.train_sequences`` (default 00-08), val and test =
+  ``data.test_sequences`` (default 09, 10).
+* ``kitti_raw``: train = Eigen training drives, val = frames held out of them
+  (:data:`featrecon.data.kitti_raw.VAL_EVERY`), test = the Eigen split file ``data.split``
+  in eval mode.
+* ``posed_rgbd`` / ``tum``: descriptor-training pairs (pair schema), see their modules.
+
+Ground-truth depth is loaded by default for val/test only (``depth_gt=True`` to force).
 """
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from featrecon.errors import ConfigError
 from featrecon.plugins.hookspecs import hookimpl
+
+
+def _root(cfg, name: str) -> str:
+    if not cfg.root:
+        raise ConfigError(f"data.root: set it to the {name} dataset root (data.dataset={name})")
+    return cfg.root
+
+
+def _check_split(split: str) -> None:
+    if split not in ("train", "val", "test"):
+        raise ConfigError(f"dataset split must be train, val or test, got {split!r}")
+
+
+def default_cache_dir(cfg) -> Path:
+    """``data.cache_dir``, else ``$FEATRECON_CACHE``, else ``~/.cache/featrecon``."""
+    if cfg.cache_dir:
+        return Path(cfg.cache_dir).expanduser()
+    env = os.environ.get("FEATRECON_CACHE", "").strip()
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "featrecon"
+
+
+def synthetic_factory(cfg, split: str, **kwargs):
+    _check_split(split)
+    from featrecon.data.kitti_odometry import KittiOdometry, find_sequences
+    from featrecon.data.synthetic import ensure_synthetic_dataset
+
+    sc = cfg.synthetic
+    root = ensure_synthetic_dataset(default_cache_dir(cfg), width=cfg.width, height=cfg.height,
+                                    sequences=sc.sequences, frames=sc.frames, seed=sc.seed, clean=sc.clean)
+    seqs = find_sequences(root)
+    if len(seqs) != sc.sequences:
+        raise ConfigError(f"{root}: synthetic cache has {len(seqs)} sequences, data.synthetic.sequences="
+                          f"{sc.sequences}")
+    n_test = sc.test_sequences
+    chosen = seqs[: len(seqs) - n_test] if split == "train" else seqs[len(seqs) - n_test:]
+    kwargs.setdefault("depth_gt", split != "train")
+    return KittiOdometry(root, chosen, cfg.width, cfg.height, name="synthetic", **kwargs)
+
+
+def kitti_odometry_factory(cfg, split: str, **kwargs):
+    _check_split(split)
+    from featrecon.data.kitti_odometry import DEFAULT_TEST_SEQUENCES, DEFAULT_TRAIN_SEQUENCES, KittiOdometry
+
+    if split == "train":
+        seqs = list(cfg.train_sequences) or list(DEFAULT_TRAIN_SEQUENCES)
+    else:
+        seqs = list(cfg.test_sequences) or list(DEFAULT_TEST_SEQUENCES)
+    kwargs.setdefault("depth_gt", split != "train")
+    return KittiOdometry(_root(cfg, "kitti_odometry"), seqs, cfg.width, cfg.height, **kwargs)
+
+
+def kitti_raw_factory(cfg, split: str, **kwargs):
+    _check_split(split)
+    from featrecon.data.kitti_raw import KittiRaw
+
+    kwargs.setdefault("split_file", cfg.split)
+    return KittiRaw(_root(cfg, "kitti_raw"), split, cfg.width, cfg.height, **kwargs)
+
+
+def posed_rgbd_factory(cfg, split: str, **kwargs):
+    _check_split(split)
+    from featrecon.data.posed_rgbd import PosedRGBDPairs
+
+    kwargs.setdefault("width", cfg.width)
+    kwargs.setdefault("height", cfg.height)
+    return PosedRGBDPairs(_root(cfg, "posed_rgbd"), split=split, **kwargs)
+
+
+def tum_factory(cfg, split: str, **kwargs):
+    _check_split(split)
+    from featrecon.data.tum import TumRGBDPairs
+
+    kwargs.setdefault("width", cfg.width)
+    kwargs.setdefault("height", cfg.height)
+    return TumRGBDPairs(_root(cfg, "tum"), split=split, **kwargs)
 
 
 @hookimpl
 def featrecon_register_datasets(registry):
-    pass  # filled in by the data loaders
+    registry.add("synthetic", synthetic_factory, description="procedural stereo driving sequences (rendered once)")
+    registry.add("kitti_raw", kitti_raw_factory, description="KITTI raw, Eigen split (Velodyne depth ground truth)")
+    registry.add("kitti_odometry", kitti_odometry_factory, description="KITTI odometry layout (00-08 / 09-10)")
+    registry.add("posed_rgbd", posed_rgbd_factory, description="posed RGB-D pairs for descriptor training")
+    registry.add("tum", tum_factory, description="TUM RGB-D format pairs for descriptor training")

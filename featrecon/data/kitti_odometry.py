@@ -124,6 +124,11 @@ class KittiOdometry(Dataset):
         names = find_sequences(self.root) if sequences is None else [str(s) for s in sequences]
         if not names:
             raise DataError(f"{self.root / 'sequences'}: no sequences found")
+        missing = [s for s in names if not (self.root / "sequences" / s / "image_2").is_dir()]
+        if missing:
+            found = ", ".join(find_sequences(self.root)) or "none"
+            raise DataError(f"{self.root / 'sequences'}: sequence(s) {', '.join(missing)} not found "
+                            f"(no image_2 folder; found: {found})")
         self._seqs = {s: _Seq(self.root, gt_root, s) for s in names}
         self.index = [(s, f) for s in names for f in range(1, self._seqs[s].n)]
         self._start = {}
