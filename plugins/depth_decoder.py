@@ -1,0 +1,74 @@
+"""``depth_decoder``: the learnable depth decoder's own feature map (the paper's "Depth Feat.").
+
+images ``(B, 3, H, W)`` RGB in [0, 1] -> ``DepthNet(images)["features"]``, ``(B, 32, H, W)``
+(stride 1), computed by the depth network *under training*
+(:attr:`featrecon.features.FeatureContext.depth_net`). The feature is ``trainable``: the
+feature loss back-propagates into the depth net, unless ``feature.detach=true`` (the
+training system detaches the features then).
+
+It needs ``model.decoder=learnable`` (the bilinear decoder has no feature map); the
+registration declares that as ``requires``, so the trainer switches a default config to
+the learnable decoder and refuses an explicit ``model.decoder=bilinear``.
+
+The extractor holds the depth net in a plain attribute, not as a submodule: the network
+already belongs to the training system, so registering it again would list its
+parameters under a second name (``feature.*``), duplicate them in the feature's
+``state_dict`` (saved into checkpoints) and let ``feature.eval()`` flip the depth net's
+mode. This extractor therefore has no parameters and an empty ``state_dict``.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from featrecon import hookimpl
+from featrecon.errors import PluginError
+from featrecon.features import FeatureExtractor
+
+NAME = "depth_decoder"
+OPTIONS = ("weights", "detach")
+
+
+class DepthDecoderFeature(FeatureExtractor):
+    """Features of a :class:`~featrecon.models.DepthNet` with the learnable decoder."""
+
+    stride = 1
+    trainable = True
+
+    def __init__(self, depth_net: nn.Module) -> None:
+        super().__init__()
+        object.__setattr__(self, "_depth_net", depth_net)  # not a submodule (see the module docstring)
+        self.channels = int(depth_net.feature_channels)
+
+    @property
+    def depth_net(self) -> nn.Module:
+        return self._depth_net
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self._depth_net(images)["features"]
+
+
+def build(options: dict, context) -> DepthDecoderFeature:
+    """Factory: needs ``context.depth_net`` with the learnable decoder."""
+    unknown = sorted(set(options) - set(OPTIONS))
+    if unknown:
+        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach)")
+    if options.get("weights"):
+        raise PluginError(f"feature.weights={options['weights']}: feature {NAME!r} takes no weights file "
+                          "(it uses the depth network being trained)")
+    net = getattr(context, "depth_net", None)
+    if net is None:
+        raise PluginError(f"feature {NAME!r} needs the depth network under training (context.depth_net is None); "
+                          "it is only available inside 'featrecon train'")
+    if not getattr(net, "has_features", False):
+        decoder = getattr(net, "decoder_name", type(net).__name__)
+        raise PluginError(f"feature {NAME!r} needs model.decoder=learnable; the depth network has decoder "
+                          f"{decoder!r}, which returns no feature map")
+    return DepthDecoderFeature(net)
+
+
+@hookimpl
+def featrecon_register_features(registry):
+    registry.add(NAME, build, channels=32, stride=1, trainable=True, requires={"model.decoder": "learnable"},
+                 description="32-ch feature map of the learnable depth decoder under training (gradients flow "
+                             "into the depth net unless feature.detach=true)")

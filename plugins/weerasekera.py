@@ -1,0 +1,107 @@
+"""``weerasekera`` (+ presets): the frozen Weerasekera-style dense descriptor.
+
+images ``(B, 3, H, W)`` RGB in [0, 1] -> descriptors ``(B, 32, H, W)`` (stride 1): the
+full-resolution output of :class:`featrecon.models.WeerasekeraDescriptor`.
+
+``feature.weights=PATH`` (required) is either
+
+* a checkpoint written by ``featrecon train-descriptor``
+  (:func:`featrecon.training.checkpoint.load_checkpoint` with ``kind="descriptor"``; the
+  weights are ``models["descriptor"]``), or
+* a bare state dict, ``torch.save(descriptor.state_dict(), PATH)`` (a ``module.`` prefix
+  is stripped).
+
+The number of channels and levels is read from the state dict itself (``blocks.{l}.0``
+convs), so descriptors of any width load. Three names are registered, differing only
+in their description: ``weerasekera`` and the paper's presets ``weerasekera_nyuv2``
+("NYUv2 Feat.": trained with ground-truth depth and pose) and ``weerasekera_kitti``
+("KITTI Feat.": trained on KITTI with the Temporal model's depth and pose as pseudo
+ground truth). Which one you get is decided by the weights file you give.
+"""
+from __future__ import annotations
+
+import os
+
+import torch
+
+from featrecon import hookimpl
+from featrecon.errors import CheckpointError, PluginError
+from featrecon.models.descriptor_net import WeerasekeraDescriptor
+
+OPTIONS = ("weights", "detach")
+PRESETS = {
+    "weerasekera": "Weerasekera dense descriptor, 32 ch, from a train-descriptor checkpoint (feature.weights=PATH)",
+    "weerasekera_nyuv2": "Weerasekera descriptor trained with ground-truth depth+pose (paper's NYUv2 Feat.; "
+                         "feature.weights=PATH)",
+    "weerasekera_kitti": "Weerasekera descriptor trained on KITTI pseudo ground truth (paper's KITTI Feat.; "
+                         "feature.weights=PATH)",
+}
+
+
+def _state_dict(path: str, name: str) -> dict:
+    """The descriptor state dict in ``path`` (featrecon checkpoint or bare state dict)."""
+    from featrecon.training.checkpoint import FORMAT, load_checkpoint
+
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        msg = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise PluginError(f"feature.weights={path}: not a readable torch file ({msg}) (feature {name!r})") from None
+    if isinstance(obj, dict) and obj.get("format") == FORMAT:
+        try:
+            obj = load_checkpoint(path, kind="descriptor")
+        except CheckpointError as exc:
+            raise PluginError(f"feature.weights={exc} (feature {name!r})") from None
+        sd = obj.get("models", {}).get("descriptor")
+        if not isinstance(sd, dict):
+            raise PluginError(f"feature.weights={path}: descriptor checkpoint has no models['descriptor'] "
+                              f"(feature {name!r})")
+        obj = sd
+    elif isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
+        obj = obj["state_dict"]
+    if not isinstance(obj, dict) or not obj or not all(torch.is_tensor(v) for v in obj.values()):
+        raise PluginError(f"feature.weights={path}: expected a descriptor checkpoint or a state dict "
+                          f"(name -> tensor), got {type(obj).__name__} (feature {name!r})")
+    return {k[len("module."):] if k.startswith("module.") else k: v for k, v in obj.items()}
+
+
+def load_descriptor(path: str, name: str = "weerasekera") -> WeerasekeraDescriptor:
+    """Build a :class:`WeerasekeraDescriptor` sized from, and loaded with, the weights in ``path``."""
+    from featrecon.training.checkpoint import load_state
+
+    if not path:
+        raise PluginError(f"feature {name!r} needs feature.weights=PATH: a checkpoint from "
+                          "'featrecon train-descriptor' or a saved WeerasekeraDescriptor state dict")
+    if not os.path.isfile(path):
+        raise PluginError(f"feature.weights={path}: file not found (feature {name!r})")
+    sd = _state_dict(path, name)
+    first = sd.get("blocks.0.0.weight")
+    if first is None or first.dim() != 4:
+        raise PluginError(f"feature.weights={path}: not a WeerasekeraDescriptor state dict "
+                          f"(missing key blocks.0.0.weight) (feature {name!r})")
+    levels = 1
+    while f"blocks.{levels}.0.weight" in sd:
+        levels += 1
+    model = WeerasekeraDescriptor(channels=int(first.shape[0]), levels=levels)
+    try:
+        load_state(model, sd, "descriptor", path)
+    except CheckpointError as exc:
+        raise PluginError(f"feature.weights={exc} (feature {name!r})") from None
+    model.eval()
+    model.requires_grad_(False)
+    return model
+
+
+def _factory(name: str):
+    def build(options: dict, context) -> WeerasekeraDescriptor:  # noqa: ARG001 - frozen: no context needed
+        unknown = sorted(set(options) - set(OPTIONS))
+        if unknown:
+            raise PluginError(f"feature.{unknown[0]}: unknown option for feature {name!r} (options: weights)")
+        return load_descriptor(str(options.get("weights") or ""), name)
+    return build
+
+
+@hookimpl
+def featrecon_register_features(registry):
+    for name, description in PRESETS.items():
+        registry.add(name, _factory(name), channels=32, stride=1, trainable=False, description=description)
