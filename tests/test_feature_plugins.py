@@ -9,15 +9,11 @@ import sys
 import tomllib
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 import torch
 import torchvision
 
 from featrecon.config import Config, load_config, to_dict
-from featrecon.data.image_io import write_rgb
-from featrecon.data.kitti_files import write_calib, write_poses
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.errors import ConfigError, PluginError
 from featrecon.features import FeatureContext, FeatureExtractor, build_feature
@@ -74,28 +70,11 @@ def weights(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def kitti_tiny(tmp_path_factory):
-    """A KITTI-odometry-layout sequence '00': a textured plane 8 m away, camera moving right.
+def synth_kitti(tmp_path_factory):
+    """One rendered synthetic sequence '00' (4 frames at 128x40), KITTI odometry layout."""
+    from featrecon.data.synthetic import render_dataset
 
-    fx = 64 px, baseline 0.5 m -> disparity 4 px; 0.25 m per frame -> 2 px per frame.
-    """
-    root = tmp_path_factory.mktemp("kitti_tiny")
-    rng = np.random.default_rng(0)
-    tex = cv2.resize(rng.random((10, 44, 3)).astype(np.float32), (W + 40, H), interpolation=cv2.INTER_CUBIC)
-    tex = np.clip(0.7 * tex + 0.3 * rng.random((H, W + 40, 3)).astype(np.float32), 0, 1)
-    seq = root / "sequences" / "00"
-    for k in range(4):
-        x0 = 10 + 2 * k
-        write_rgb(seq / "image_2" / f"{k:06d}.png", tex[:, x0:x0 + W])
-        write_rgb(seq / "image_3" / f"{k:06d}.png", tex[:, x0 + 4:x0 + 4 + W])
-    P2 = np.array([[64.0, 0, 63.5, 0], [0, 64.0, 19.5, 0], [0, 0, 1, 0]])
-    P3 = P2.copy()
-    P3[0, 3] = -64.0 * 0.5
-    write_calib(seq / "calib.txt", {"P2": P2, "P3": P3})
-    poses = np.repeat(np.eye(4)[None], 4, 0)
-    poses[:, 0, 3] = 0.25 * np.arange(4)
-    write_poses(root / "poses" / "00.txt", poses)
-    return root
+    return render_dataset(tmp_path_factory.mktemp("synth") / "kitti", sequences=1, frames=4, width=W, height=H)
 
 
 def _train(cfg, out, plugins, ds):
@@ -236,7 +215,7 @@ def test_depth_decoder_requirements(plugins):
 
 
 @pytest.mark.parametrize("detach", [False, True])
-def test_depth_decoder_gradients(plugins, kitti_tiny, detach):
+def test_depth_decoder_gradients(plugins, synth_kitti, detach):
     net = DepthNet(encoder="resnet18", decoder="learnable")
     fx = _build(plugins, "depth_decoder", depth_net=net)
     assert list(fx.parameters()) == [] and fx.state_dict() == {}
@@ -250,7 +229,7 @@ def test_depth_decoder_gradients(plugins, kitti_tiny, detach):
     assert not any(k.startswith("feature.") for k in system.state_dict())
     captured = []
     fx.register_forward_hook(lambda m, i, o: captured.append(o))
-    batch = torch.utils.data.default_collate([KittiOdometry(kitti_tiny, ["00"], W, H)[0]])
+    batch = torch.utils.data.default_collate([KittiOdometry(synth_kitti, ["00"], W, H)[0]])
     total, terms, _ = system(batch)
     (g,) = torch.autograd.grad(total, captured[0], allow_unused=True)
     if detach:
@@ -263,11 +242,11 @@ def test_depth_decoder_gradients(plugins, kitti_tiny, detach):
 
 
 @pytest.mark.parametrize("name", ["rgb", "imagenet_conv1", "weerasekera", "depth_decoder"])
-def test_builtin_feature_trains(plugins, weights, kitti_tiny, tmp_path, name):
+def test_builtin_feature_trains(plugins, weights, synth_kitti, tmp_path, name):
     files = {"imagenet_conv1": "r50half.pt", "weerasekera": "desc.pt"}
     wfile = str(weights["dir"] / files[name]) if name in files else ""
     cfg = load_config(overrides=TINY, updates={"feature": {"name": name, "weights": wfile}})
-    ds = KittiOdometry(kitti_tiny, ["00"], W, H, depth_gt=False)
+    ds = KittiOdometry(synth_kitti, ["00"], W, H, depth_gt=False)
     trainer, ckpt = _train(cfg, tmp_path / "run", plugins, ds)
     if name == "depth_decoder":
         assert ckpt["config"]["model"]["decoder"] == "learnable" and "feature" not in ckpt["models"]
@@ -306,7 +285,7 @@ def test_census_values():
     assert f5.shape == (1, 24, 5, 5)
 
 
-def test_census_third_party_distribution(tmp_path, kitti_tiny):
+def test_census_third_party_distribution(tmp_path, synth_kitti):
     project = tomllib.loads((CENSUS_DIR / "pyproject.toml").read_text())["project"]
     site = tmp_path / "site"
     info = site / "featrecon_census-0.1.0.dist-info"
@@ -329,7 +308,7 @@ def test_census_third_party_distribution(tmp_path, kitti_tiny):
     assert rows["depth_decoder"] == ["32", "1", "yes", "featrecon"]
 
     out = tmp_path / "run"
-    r = run("train", "--feature", "census", "--data-root", str(kitti_tiny), "--out", str(out),
+    r = run("train", "--feature", "census", "--data-root", str(synth_kitti), "--out", str(out),
             "--set", "data.dataset=kitti_odometry", "--set", "data.train_sequences=['00']",
             "--set", "feature.window=5", *[a for kv in TINY for a in ("--set", kv)])
     assert r.returncode == 0, r.stderr[-2000:]
