@@ -1,0 +1,165 @@
+"""Visual-odometry evaluation of a trained checkpoint (``featrecon eval-vo --checkpoint``).
+
+For every sequence the VO net runs on the consecutive pairs in order: the dataset's
+pair sample of reference frame ``k`` has ``live_temporal`` = frame ``k-1`` and ``ref`` =
+frame ``k``, and ``VONet(live, ref)["T"]`` = T_ref_to_live = T_{k -> k-1}: the pose of
+frame k in frame k-1's camera. :func:`chain_relative_poses` chains them into
+``T_k->0 = T_k-1->0 @ T_k->k-1`` (frame 0 the identity).
+
+Frames: the VO net sees the left colour camera (KITTI camera 2); KITTI pose files are of
+camera 0. Each relative pose is conjugated by ``C = T_cam0_to_cam2`` (from P0/P2 of the
+sequence's calib.txt, identity without P0): ``T0 = inv(C) T2 C``, so the written
+``<seq>.txt`` compares directly with ``poses/<seq>.txt``. Rotations are projected onto
+SO(3) (SVD, float64) before chaining so that long chains stay rigid.
+
+Ground truth (when ``poses/<seq>.txt`` exists) is re-based to start at the identity
+(``inv(G_0) G_k``; KITTI's already does) and evaluated with the KITTI segment metric and
+ATE (:mod:`featrecon.evaluation.odometry`), no alignment by default (stereo-trained
+models are metric). Reports: :func:`featrecon.evaluation.vo_report.write_vo_report`.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from featrecon.errors import CheckpointError, ConfigError, DataError
+
+__all__ = ["evaluate_vo_checkpoint", "predict_sequence", "camera_offset", "project_rotations"]
+
+
+def project_rotations(T: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) transforms -> the same with each rotation block replaced by its nearest rotation."""
+    T = np.array(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:, :3, :3])
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[:, :, 2] *= d[:, None]
+    T[:, :3, :3] = U @ Vt
+    T[:, 3] = (0.0, 0.0, 0.0, 1.0)
+    return T
+
+
+def camera_offset(root, seq: str) -> np.ndarray:
+    """``C = T_cam0_to_cam2`` (4, 4) of an odometry-layout sequence (identity without P0)."""
+    from featrecon.data.kitti_files import calib_matrix, read_calib
+    from featrecon.data.kitti_raw import stereo_extrinsics
+
+    path = Path(root) / "sequences" / seq / "calib.txt"
+    c = read_calib(path)
+    if "P0" not in c:
+        return np.eye(4)
+    return stereo_extrinsics(calib_matrix(c, "P0", (3, 4), path), calib_matrix(c, "P2", (3, 4), path))
+
+
+@torch.no_grad()
+def predict_sequence(vo_net, dataset, seq: str, device="cpu", batch_size: int = 8, num_workers: int = 0,
+                     bar=None) -> np.ndarray:
+    """Relative poses (N-1, 4, 4) float64 ``T_k->k-1`` (camera of the images) of sequence ``seq``."""
+    from torch.utils.data import DataLoader, Subset
+
+    idx = dataset.sequence_indices(seq)
+    loader = DataLoader(Subset(dataset, idx), batch_size=int(batch_size), shuffle=False, num_workers=num_workers)
+    dev = torch.device(device)
+    out = []
+    for batch in loader:
+        T = vo_net(batch["live_temporal"].to(dev), batch["ref"].to(dev))["T"]  # (B, 4, 4) T_{k -> k-1}
+        out.append(T.double().cpu().numpy())
+        if bar is not None:
+            bar.update(len(T))
+    rel = np.concatenate(out, 0)
+    if len(rel) != dataset.frame_count(seq) - 1:
+        raise DataError(f"sequence {seq}: {len(rel)} pairs for {dataset.frame_count(seq)} frames")
+    return rel
+
+
+def _trajectory_result(gt, pred, align, lengths, step) -> dict:
+    """:func:`featrecon.evaluation.vo_report.evaluate_trajectory` with segment ``lengths``/``step``."""
+    from featrecon.evaluation.odometry import align_trajectory, ate, kitti_odometry_errors
+
+    aligned, s, _, _ = align_trajectory(gt, pred, align)
+    out = {"n_frames": int(len(gt)), "align": align, "scale": float(s)}
+    out.update(kitti_odometry_errors(gt, aligned, lengths=lengths, step=step))
+    a = ate(gt, aligned, "none")
+    out["ate"] = {k: a[k] for k in ("rmse", "mean", "max")}
+    return out
+
+
+def _test_dataset(cfg, sequences):
+    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.loader import build_dataset
+
+    if sequences:
+        cfg.data.test_sequences = [str(s) for s in sequences]
+    ds = build_dataset(cfg, "test", depth_gt=False)
+    if not all(hasattr(ds, a) for a in ("sequences", "sequence_indices", "poses", "frame_count")):
+        raise ConfigError(f"data.dataset={cfg.data.dataset}: VO evaluation needs sequences in the KITTI odometry "
+                          "layout (data.dataset kitti_odometry or synthetic)")
+    if sequences and list(ds.sequences) != [str(s) for s in sequences]:
+        if not isinstance(ds, KittiOdometry):
+            raise DataError(f"{cfg.data.dataset}: cannot select sequences {', '.join(map(str, sequences))}")
+        ds = KittiOdometry(ds.root, [str(s) for s in sequences], ds.width, ds.height, depth_gt=False, name=ds.name)
+    return ds
+
+
+def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, device="cpu", overrides=None,
+                           dataset=None, align: str = "none", lengths=None, step: int = 10, batch_size: int = 8,
+                           num_workers=None, progress: bool = True) -> dict:
+    """Run the VO net of ``ckpt`` over whole sequences, write pose files and reports to ``out_dir``.
+
+    ``sequences``: names (default: the dataset's test sequences: 09 10 for KITTI
+    odometry, the held-out ones for synthetic); ``data_root`` with a synthetic
+    checkpoint (and no ``dataset``) reads that root as ``kitti_odometry``; ``lengths``:
+    KITTI segment lengths in metres (default 100..800), ``step``: start-frame step.
+    Returns ``{"checkpoint", "dataset", "sequences": {seq: {"pose_file", "n_frames",
+    "has_gt"[, evaluate_trajectory keys]}}, "files": [...]}``. Raises CheckpointError
+    when the checkpoint has no VO net (a run without the temporal loss).
+    """
+    from featrecon.data.kitti_files import write_poses
+    from featrecon.evaluation.depth_eval import load_for_eval
+    from featrecon.evaluation.odometry import KITTI_LENGTHS, chain_relative_poses
+    from featrecon.evaluation.vo_report import write_vo_report
+
+    if out_dir is None:
+        raise ConfigError("evaluate_vo_checkpoint: out_dir is required (pose files are written there)")
+    cfg, _, vo_net, _ = load_for_eval(ckpt, device, overrides, dataset, data_root)
+    if vo_net is None:
+        raise CheckpointError(f"{ckpt}: the run has no VO network (trained without the temporal loss, "
+                              "loss.temporal=false, e.g. the stereo-only Baseline): nothing to evaluate for VO")
+    if data_root is not None and dataset is None and cfg.data.dataset == "synthetic":
+        cfg.data.dataset = "kitti_odometry"
+    ds = _test_dataset(cfg, sequences)
+    workers = cfg.data.num_workers if num_workers is None else int(num_workers)
+    lengths = KITTI_LENGTHS if lengths is None else tuple(lengths)
+    out = Path(out_dir)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=sum(ds.frame_count(s) - 1 for s in ds.sequences), desc="eval-vo", unit="pair",
+                   file=sys.stderr, dynamic_ncols=True)
+    per_seq, entries, files = {}, [], []
+    try:
+        for seq in ds.sequences:
+            rel = predict_sequence(vo_net, ds, seq, device, batch_size, workers, bar)
+            C = camera_offset(ds.root, seq)
+            rel0 = project_rotations(np.linalg.inv(C) @ rel @ C)
+            poses = chain_relative_poses(rel0)
+            pose_file = out / f"{seq}.txt"
+            write_poses(pose_file, poses)
+            files.append(str(pose_file))
+            res = {"pose_file": str(pose_file), "n_frames": int(len(poses))}
+            gt = ds.poses(seq)
+            res["has_gt"] = gt is not None
+            if gt is not None:
+                gt = np.linalg.inv(gt[0]) @ gt
+                res.update(_trajectory_result(gt, poses, align, lengths, step))
+                entries.append((seq, res, gt, poses))
+            per_seq[seq] = res
+    finally:
+        if bar is not None:
+            bar.close()
+    if entries:
+        files += write_vo_report(out, entries)
+    return {"checkpoint": str(ckpt), "dataset": cfg.data.dataset, "data_root": cfg.data.root,
+            "sequences": per_seq, "files": files}

@@ -1,0 +1,246 @@
+"""``featrecon eval-depth`` / ``eval-vo --checkpoint`` end to end on a tiny rendered sequence.
+
+One sequence (60 frames, 160x48, ~2.5 m per frame so that 100 m KITTI segments exist)
+is rendered once; a resnet18 Temporal model (128x40 input, so predictions must be
+resized to the 160x48 ground truth) is trained for 2 steps. Independent checks recompute
+the metrics from the saved predictions and the on-disk ground truth with torch/cv2/numpy,
+and the trajectory from direct VO-net calls.
+"""
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from featrecon.cli import main
+from featrecon.config import Config
+from featrecon.data.kitti_files import read_poses
+from featrecon.data.synthetic import SynthConfig, render_dataset
+
+FRAMES = 60
+PAPER_COLUMNS = ["AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3"]
+METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from featrecon.training.trainer import Trainer
+
+    base = tmp_path_factory.mktemp("evalcmd")
+    root = render_dataset(base / "data", sequences=1, frames=FRAMES, width=160, height=48, seed=3,
+                          config=SynthConfig(speed_min=2.0, speed_max=3.0))
+    cfg = Config()
+    cfg.data.dataset, cfg.data.root = "kitti_odometry", str(root)
+    cfg.data.train_sequences, cfg.data.test_sequences = ["00"], ["00"]
+    cfg.data.width, cfg.data.height, cfg.data.num_workers = 128, 40, 0
+    cfg.model.encoder = "resnet18"
+    cfg.train.steps, cfg.train.batch_size, cfg.train.val_every, cfg.train.panel_every = 2, 1, 0, 0
+    cfg.eval.grid_frames = 3
+    summary = Trainer(cfg, base / "run", quiet=True).run()
+    assert summary["finished"]
+    return {"root": root, "ckpt": base / "run" / "latest.pt", "base": base}
+
+
+def _gt_depth(root, frame):
+    """depth_2 PNG read with cv2 alone: uint16 metres * 256, 0 = invalid."""
+    d = cv2.imread(str(root / "sequences" / "00" / "depth_2" / f"{frame:06d}.png"), cv2.IMREAD_UNCHANGED)
+    return d.astype(np.float64) / 256.0
+
+
+def _to_gt_size(depth, hw):
+    """Bilinear (half-pixel centres) resize of inverse depth with torch, inverted back."""
+    inv = torch.from_numpy(1.0 / depth.astype(np.float64))[None, None]
+    return 1.0 / F.interpolate(inv, size=hw, mode="bilinear", align_corners=False)[0, 0].numpy()
+
+
+def _garg(h, w):
+    m = np.zeros((h, w), bool)
+    m[int(0.40810811 * h):int(0.99189189 * h), int(0.03594771 * w):int(0.96405229 * w)] = True
+    return m
+
+
+def _one_line_error(err, name):
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and str(name) in lines[0], err
+    return lines[0]
+
+
+def test_eval_depth_cli(setup, capsys):
+    root, out = setup["root"], setup["base"] / "depth"
+    rc = main(["eval-depth", "--checkpoint", str(setup["ckpt"]), "--out", str(out), "--save-predictions"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    res = json.loads((out / "metrics.json").read_text())
+    n = FRAMES - 1  # one sample per pair (t, t+1): frames 1..59 are evaluated
+    assert res["n_images"] == n and res["crop"] == "garg" and res["median_scaling"] is False
+    for cap in ("cap50", "cap80"):
+        assert all(math.isfinite(res[cap][m]) for m in METRICS) and res[cap]["n_images"] == n
+
+    md = (out / "metrics.md").read_text()
+    header = next(ln for ln in md.splitlines() if ln.startswith("| row"))
+    assert [c.strip() for c in header.strip("|").split("|")][1:8] == PAPER_COLUMNS
+    rows = [ln.split("|")[1].strip() for ln in md.splitlines() if ln.startswith("| cap")]
+    assert rows == ["cap50", "cap80"]
+    assert header in captured.out and str(out / "metrics.json") in captured.out
+    grid = cv2.imread(str(out / "depth_grid.png"), cv2.IMREAD_COLOR)
+    assert grid is not None and grid.ndim == 3 and min(grid.shape[:2]) > 50
+
+    # independent recomputation from the saved network-resolution predictions
+    pred = np.load(out / "predictions.npz")
+    assert pred["depth"].shape == (n, 40, 128) and list(pred["frame"]) == list(range(1, FRAMES))
+    lo, hi = 1e-3, 80.0
+    abs_rels, a1s = [], []
+    for i, f in enumerate(pred["frame"]):
+        gt = _gt_depth(root, int(f))
+        p = _to_gt_size(pred["depth"][i], gt.shape)
+        m = _garg(*gt.shape) & (gt > lo) & (gt < hi)
+        g, q = gt[m], np.clip(p[m], lo, hi)
+        abs_rels.append(np.mean(np.abs(g - q) / g))
+        a1s.append(np.mean(np.maximum(g / q, q / g) < 1.25))
+    assert res["cap80"]["abs_rel"] == pytest.approx(np.mean(abs_rels), rel=1e-6)
+    assert res["cap80"]["a1"] == pytest.approx(np.mean(a1s), abs=1e-9)
+    csv = [ln.split(",") for ln in (out / "per_image.csv").read_text().splitlines()]
+    row = next(r for r in csv[1:] if r[2] == "30" and r[3] == "cap80")  # one image: frame 30
+    assert float(row[4]) == pytest.approx(abs_rels[29], rel=1e-9)
+
+    # the saved prediction of frame 1 is the depth net's output on that frame
+    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.training.system import load_trained
+
+    _, depth_net, _ = load_trained(setup["ckpt"])
+    sample = KittiOdometry(root, ["00"], 128, 40)[0]
+    with torch.no_grad():
+        d0 = depth_net(sample["ref"][None])["depth"][0, 0].numpy()
+    np.testing.assert_allclose(pred["depth"][0], d0, rtol=1e-4)
+
+
+def test_eval_depth_median_scaling_no_crop(setup):
+    from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
+
+    out = setup["base"] / "depth_ms"
+    res = evaluate_depth_checkpoint(setup["ckpt"], out_dir=out, median_scaling=True, crop="none",
+                                    save_predictions=True, progress=False)
+    pred = np.load(out / "predictions.npz")
+    ratios = []
+    for i, f in enumerate(pred["frame"]):
+        gt = _gt_depth(setup["root"], int(f))
+        p = _to_gt_size(pred["depth"][i], gt.shape)
+        m = (gt > 1.0) & (gt < 50.0)  # first cap (cap50), whole image
+        ratios.append(np.median(gt[m]) / np.median(p[m]))
+    assert res["crop"] == "none" and res["median_scaling"] is True
+    assert res["scale_ratio"]["cap"] == "cap50"
+    assert res["scale_ratio"]["median"] == pytest.approx(np.median(ratios), rel=1e-4)
+    assert res["scale_ratio"]["std"] == pytest.approx(np.std(ratios), rel=1e-3, abs=1e-6)
+    assert "scale ratio" in (out / "metrics.md").read_text()
+
+
+def test_eval_vo_cli(setup, capsys):
+    from featrecon.evaluation.odometry import kitti_odometry_errors_loop, trajectory_distances
+    from featrecon.training.system import load_trained
+
+    root, out = setup["root"], setup["base"] / "vo"
+    rc = main(["eval-vo", "--checkpoint", str(setup["ckpt"]), "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    poses = read_poses(out / "00.txt")
+    assert len(poses) == len(list((root / "sequences" / "00" / "image_2").glob("*.png"))) == FRAMES
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
+
+    # direct VO-net calls on pairs (0,1), (1,2): T_1->0 and T_1->0 @ T_2->1 (P0 = P2 here, C = I)
+    from featrecon.data.kitti_odometry import KittiOdometry
+
+    _, _, vo_net = load_trained(setup["ckpt"])
+    ds = KittiOdometry(root, ["00"], 128, 40, depth_gt=False)
+    with torch.no_grad():
+        T = [vo_net(ds[i]["live_temporal"][None], ds[i]["ref"][None])["T"][0].double().numpy() for i in (0, 1)]
+    np.testing.assert_allclose(poses[1], T[0], atol=1e-5)
+    np.testing.assert_allclose(poses[2], T[0] @ T[1], atol=1e-5)
+
+    gt = read_poses(root / "poses" / "00.txt")
+    dist = trajectory_distances(gt)
+    expect_segments = sum(1 for f in range(0, FRAMES, 10) if dist[-1] > dist[f] + 100)
+    assert expect_segments >= 1
+    rep = json.loads((out / "vo_metrics.json").read_text())["00"]
+    assert rep["n_segments"] == expect_segments and rep["n_frames"] == FRAMES
+    oracle = kitti_odometry_errors_loop(gt, poses)
+    assert rep["t_err"] == pytest.approx(oracle["t_err"], rel=1e-6)
+    assert rep["r_err"] == pytest.approx(oracle["r_err"], rel=1e-6, abs=1e-9)
+    assert rep["ate"]["rmse"] == pytest.approx(np.sqrt(np.mean(np.sum((gt[:, :3, 3] - poses[:, :3, 3]) ** 2, 1))))
+    for png in ("00_trajectory.png", "00_errors_by_length.png"):
+        img = cv2.imread(str(out / png), cv2.IMREAD_COLOR)
+        assert img is not None and img.size > 0
+    line = next(ln for ln in captured.out.splitlines() if ln.startswith("00:"))
+    for word in ("t_err", "r_err", "ATE", f"segments {expect_segments}"):
+        assert word in line
+    assert "vo_metrics.md" in captured.out
+
+
+def test_eval_vo_short_segments_library(setup):
+    from featrecon.evaluation.odometry import kitti_odometry_errors_loop
+    from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
+
+    out = setup["base"] / "vo_short"
+    res = evaluate_vo_checkpoint(setup["ckpt"], sequences=["00"], out_dir=out, lengths=(10, 20), step=5,
+                                 progress=False)
+    r = res["sequences"]["00"]
+    oracle = kitti_odometry_errors_loop(read_poses(setup["root"] / "poses" / "00.txt"), read_poses(out / "00.txt"),
+                                        lengths=(10, 20), step=5)
+    assert r["n_segments"] == oracle["n_segments"] > 10
+    assert r["t_err"] == pytest.approx(oracle["t_err"], rel=1e-6)
+    assert set(json.loads((out / "vo_metrics.json").read_text())["00"]["per_length"]) == {"10", "20"}
+
+
+@pytest.fixture(scope="module")
+def bad_checkpoints(setup):
+    from featrecon.training.checkpoint import save_checkpoint
+
+    d = setup["base"] / "bad"
+    d.mkdir()
+    data = setup["ckpt"].read_bytes()
+    (d / "truncated.pt").write_bytes(data[: len(data) // 2])
+    save_checkpoint(d / "descriptor.pt", {"kind": "descriptor", "step": 0, "config": {}, "models": {}})
+    ck = torch.load(setup["ckpt"], weights_only=True)
+    ck["config"]["loss"]["temporal"] = False
+    del ck["models"]["vo_net"]
+    ck = {k: v for k, v in ck.items() if k not in ("format", "version", "featrecon_version")}
+    save_checkpoint(d / "stereo_only.pt", ck)
+    return d
+
+
+@pytest.mark.parametrize("command", ["eval-depth", "eval-vo"])
+@pytest.mark.parametrize("which", ["missing.pt", "truncated.pt", "descriptor.pt"])
+def test_bad_checkpoint(bad_checkpoints, capsys, command, which):
+    path = bad_checkpoints / which
+    rc = main([command, "--checkpoint", str(path), "--out", str(bad_checkpoints / "out")])
+    assert rc == 2
+    _one_line_error(capsys.readouterr().err, path)
+
+
+def test_eval_vo_stereo_only_checkpoint(bad_checkpoints, capsys):
+    path = bad_checkpoints / "stereo_only.pt"
+    assert main(["eval-vo", "--checkpoint", str(path), "--out", str(bad_checkpoints / "out")]) == 2
+    assert "temporal" in _one_line_error(capsys.readouterr().err, path)
+
+
+def test_eval_vo_modes_and_overrides(setup, capsys):
+    ck = str(setup["ckpt"])
+    assert main(["eval-vo", "--checkpoint", ck, "--pred", "a.txt", "--gt", "b.txt"]) == 2
+    assert "not both" in _one_line_error(capsys.readouterr().err, "--checkpoint")
+    assert main(["eval-vo"]) == 2
+    assert "--checkpoint" in _one_line_error(capsys.readouterr().err, "--pred")
+    assert main(["eval-depth", "--checkpoint", ck, "--set", "model.encoder=resnet50"]) == 2
+    _one_line_error(capsys.readouterr().err, ck)
+
+
+def test_default_crop():
+    from featrecon.evaluation.depth_eval import default_crop
+
+    cfg = Config()
+    for name, want in (("synthetic", "none"), ("kitti_raw", "garg"), ("kitti_odometry", "garg")):
+        cfg.data.dataset = name
+        assert default_crop(cfg) == want
+    cfg.data.dataset = "synthetic"
+    assert default_crop(cfg, {"eval.crop"}) == "garg"  # an explicit --set eval.crop wins
