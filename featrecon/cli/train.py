@@ -8,12 +8,12 @@ from featrecon.config import load_config
 
 NAME = "train"
 HELP = "train the depth and VO networks (Baseline / Temporal / + any feature loss)"
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "temporal.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "rows" / "temporal.yaml"
 
 
 def add_arguments(p):
     p.add_argument("--config", default=None,
-                   help="YAML config (default: configs/temporal.yaml when present, else built-in defaults)")
+                   help="YAML config (default: configs/rows/temporal.yaml when present, else built-in defaults)")
     p.add_argument("--feature", default=None, help="feature plugin for the feature reconstruction loss")
     p.add_argument("--data-root", default=None, help="dataset root (default: the synthetic renderer's cache)")
     p.add_argument("--out", default="runs/train", help="run directory (default: runs/train)")
