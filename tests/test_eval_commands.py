@@ -244,3 +244,100 @@ def test_default_crop():
         assert default_crop(cfg) == want
     cfg.data.dataset = "synthetic"
     assert default_crop(cfg, {"eval.crop"}) == "garg"  # an explicit --set eval.crop wins
+
+
+def _write_raw_date(root, date, drive, frames, size, rng):
+    """A KITTI raw date folder with simple calibration (R_rect = I, P_rect = K [I | t], velo x fwd,
+    y left, z up) and, per frame, an image_02 PNG plus Velodyne points placed on known pixels.
+    Returns {frame: [(u, v, z), ...]} (the ground truth, independent of the loader)."""
+    W, H = size
+    fx, cx, cy = 0.58 * W, W / 2.0, H / 2.0
+    d = root / date
+    d.mkdir(parents=True)
+    K = f"{fx} 0 {cx}"
+    p2, p3 = f"{K} 0 0 {fx} {cy} 0 0 0 1 0", f"{K} {-0.54 * fx} 0 {fx} {cy} 0 0 0 1 0"
+    (d / "calib_cam_to_cam.txt").write_text(
+        f"S_rect_02: {W} {H}\nS_rect_03: {W} {H}\nR_rect_00: 1 0 0 0 1 0 0 0 1\n"
+        f"P_rect_02: {p2}\nP_rect_03: {p3}\n")
+    (d / "calib_velo_to_cam.txt").write_text("R: 0 -1 0 0 0 -1 1 0 0\nT: 0 0 0\n")
+    truth = {}
+    for f in frames:
+        sub = d / f"{drive}_sync"
+        img = (rng.uniform(0, 255, (H // 8, W // 8, 3))).astype(np.float32)
+        (sub / "image_02" / "data").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(sub / "image_02" / "data" / f"{f:010d}.png"),
+                    cv2.resize(img, (W, H), interpolation=cv2.INTER_LINEAR).astype(np.uint8))
+        us = rng.choice(np.arange(60, W - 60), 40, replace=False)
+        vs = rng.integers(int(0.45 * H), int(0.95 * H), 40)
+        zs = rng.uniform(3.0, 60.0, 40)
+        pix = [(int(u), int(v), float(z)) for u, v, z in zip(us, vs, zs)] + [(W // 2, 10, 20.0)]  # last: above crop
+        cam = np.array([[(u - cx) / fx * z, (v - cy) / fx * z, z] for u, v, z in pix])
+        velo = np.c_[cam[:, 2], -cam[:, 0], -cam[:, 1], np.full(len(cam), 0.5)].astype(np.float32)
+        (sub / "velodyne_points" / "data").mkdir(parents=True, exist_ok=True)
+        velo.tofile(sub / "velodyne_points" / "data" / f"{f:010d}.bin")
+        truth[f] = [(u, v, float(np.float32(z))) for u, v, z in pix]
+    return truth
+
+
+def test_eval_depth_kitti_raw_garg_crop_mixed_sizes(setup, capsys, tmp_path):
+    """Eigen-split evaluation on a KITTI-raw layout with two gt sizes in one batch."""
+    rng = np.random.default_rng(5)
+    root = tmp_path / "raw"
+    truth = {("2011_09_26_drive_0002", f): t for f, t in
+             _write_raw_date(root, "2011_09_26", "2011_09_26_drive_0002", (69, 70), (1242, 375), rng).items()}
+    truth.update({("2011_10_03_drive_0047", f): t for f, t in
+                  _write_raw_date(root, "2011_10_03", "2011_10_03_drive_0047", (5,), (1241, 376), rng).items()})
+    split = tmp_path / "eigen_test_files.txt"
+    split.write_text("".join(f"{d[:10]}/{d}_sync {f:010d} l\n" for d, f in truth))
+    sizes = {"2011_09_26": (375, 1242), "2011_10_03": (376, 1241)}
+    results = {}
+    for crop in ("garg", "none"):
+        out = tmp_path / f"out_{crop}"
+        args = ["eval-depth", "--checkpoint", str(setup["ckpt"]), "--dataset", "kitti_raw", "--data-root", str(root),
+                "--split-file", str(split), "--out", str(out), "--batch-size", "4", "--save-predictions"]
+        rc = main(args + ([] if crop == "garg" else ["--crop", "none"]))
+        assert rc == 0, capsys.readouterr().err
+        results[crop] = (json.loads((out / "metrics.json").read_text()), np.load(out / "predictions.npz"))
+    res, pred = results["garg"]
+    assert res["crop"] == "garg" and res["dataset"] == "kitti_raw" and res["n_images"] == 3
+    for crop, (res, pred) in results.items():
+        per = []
+        for i, key in enumerate(truth):
+            h, w = sizes[key[0][:10]]
+            p = _to_gt_size(pred["depth"][i], (h, w))
+            keep = [(u, v, z) for u, v, z in truth[key] if crop == "none" or _garg(h, w)[v, u]]
+            g = np.array([z for _, _, z in keep])
+            q = np.clip(np.array([p[v, u] for u, v, _ in keep]), 1e-3, 80.0)
+            per.append(np.mean(np.abs(g - q) / g))
+            assert (len(keep) == 41) == (crop == "none")  # the point above the crop only counts without it
+        assert res["cap80"]["abs_rel"] == pytest.approx(np.mean(per), rel=1e-6)
+
+
+def test_trajectory_from_relative_matches_gt_with_camera_offset(setup, tmp_path):
+    """The loader's pose_gt (camera 2, T_k->k-1) turned back into camera-0 poses gives poses/00.txt,
+    also with a KITTI-like calib.txt where camera 2 sits 6 cm from camera 0 (C != I)."""
+    import shutil
+
+    from featrecon.data.kitti_files import read_calib, write_calib
+    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.evaluation.vo_eval import camera_offset, trajectory_from_relative
+
+    root = tmp_path / "odo"
+    shutil.copytree(setup["root"], root)
+    calib = root / "sequences" / "00" / "calib.txt"
+    c = read_calib(calib)
+    fx = c["P2"][0]
+    c["P2"] = c["P2"].copy()
+    c["P2"][3] = 0.06 * fx  # P2 = K [I | (0.06, 0, 0)]: camera-2 centre 6 cm left of camera 0
+    c["P3"] = c["P3"].copy()
+    c["P3"][3] = (0.06 - 0.54) * fx
+    write_calib(calib, c)
+    C = camera_offset(root, "00")
+    np.testing.assert_allclose(C[:3, 3], [0.06, 0, 0], atol=1e-9)
+    ds = KittiOdometry(root, ["00"], 128, 40, depth_gt=False)
+    rel = np.stack([ds[i]["pose_gt"].double().numpy() for i in ds.sequence_indices("00")])
+    gt = read_poses(root / "poses" / "00.txt")
+    traj = trajectory_from_relative(rel, C)
+    np.testing.assert_allclose(traj, np.linalg.inv(gt[0]) @ gt, atol=1e-5)
+    wrong = trajectory_from_relative(rel)  # without the conjugation the positions drift off
+    assert np.abs(wrong[:, :3, 3] - gt[:, :3, 3]).max() > 10 * np.abs(traj[:, :3, 3] - gt[:, :3, 3]).max()

@@ -27,7 +27,8 @@ import torch
 
 from featrecon.errors import CheckpointError, ConfigError, DataError
 
-__all__ = ["evaluate_vo_checkpoint", "predict_sequence", "camera_offset", "project_rotations"]
+__all__ = ["evaluate_vo_checkpoint", "predict_sequence", "camera_offset", "project_rotations",
+           "trajectory_from_relative"]
 
 
 def project_rotations(T: np.ndarray) -> np.ndarray:
@@ -51,6 +52,20 @@ def camera_offset(root, seq: str) -> np.ndarray:
     if "P0" not in c:
         return np.eye(4)
     return stereo_extrinsics(calib_matrix(c, "P0", (3, 4), path), calib_matrix(c, "P2", (3, 4), path))
+
+
+def trajectory_from_relative(rel, C=None) -> np.ndarray:
+    """Relative poses (N-1, 4, 4) ``T_k->k-1`` of the image camera -> (N, 4, 4) camera-0 trajectory.
+
+    Each pose is conjugated into camera 0 (``inv(C) T C``, ``C = T_cam0_to_cam2``; None =
+    identity), its rotation projected onto SO(3), then chained (frame 0 the identity).
+    """
+    from featrecon.evaluation.odometry import chain_relative_poses
+
+    rel = np.asarray(rel, dtype=np.float64)
+    if C is not None:
+        rel = np.linalg.inv(C) @ rel @ np.asarray(C, dtype=np.float64)
+    return chain_relative_poses(project_rotations(rel))
 
 
 @torch.no_grad()
@@ -118,7 +133,7 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     """
     from featrecon.data.kitti_files import write_poses
     from featrecon.evaluation.depth_eval import load_for_eval
-    from featrecon.evaluation.odometry import KITTI_LENGTHS, chain_relative_poses
+    from featrecon.evaluation.odometry import KITTI_LENGTHS
     from featrecon.evaluation.vo_report import write_vo_report
 
     if out_dir is None:
@@ -142,9 +157,7 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     try:
         for seq in ds.sequences:
             rel = predict_sequence(vo_net, ds, seq, device, batch_size, workers, bar)
-            C = camera_offset(ds.root, seq)
-            rel0 = project_rotations(np.linalg.inv(C) @ rel @ C)
-            poses = chain_relative_poses(rel0)
+            poses = trajectory_from_relative(rel, camera_offset(ds.root, seq))
             pose_file = out / f"{seq}.txt"
             write_poses(pose_file, poses)
             files.append(str(pose_file))
