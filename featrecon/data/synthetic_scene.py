@@ -1,0 +1,422 @@
+"""Procedural driving scene for the synthetic stereo renderer (:mod:`featrecon.data.synthetic`).
+
+Scene frame S (metres): x right, y DOWN, z forward at the start of the road; the ground
+is the plane ``y = 0`` and the camera drives at ``y = -camera_height``. The road is a
+path of straight pieces and circular arcs (heading continuous); every structure is
+placed in path coordinates ``(a, l)`` = (arc length, lateral offset, + = right of the
+driving direction). Everything is static and every texture is a function of surface
+coordinates, so all views of a sequence agree (view synthesis is exact up to sampling).
+
+Road cross-section (l): our lane ``[-w/2, w/2]`` (camera at l = 0), the opposite lane
+``[-3w/2, -w/2]`` (dashed centre line at ``-w/2``, solid edge lines), parking strips,
+a 0.2 m curb band, sidewalks, then building facades, and a back row of buildings
+behind gaps. A far cylinder (skyline + sky, radius <= ~245 m for ~100-frame sequences)
+closes the view, so every pixel has a finite, storable depth.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+__all__ = ["SynthConfig", "RoadPath", "Texture", "Scene", "build_scene", "hash01", "box_coverage"]
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Renderer knobs. Photometric nuisances are ON by default; ``clean=True`` turns them all off."""
+
+    clean: bool = False  # master switch: no exposure change, no sensor noise, no vignetting
+    exposure: bool = True  # per-image gain, independent for left and right of the same frame
+    exposure_sigma: float = 0.08  # std of the per-image log gain
+    exposure_drift: float = 0.15  # amplitude of a slow log-gain drift along a sequence
+    noise: bool = True  # sensor noise (read + shot noise), added before 8-bit quantisation
+    noise_sigma: float = 0.006  # read-noise std (intensity units, image in [0, 1])
+    shot_noise: float = 0.012  # shot-noise std at intensity 1 (std = shot_noise * sqrt(I))
+    vignetting: bool = True  # radial fall-off 1 - s * r^2 (r = 1 at the image corner)
+    vignetting_strength: float = 0.3  # s above
+    textureless_fraction: float = 0.25  # share of walls and boxes painted in one plain colour
+    car_density: float = 0.55  # probability of a parked car per 6.5 m parking slot
+    camera_height: float = 1.65  # metres above the road
+    baseline: float = 0.54  # right camera sits at +baseline along the left camera's x
+    speed_min: float = 0.5  # metres per frame (10 Hz), lower clip of the speed profile
+    speed_max: float = 1.5  # metres per frame, upper clip
+    max_heading_deg: float = 60.0  # road heading stays within +-this of the start heading
+    camera_shake: float = 1.0  # scale of pitch/roll/heave oscillations (0 = perfectly level)
+    frame_rate: float = 10.0  # Hz; times.txt steps by 1 / frame_rate
+    supersample: int = 2  # s x s colour samples per pixel (box filter); depth at pixel centres
+    mip_bias: float = 0.0  # texture mip-level bias (+1 = twice as blurry)
+
+    @property
+    def use_exposure(self) -> bool:
+        return self.exposure and not self.clean
+
+    @property
+    def use_noise(self) -> bool:
+        return self.noise and not self.clean
+
+    @property
+    def use_vignetting(self) -> bool:
+        return self.vignetting and not self.clean
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def hash01(*keys) -> np.ndarray:
+    """Deterministic hash of integer arrays (broadcast) -> float32 in [0, 1)."""
+    h = np.full(np.broadcast(*keys).shape, 2166136261, dtype=np.uint32)
+    for k in keys:
+        h = (h ^ np.asarray(k).astype(np.int64).astype(np.uint32)) * np.uint32(16777619)
+        h ^= h >> np.uint32(13)
+    h = (h ^ (h >> np.uint32(16))) * np.uint32(0x45D9F3B)
+    h ^= h >> np.uint32(16)
+    return (h >> np.uint32(8)).astype(np.float32) / np.float32(1 << 24)
+
+
+def box_coverage(x, lo, hi, fw):
+    """Fraction of the footprint ``[x - fw/2, x + fw/2]`` inside ``[lo, hi]`` (box-filtered step)."""
+    fw = np.maximum(fw, 1e-6)
+    return np.clip((np.minimum(x + fw / 2, hi) - np.maximum(x - fw / 2, lo)) / fw, 0.0, 1.0)
+
+
+def _noise_tile(rng, n: int, beta: float) -> np.ndarray:
+    """Tileable 1/f^beta noise (n, n) float32, zero mean, unit std (FFT-filtered white noise)."""
+    f = np.fft.fftfreq(n)
+    fr = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
+    amp = np.maximum(fr, 1.0 / n) ** (-beta / 2)
+    amp[0, 0] = 0.0
+    img = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((n, n))) * amp))
+    return ((img - img.mean()) / (img.std() + 1e-12)).astype(np.float32)
+
+
+@dataclass
+class Texture:
+    """A tileable albedo texture with its mip pyramid packed into one flat (sum n_L^2, 3) array."""
+
+    size: int  # n (power of two): level L is (n >> L) square
+    texels_per_m: float
+    flat: np.ndarray  # (sum_L (n>>L)^2, 3) float32
+    offsets: np.ndarray  # (levels,) int64 start of each level in ``flat``
+
+    @classmethod
+    def from_image(cls, img: np.ndarray, texels_per_m: float) -> "Texture":
+        n = img.shape[0]
+        levels, cur = [], img.astype(np.float32)
+        while True:
+            levels.append(cur)
+            if cur.shape[0] == 1:
+                break
+            cur = cur.reshape(cur.shape[0] // 2, 2, cur.shape[1] // 2, 2, 3).mean((1, 3))
+        offs = np.cumsum([0] + [lv.shape[0] ** 2 for lv in levels[:-1]]).astype(np.int64)
+        return cls(n, float(texels_per_m), np.concatenate([lv.reshape(-1, 3) for lv in levels]), offs)
+
+    def sample(self, u: np.ndarray, v: np.ndarray, footprint: np.ndarray, bias: float = 0.0) -> np.ndarray:
+        """Trilinear (mip-mapped) sample at surface coords (u, v) metres, footprint metres -> (N, 3)."""
+        top = len(self.offsets) - 1
+        lev = np.clip(np.log2(np.maximum(footprint * self.texels_per_m, 1e-6)) + bias, 0.0, top)
+        l0 = np.minimum(lev.astype(np.int64), top)
+        w = (lev - l0).astype(np.float32)[:, None]
+        x, y = u * self.texels_per_m, v * self.texels_per_m
+        c0 = self._bilinear(x, y, l0)
+        l1 = np.minimum(l0 + 1, top)
+        return c0 + w * (self._bilinear(x, y, l1) - c0)
+
+    def _bilinear(self, x, y, lev):
+        n = self.size >> lev
+        sc = 1.0 / (1 << lev)
+        xs, ys = x * sc - 0.5, y * sc - 0.5
+        x0, y0 = np.floor(xs), np.floor(ys)
+        fx = (xs - x0).astype(np.float32)[:, None]
+        fy = (ys - y0).astype(np.float32)[:, None]
+        m = n - 1
+        i0, j0 = x0.astype(np.int64) & m, y0.astype(np.int64) & m
+        i1, j1 = (i0 + 1) & m, (j0 + 1) & m
+        base = self.offsets[lev]
+        f = self.flat
+        a, b = f[base + j0 * n + i0], f[base + j0 * n + i1]
+        c, d = f[base + j1 * n + i0], f[base + j1 * n + i1]
+        top = a + fx * (b - a)
+        return top + fy * (c + fx * (d - c) - top)
+
+
+def _make_textures(rng) -> dict:
+    """Material name -> Texture; colours are albedo, multiplied by a per-object tint."""
+    t = {}
+    n = 256
+    g = 0.30 + 0.035 * _noise_tile(rng, n, 1.8) + 0.025 * rng.standard_normal((n, n))
+    g -= 0.04 * (_noise_tile(rng, n, 3.0) > 1.2)  # patches
+    t["asphalt"] = Texture.from_image(np.clip(g, 0, 1)[..., None] * np.array([1.0, 1.0, 1.04]), 32.0)
+    yy, xx = np.mgrid[0:n, 0:n]
+    tile = hash01(xx // 32, yy // 32, 7)
+    grout = ((xx % 32) < 2) | ((yy % 32) < 2)
+    p = 0.52 + 0.08 * (tile - 0.5) + 0.03 * _noise_tile(rng, n, 1.0)
+    p = np.where(grout, 0.32, p)
+    t["pavers"] = Texture.from_image(np.clip(p, 0, 1)[..., None] * np.array([1.0, 0.97, 0.92]), 64.0)
+    row = yy // 8
+    col = (xx + 16 * (row % 2)) // 32
+    brick = hash01(col, row, 11)
+    mortar = ((yy % 8) < 1) | (((xx + 16 * (row % 2)) % 32) < 2)
+    base = np.stack([0.55 + 0.15 * brick, 0.28 + 0.08 * brick, 0.20 + 0.05 * brick], -1)
+    base *= (1 + 0.05 * _noise_tile(rng, n, 1.5))[..., None]
+    t["brick"] = Texture.from_image(np.where(mortar[..., None], 0.70, base), 128.0)
+    pl = 0.85 + 0.05 * _noise_tile(rng, n, 2.2) + 0.02 * rng.standard_normal((n, n))
+    t["plaster"] = Texture.from_image(np.repeat(np.clip(pl, 0, 1)[..., None], 3, -1), 32.0)
+    seam = ((xx % 64) < 1) | ((yy % 64) < 1)
+    panel = hash01(xx // 64, yy // 64, 3)
+    c = 0.75 + 0.06 * (panel - 0.5) + 0.05 * _noise_tile(rng, n, 1.6)
+    t["concrete"] = Texture.from_image(np.repeat(np.where(seam, 0.45, c)[..., None], 3, -1), 32.0)
+    paint = 0.92 + 0.04 * _noise_tile(rng, n, 2.5)
+    t["paint"] = Texture.from_image(np.repeat(paint[..., None], 3, -1), 64.0)
+    plank = hash01(yy // 16, 5)
+    wood = (0.8 + 0.15 * (plank - 0.5) + 0.06 * np.sin(xx * 0.35 + 3 * plank) + 0.04 * _noise_tile(rng, n, 1.2))
+    wood = np.where((yy % 16) < 1, 0.4, wood)
+    t["wood"] = Texture.from_image(np.clip(wood, 0, 1)[..., None] * np.array([1.0, 0.8, 0.55]), 64.0)
+    cl = _noise_tile(rng, n, 2.6)
+    t["clouds"] = Texture.from_image(np.repeat(np.clip(cl - 0.3, 0, 1.5)[..., None] / 1.5, 3, -1), 0.5)
+    t["haze"] = Texture.from_image(np.repeat((1 + 0.12 * _noise_tile(rng, n, 1.4))[..., None], 3, -1), 2.0)
+    return t
+
+
+# ----------------------------------------------------------------------------- road path
+
+@dataclass
+class RoadPath:
+    """Piecewise straight/arc path in the xz-plane; heading psi: forward = (sin psi, cos psi)."""
+
+    s0: np.ndarray  # (P,) start arc length of each piece
+    length: np.ndarray  # (P,)
+    kappa: np.ndarray  # (P,) curvature (0 = straight, > 0 turns right)
+    p0: np.ndarray  # (P, 2) start position (x, z)
+    psi0: np.ndarray  # (P,) start heading
+
+    @classmethod
+    def generate(cls, rng, total: float, start: float, max_heading: float) -> "RoadPath":
+        s0, ln, ka, p0, psi0 = [], [], [], [], []
+        s, p, psi, straight = start, np.zeros(2), 0.0, True
+        p = np.array([0.0, start])  # the first piece is straight along +z through the origin
+        while s < total:
+            if straight:
+                L, k = (rng.uniform(40, 120) if s0 else -start + rng.uniform(15, 70)), 0.0
+            else:
+                for _ in range(20):
+                    target = rng.uniform(-max_heading, max_heading)
+                    if abs(target - psi) > np.radians(15):
+                        break
+                R = rng.uniform(40, 90)
+                k, L = np.sign(target - psi) / R, abs(target - psi) * R
+            s0.append(s), ln.append(L), ka.append(k), p0.append(p.copy()), psi0.append(psi)
+            p, psi = cls._advance(p, psi, k, L)
+            s, straight = s + L, not straight
+        ln[-1] = np.inf if ka[-1] == 0 else ln[-1]
+        if ka[-1] != 0:  # always end with an infinite straight
+            s0.append(s), ln.append(np.inf), ka.append(0.0), p0.append(p.copy()), psi0.append(psi)
+        return cls(np.array(s0), np.array(ln), np.array(ka), np.array(p0), np.array(psi0))
+
+    @staticmethod
+    def _advance(p, psi, k, L):
+        if k == 0:
+            return p + L * np.array([np.sin(psi), np.cos(psi)]), psi
+        psi1 = psi + k * L
+        return p + np.array([np.cos(psi) - np.cos(psi1), np.sin(psi1) - np.sin(psi)]) / k, psi1
+
+    def pose_at(self, s):
+        """Arc length (N,) -> positions (N, 2) (x, z) and headings (N,)."""
+        s = np.atleast_1d(np.asarray(s, dtype=np.float64))
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1)
+        ds, k, psi0, p0 = s - self.s0[i], self.kappa[i], self.psi0[i], self.p0[i]
+        psi = psi0 + k * ds
+        safe = np.where(k == 0, 1.0, k)
+        x = np.where(k == 0, p0[:, 0] + ds * np.sin(psi0), p0[:, 0] + (np.cos(psi0) - np.cos(psi)) / safe)
+        z = np.where(k == 0, p0[:, 1] + ds * np.cos(psi0), p0[:, 1] + (np.sin(psi) - np.sin(psi0)) / safe)
+        return np.stack([x, z], -1), psi
+
+    def offset_point(self, s, lateral):
+        """Points at arc length s (N,) and lateral offset (N,) or scalar -> (N, 2)."""
+        p, psi = self.pose_at(s)
+        return p + np.asarray(lateral)[..., None] * np.stack([np.cos(psi), -np.sin(psi)], -1)
+
+    def on_arc(self, a: float, b: float) -> bool:
+        """True when the arc-length interval [a, b] touches a curved piece."""
+        end = self.s0 + np.where(np.isfinite(self.length), self.length, 1e12)
+        return bool(np.any((self.kappa != 0) & (self.s0 < b) & (end > a)))
+
+    def to_path_coords(self, x: np.ndarray, z: np.ndarray):
+        """Ground points (N,) -> (arc length a, lateral l): the nearest piece whose range covers them."""
+        best_score = np.full(x.shape, np.inf)
+        a_out, l_out = np.zeros_like(x), np.zeros_like(x)
+        for i in range(len(self.s0)):
+            k, s0, L, psi0 = self.kappa[i], self.s0[i], self.length[i], self.psi0[i]
+            wx, wz = x - self.p0[i, 0], z - self.p0[i, 1]
+            if k == 0:
+                a = wx * np.sin(psi0) + wz * np.cos(psi0)
+                lat = wx * np.cos(psi0) - wz * np.sin(psi0)
+            else:
+                cx, cz = np.cos(psi0) / k, -np.sin(psi0) / k  # centre - p0 = n0 / k
+                ux, uz = wx - cx, wz - cz
+                sg = np.sign(k)
+                lat = 1.0 / k - sg * np.hypot(ux, uz)
+                psi_mid = psi0 + 0.5 * k * L
+                psi = np.arctan2(sg * uz, -sg * ux)
+                a = (psi_mid - psi0 + (psi - psi_mid + np.pi) % (2 * np.pi) - np.pi) / k
+            lo = -np.inf if i == 0 else 0.0
+            out = np.maximum(lo - a, 0.0) + np.maximum(a - L, 0.0)
+            score = np.abs(lat) + 1000.0 * out
+            take = score < best_score
+            best_score = np.where(take, score, best_score)
+            a_out, l_out = np.where(take, a + s0, a_out), np.where(take, lat, l_out)
+        return a_out, l_out
+
+
+# ----------------------------------------------------------------------------- the scene
+
+@dataclass
+class Scene:
+    """Static geometry + materials of one sequence (scene frame S). Array shapes in comments."""
+
+    path: RoadPath
+    lane: float  # lane width w
+    curb_r: float  # lateral position of the right curb (> 0)
+    curb_l: float  # lateral position of the left curb (< 0)
+    textures: dict
+    sun: np.ndarray  # (3,) unit vector towards the sun, S frame (y < 0 = above)
+    # walls: vertical rectangles over segment a->b (xz), from the ground to height ``w_h``
+    w_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2)
+    w_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2)
+    w_h: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) height, m
+    w_u0: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) texture u at a, m
+    w_n: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) outward normal (xz)
+    w_mat: list = field(default_factory=list)  # (N,) material name or "" (plain)
+    w_tint: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3)
+    w_win: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (N, 4) period, floor, w, h; 0 = none
+    w_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (N,) building id (hash key)
+    # boxes: yawed boxes, local x = right, z = forward; heights above ground y0 < y1
+    b_c: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) centre (x, z)
+    b_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (M,)
+    b_half: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) half sizes (x, z)
+    b_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) bottom, top height
+    b_mat: list = field(default_factory=list)  # (M,)
+    b_tint: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3)
+    b_glass: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (M,) car cabin
+    # far background cylinder
+    cyl_c: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    cyl_r: float = 200.0
+    skyline: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (Q,) skyline heights per azimuth bin
+
+    def add_wall(self, a, b, h, u0, n, mat, tint, win, bid):
+        self.w_a = np.vstack([self.w_a, a]); self.w_b = np.vstack([self.w_b, b])  # noqa: E702
+        self.w_h = np.append(self.w_h, h); self.w_u0 = np.append(self.w_u0, u0)  # noqa: E702
+        self.w_n = np.vstack([self.w_n, n]); self.w_mat.append(mat)  # noqa: E702
+        self.w_tint = np.vstack([self.w_tint, tint]); self.w_win = np.vstack([self.w_win, win])  # noqa: E702
+        self.w_id = np.append(self.w_id, bid)
+
+    def add_box(self, c, yaw, half, y, mat, tint, glass=False):
+        self.b_c = np.vstack([self.b_c, c]); self.b_yaw = np.append(self.b_yaw, yaw)  # noqa: E702
+        self.b_half = np.vstack([self.b_half, half]); self.b_y = np.vstack([self.b_y, y])  # noqa: E702
+        self.b_mat.append(mat); self.b_tint = np.vstack([self.b_tint, tint])  # noqa: E702
+        self.b_glass = np.append(self.b_glass, glass)
+
+
+_WALL_MATS = ("brick", "plaster", "plaster", "concrete")
+_BOX_MATS = ("wood", "concrete", "paint")
+
+
+def _facade(scene: Scene, rng, cfg: SynthConfig, side: int, sa: float, sb: float, lat: float, depth: float,
+            height: float, bid: int, windows: bool) -> None:
+    """One building block: facade polyline at |l| = lat between sa and sb, plus two side walls."""
+    plain = rng.random() < cfg.textureless_fraction
+    mat = "" if plain else _WALL_MATS[rng.integers(len(_WALL_MATS))]
+    if mat == "brick":
+        tint = rng.uniform(0.85, 1.1, 3)  # the brick texture carries its own colour
+    else:
+        tint = rng.uniform(0.3, 0.95, 3) * (0.6 + 0.4 * rng.random()) if plain else rng.uniform(0.55, 1.0, 3)
+    per = rng.uniform(2.4, 4.0)
+    floor = rng.uniform(2.8, 3.5)
+    win = np.array([per, floor, per * rng.uniform(0.35, 0.6), floor * rng.uniform(0.4, 0.6)]) \
+        if windows and not plain else np.zeros(4)
+    n_pts = int(np.ceil((sb - sa) / 4.0)) + 1 if scene.path.on_arc(sa, sb) else 2
+    s = np.linspace(sa, sb, n_pts)
+    front = scene.path.offset_point(s, side * lat)
+    u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(front, axis=0), axis=1))])
+    for i in range(n_pts - 1):
+        e = front[i + 1] - front[i]
+        nrm = -side * np.array([e[1], -e[0]]) / (np.linalg.norm(e) + 1e-12)
+        scene.add_wall(front[i], front[i + 1], height, u[i], nrm, mat, tint, win, bid)
+    for s_end, sign in ((sa, -1.0), (sb, 1.0)):
+        pa = scene.path.offset_point([s_end], side * lat)[0]
+        pb = scene.path.offset_point([s_end], side * (lat + depth))[0]
+        _, psi = scene.path.pose_at([s_end])
+        nrm = sign * np.array([np.sin(psi[0]), np.cos(psi[0])])
+        scene.add_wall(pa, pb, height, 0.0, nrm, mat, tint, np.zeros(4), bid)
+
+
+def _car(scene: Scene, rng, cfg: SynthConfig, s: float, lat: float, yaw_extra: float) -> None:
+    c = scene.path.offset_point([s], lat)[0]
+    _, psi = scene.path.pose_at([s])
+    yaw = psi[0] + yaw_extra + np.radians(rng.normal(0, 3))
+    L, W = rng.uniform(3.8, 4.8), rng.uniform(1.65, 1.9)
+    plain = rng.random() < cfg.textureless_fraction
+    paint = rng.uniform(0.05, 0.9, 3) if rng.random() < 0.7 else np.full(3, rng.uniform(0.1, 0.9))
+    mat = "" if plain else "paint"
+    scene.add_box(c, yaw, (W / 2, L / 2), (0.25, 0.95), mat, paint)
+    off = np.array([np.sin(yaw), np.cos(yaw)]) * (-0.08 * L)
+    scene.add_box(c + off, yaw, (0.45 * W, 0.27 * L), (0.95, 1.45), mat, paint, glass=True)
+
+
+def build_scene(rng, frames_length: float, cfg: SynthConfig) -> Scene:
+    """Generate one sequence's scene; ``frames_length`` = arc length the camera drives (m)."""
+    total = frames_length + 350.0
+    path = RoadPath.generate(rng, total, -120.0, np.radians(cfg.max_heading_deg))
+    lane = rng.uniform(3.2, 3.8)
+    park = rng.uniform(2.0, 2.5)
+    curb_r, curb_l = lane / 2 + park, -1.5 * lane - park
+    az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.radians(25), np.radians(60))
+    sun = np.array([np.cos(el) * np.sin(az), -np.sin(el), np.cos(el) * np.cos(az)])
+    scene = Scene(path, lane, curb_r, curb_l, _make_textures(rng), sun)
+    bid = 0
+    for side, curb in ((1, curb_r), (-1, -curb_l)):
+        walk = rng.uniform(1.8, 4.5)
+        s = -110.0
+        while s < total:
+            if rng.random() < 0.45:
+                s += rng.uniform(2.5, 9.0)
+            length = rng.uniform(8.0, 30.0)
+            bid += 1
+            _facade(scene, rng, cfg, side, s, s + length, curb + walk + rng.uniform(0, 1.5), rng.uniform(8, 14),
+                    rng.uniform(5.0, 20.0), bid, rng.random() < 0.85)
+            s += length
+        s = -110.0
+        while s < total:  # back row: closes the gaps between buildings
+            length = rng.uniform(20.0, 60.0)
+            bid += 1
+            _facade(scene, rng, cfg, side, s, s + length, curb + walk + rng.uniform(17, 22), 6.0,
+                    rng.uniform(10.0, 28.0), bid, True)
+            s += length
+        for s_car in np.arange(-60.0, total, 6.5):  # parked cars, poles, street furniture
+            if rng.random() < cfg.car_density:
+                lat = side * (curb - park / 2 + rng.normal(0, 0.1))
+                _car(scene, rng, cfg, s_car + rng.uniform(-0.8, 0.8), lat, 0.0)
+        s = -60.0 + rng.uniform(0, 20)
+        while s < total:
+            c = path.offset_point([s], side * (curb + 0.45))[0]
+            _, psi = path.pose_at([s])
+            scene.add_box(c, psi[0], (0.09, 0.09), (0.0, rng.uniform(4.0, 7.0)), "", np.full(3, rng.uniform(0.2, 0.6)))
+            if rng.random() < 0.5:
+                c = path.offset_point([s + rng.uniform(3, 8)], side * (curb + walk - 0.7))[0]
+                size = rng.uniform(0.4, 1.2, 2)
+                plain = rng.random() < cfg.textureless_fraction
+                mat = "" if plain else _BOX_MATS[rng.integers(len(_BOX_MATS))]
+                scene.add_box(c, psi[0] + rng.uniform(-0.5, 0.5), size, (0.0, rng.uniform(0.6, 2.2)), mat,
+                              rng.uniform(0.3, 1.0, 3))
+            s += rng.uniform(15.0, 30.0)
+    for s_car in np.arange(20.0, total, 20.0):  # a few cars waiting in the opposite lane
+        if rng.random() < 0.2:
+            _car(scene, rng, cfg, s_car, -lane + rng.normal(0, 0.15), np.pi)
+    pts, _ = path.pose_at(np.linspace(0.0, frames_length, 64))
+    lo, hi = pts.min(0), pts.max(0)
+    scene.cyl_c = (lo + hi) / 2
+    scene.cyl_r = float(np.max(np.linalg.norm(pts - scene.cyl_c, axis=1)) + 120.0)
+    q = 720
+    blocks = np.repeat(rng.uniform(0.02, 0.16, q // 6), 6) * rng.uniform(0.6, 1.0, q)
+    scene.skyline = (blocks * scene.cyl_r * 0.6).astype(np.float64)
+    return scene
