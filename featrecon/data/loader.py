@@ -44,10 +44,12 @@ def build_dataset(cfg, split: str, plugins=None, **kwargs) -> Dataset:
 
 
 def seed_worker(worker_id: int) -> None:
-    """``worker_init_fn``: seed numpy and random from this worker's torch seed."""
+    """``worker_init_fn``: seed numpy and random from this worker's torch seed.    (torch itself already runs each worker with one thread.)
+    """
     seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
     random.seed(seed)
+
 
 
 def make_dataloader(dataset: Dataset, batch_size: int, shuffle: bool = True, seed: int = 0, num_workers: int = 0,
