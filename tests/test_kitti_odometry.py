@@ -180,3 +180,33 @@ def test_poses_count_mismatch(odo):
     p.write_text(p.read_text().splitlines()[0] + "\n")
     with pytest.raises(DataError, match=f"{p}: 1 poses for 3 frames"):
         KittiOdometry(odo, ["01"])
+
+
+# ------------------------------------------------------- the synthetic renderer's output
+
+def test_reads_synthetic_renderer_output(tmp_path):
+    """The renderer's files load unchanged; its depth + stereo/temporal geometry agree with the images."""
+    from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
+    from featrecon.geometry import inverse_warp
+
+    root = ensure_synthetic_dataset(tmp_path / "cache", sequences=2, frames=3, width=128, height=48,
+                                    config=SynthConfig(clean=True))
+    ds = KittiOdometry(root, None, width=128, height=48, name="synthetic")
+    assert ds.sequences == ["00", "01"] and len(ds) == 4
+    s = ds[0]
+    validate_sample(s, "synthetic")
+    assert s["depth_gt"].shape == (1, 48, 128) and s["meta"]["size_orig"] == (48, 128)
+    assert s["T_ref_to_stereo"][0, 3].item() == pytest.approx(-SynthConfig().baseline, abs=1e-6)
+    b = {k: v[None] for k, v in s.items() if k != "meta"}
+    depth = b["depth_gt"].clamp_min(1e-3)
+
+    def err(live, T):
+        warped, valid = inverse_warp(live, depth, T, b["K"])
+        m = valid & (b["depth_gt"] > 0)
+        return ((warped - b["ref"]).abs().mean(1, keepdim=True)[m]).mean().item()
+
+    flipped = b["T_ref_to_stereo"].clone()
+    flipped[:, 0, 3] *= -1
+    assert err(b["live_stereo"], b["T_ref_to_stereo"]) < 0.5 * err(b["live_stereo"], flipped)
+    assert err(b["live_temporal"], b["pose_gt"]) < 0.5 * err(b["live_temporal"], torch.eye(4)[None])
+    assert err(b["live_temporal"], b["pose_gt"]) < 0.5 * err(b["live_temporal"], torch.linalg.inv(b["pose_gt"]))

@@ -55,6 +55,24 @@ def test_build_dataset_splits(odo, plugins):
         build_dataset(DataConfig(dataset="kitti_odometry", root=str(odo)), "train", plugins=plugins)
 
 
+def test_build_synthetic_renders_once_and_splits(tmp_path, plugins, monkeypatch):
+    from featrecon.config import SyntheticConfig
+
+    cfg = DataConfig(dataset="synthetic", cache_dir=str(tmp_path / "cache"), width=64, height=32,
+                     synthetic=SyntheticConfig(sequences=3, frames=3, test_sequences=1))
+    train = build_dataset(cfg, "train", plugins=plugins)
+    assert train.sequences == ["00", "01"] and len(train) == 4 and "depth_gt" not in train[0]
+    val = build_dataset(cfg, "val", plugins=plugins)
+    assert val.sequences == ["02"] and val.root == train.root
+    s = val[0]
+    validate_sample(s, "synthetic val")
+    assert s["meta"]["dataset"] == "synthetic" and s["ref"].shape == (3, 32, 64) and "depth_gt" in s
+    assert len(list((tmp_path / "cache").glob("synth_*"))) == 1  # rendered once, reused
+    monkeypatch.setenv("FEATRECON_CACHE", str(tmp_path / "env"))
+    cfg.cache_dir = ""
+    assert build_dataset(cfg, "test", plugins=plugins).root.parent == tmp_path / "env" / "synthetic"
+
+
 def test_build_kitti_raw_test_split(tmp_path, plugins):
     raw = make_raw(tmp_path / "raw")
     split = tmp_path / "split.txt"

@@ -6,8 +6,9 @@ their modules lazily so that listing plugins stays cheap.
 
 Splits ("val" = held-out frames used for validation during training):
 
-* ``synthetic``: rendered once into ``data.cache_dir`` (default ``$FEATRECON_CACHE`` or
-  ``~/.cache/featrecon``; the renderer adds a subfolder keyed by its settings), then read
+* ``synthetic``: rendered once into ``data.cache_dir`` (default ``$FEATRECON_CACHE/synthetic``
+  or ``~/.cache/featrecon/synthetic``; the renderer adds ``synth_<key>`` keyed by its
+  settings) at (data.width, data.height), then read
   with the odometry loader: train = the first ``sequences - test_sequences`` sequences,
   val and test = the last ``data.synthetic.test_sequences``.
 * ``kitti_odometry``: train = ``data.train_sequences`` (default 00-08), val and test =
@@ -16,6 +17,9 @@ Splits ("val" = held-out frames used for validation during training):
   (:data:`featrecon.data.kitti_raw.VAL_EVERY`), test = the Eigen split file ``data.split``
   in eval mode.
 * ``posed_rgbd`` / ``tum``: descriptor-training pairs (pair schema), see their modules.
+  These formats carry no split: every split reads every scene/sequence under
+  ``data.root`` (point ``data.root`` at another folder for held-out data). Output size
+  (data.width, data.height) unless ``width``/``height`` kwargs are given.
 
 Ground-truth depth is loaded by default for val/test only (``depth_gt=True`` to force).
 """
@@ -40,26 +44,32 @@ def _check_split(split: str) -> None:
 
 
 def default_cache_dir(cfg) -> Path:
-    """``data.cache_dir``, else ``$FEATRECON_CACHE``, else ``~/.cache/featrecon``."""
+    """``data.cache_dir``, else ``$FEATRECON_CACHE/synthetic``, else ``~/.cache/featrecon/synthetic``.
+
+    The renderer renders into ``synth_<hash of its settings>`` below this folder.
+    """
     if cfg.cache_dir:
         return Path(cfg.cache_dir).expanduser()
     env = os.environ.get("FEATRECON_CACHE", "").strip()
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "featrecon"
+    return (Path(env).expanduser() if env else Path.home() / ".cache" / "featrecon") / "synthetic"
 
 
 def synthetic_factory(cfg, split: str, **kwargs):
     _check_split(split)
     from featrecon.data.kitti_odometry import KittiOdometry, find_sequences
-    from featrecon.data.synthetic import ensure_synthetic_dataset
+    from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 
     sc = cfg.synthetic
-    root = ensure_synthetic_dataset(default_cache_dir(cfg), width=cfg.width, height=cfg.height,
-                                    sequences=sc.sequences, frames=sc.frames, seed=sc.seed, clean=sc.clean)
+    root = ensure_synthetic_dataset(default_cache_dir(cfg), sequences=sc.sequences, frames=sc.frames,
+                                    width=cfg.width, height=cfg.height, seed=sc.seed,
+                                    config=SynthConfig(clean=sc.clean))
     seqs = find_sequences(root)
     if len(seqs) != sc.sequences:
         raise ConfigError(f"{root}: synthetic cache has {len(seqs)} sequences, data.synthetic.sequences="
                           f"{sc.sequences}")
     n_test = sc.test_sequences
+    if split != "train" and n_test == 0:
+        raise ConfigError(f"data.synthetic.test_sequences=0: no held-out sequences for the {split} split")
     chosen = seqs[: len(seqs) - n_test] if split == "train" else seqs[len(seqs) - n_test:]
     kwargs.setdefault("depth_gt", split != "train")
     return KittiOdometry(root, chosen, cfg.width, cfg.height, name="synthetic", **kwargs)
@@ -91,7 +101,7 @@ def posed_rgbd_factory(cfg, split: str, **kwargs):
 
     kwargs.setdefault("width", cfg.width)
     kwargs.setdefault("height", cfg.height)
-    return PosedRGBDPairs(_root(cfg, "posed_rgbd"), split=split, **kwargs)
+    return PosedRGBDPairs(_root(cfg, "posed_rgbd"), **kwargs)
 
 
 def tum_factory(cfg, split: str, **kwargs):
@@ -100,7 +110,7 @@ def tum_factory(cfg, split: str, **kwargs):
 
     kwargs.setdefault("width", cfg.width)
     kwargs.setdefault("height", cfg.height)
-    return TumRGBDPairs(_root(cfg, "tum"), split=split, **kwargs)
+    return TumRGBDPairs(_root(cfg, "tum"), **kwargs)
 
 
 @hookimpl
