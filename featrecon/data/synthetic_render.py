@@ -11,13 +11,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from featrecon.data.synthetic_scene import Scene, box_coverage, hash01
+from featrecon.data.synthetic_scene import Scene
+from featrecon.data.synthetic_textures import box_coverage, hash01
 
 __all__ = ["render_view", "cast_rays", "grid_intrinsics"]
 
+_EDGE_WIDTH = 1.5  # painted-edge filter width in sample footprints (see _cov)
 NEAR = 0.05  # metres: nearest hit accepted (and the clipping plane for culling)
 _AMBIENT, _DIFFUSE = 0.55, 0.45
 _NONE, _GROUND, _CYL, _WALL, _BOX = 0, 1, 2, 3, 4
+
+
+def _cov(x, lo, hi, fp):
+    """Anti-aliased indicator of [lo, hi] for painted features (markings, windows, skyline).
+
+    The box filter is ``_EDGE_WIDTH`` sample footprints wide, about as soft as the
+    trilinear texture filter, so painted edges are no sharper than the textures.
+    """
+    return box_coverage(x, lo, hi, _EDGE_WIDTH * fp)
 
 
 def grid_intrinsics(K: np.ndarray, s: int) -> np.ndarray:
@@ -208,15 +219,15 @@ def _ground(sc, P, d, t, fp0, bias):
     asph = tex["asphalt"].sample(x, z, fp, bias)
     w, hw = sc.lane, 0.06
     am = np.mod(a, 9.0)
-    dash = box_coverage(am, 0, 3, fp) + box_coverage(am, 9, 12, fp) + box_coverage(am, -9, -6, fp)
-    mark = box_coverage(lat, -w / 2 - hw, -w / 2 + hw, fp) * dash
-    mark += box_coverage(lat, w / 2 - hw, w / 2 + hw, fp) + box_coverage(lat, -1.5 * w - hw, -1.5 * w + hw, fp)
+    dash = _cov(am, 0, 3, fp) + _cov(am, 9, 12, fp) + _cov(am, -9, -6, fp)
+    mark = _cov(lat, -w / 2 - hw, -w / 2 + hw, fp) * dash
+    mark += _cov(lat, w / 2 - hw, w / 2 + hw, fp) + _cov(lat, -1.5 * w - hw, -1.5 * w + hw, fp)
     mark = np.clip(mark, 0, 1)[:, None].astype(np.float32)
-    park = 1 - 0.08 * (1 - box_coverage(lat, -1.5 * w, w / 2, fp))[:, None].astype(np.float32)
+    park = 1 - 0.08 * (1 - _cov(lat, -1.5 * w, w / 2, fp))[:, None].astype(np.float32)
     road = asph * park * (1 - mark) + mark * np.float32(0.82) * (asph / 0.3) ** 0.25
-    w_road = box_coverage(lat, sc.curb_l, sc.curb_r, fp)[:, None]
-    w_curb = (box_coverage(lat, sc.curb_r, sc.curb_r + 0.2, fp)
-              + box_coverage(lat, sc.curb_l - 0.2, sc.curb_l, fp))[:, None]
+    w_road = _cov(lat, sc.curb_l, sc.curb_r, fp)[:, None]
+    w_curb = (_cov(lat, sc.curb_r, sc.curb_r + 0.2, fp)
+              + _cov(lat, sc.curb_l - 0.2, sc.curb_l, fp))[:, None]
     w_side = np.clip(1 - w_road - w_curb, 0, 1)
     sel = w_side[:, 0] > 0
     side = np.zeros_like(asph)
@@ -241,10 +252,10 @@ def _walls(sc, P, d, t, k, fp0, bias):
         pe, fl = np.where(has, per, 1.0), np.where(has, flo, 1.0)
         cu, cv = np.mod(u, pe), np.mod(v, fl)
         y0 = 0.3 * fl
-        top = box_coverage(v, 0.0, sc.w_h[k] - 0.6, fp) * has
-        glass = box_coverage(cu, (pe - ww) / 2, (pe + ww) / 2, fp) * box_coverage(cv, y0, y0 + wh, fp) * top
-        frame = box_coverage(cu, (pe - ww) / 2 - 0.08, (pe + ww) / 2 + 0.08, fp) \
-            * box_coverage(cv, y0 - 0.08, y0 + wh + 0.08, fp) * top - glass
+        top = _cov(v, 0.0, sc.w_h[k] - 0.6, fp) * has
+        glass = _cov(cu, (pe - ww) / 2, (pe + ww) / 2, fp) * _cov(cv, y0, y0 + wh, fp) * top
+        frame = _cov(cu, (pe - ww) / 2 - 0.08, (pe + ww) / 2 + 0.08, fp) \
+            * _cov(cv, y0 - 0.08, y0 + wh + 0.08, fp) * top - glass
         hsh = hash01(sc.w_id[k], np.floor(u / pe), np.floor(v / fl))
         gcol = np.stack([0.10 + 0.15 * hsh, 0.13 + 0.15 * hsh, 0.18 + 0.15 * hsh], -1)
         lit = hsh > 0.93
@@ -275,7 +286,7 @@ def _boxes(sc, P, d, t, k, fp0, bias):
     glass = sc.b_glass[k] & (face != 2)
     if glass.any():
         half = np.where(face == 0, sc.b_half[k, 1], sc.b_half[k, 0])
-        g = box_coverage(fu, -half + 0.12, half - 0.12, fp) * box_coverage(v, y0 + 0.04, y1 - 0.06, fp) * glass
+        g = _cov(fu, -half + 0.12, half - 0.12, fp) * _cov(v, y0 + 0.04, y1 - 0.06, fp) * glass
         g = g[:, None].astype(np.float32)
         col = col * (1 - g) + g * np.array([0.09, 0.11, 0.14], np.float32)
     return col * _shade(n, sc.sun)
@@ -288,7 +299,7 @@ def _cylinder(sc, P, d, t, fp0, bias):
     fp = _footprint(fp0, t, np.abs(rx * d[:, 0] + rz * d[:, 2]) / (sc.cyl_r * np.linalg.norm(d, axis=1)))
     q = len(sc.skyline)
     sky_h = sc.skyline[((phi + np.pi) / (2 * np.pi) * q).astype(np.int64) % q]
-    w = box_coverage(v, sky_h, 1e9, fp)[:, None].astype(np.float32)
+    w = _cov(v, sky_h, 1e9, fp)[:, None].astype(np.float32)
     city = np.array([0.42, 0.47, 0.55], np.float32) * sc.textures["haze"].sample(u, v, fp, bias)
     el = np.clip(v / (0.35 * sc.cyl_r), 0, 1)[:, None].astype(np.float32)
     sky = (1 - el) * np.array([0.78, 0.84, 0.93], np.float32) + el * np.array([0.36, 0.55, 0.86], np.float32)

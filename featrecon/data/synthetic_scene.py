@@ -17,10 +17,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
-__all__ = ["SynthConfig", "RoadPath", "Texture", "Scene", "build_scene", "hash01", "box_coverage"]
+from featrecon.data.synthetic_textures import make_textures
+
+__all__ = ["SynthConfig", "RoadPath", "Scene", "build_scene"]
 
 
 @dataclass(frozen=True)
@@ -59,123 +60,6 @@ class SynthConfig:
     @property
     def use_vignetting(self) -> bool:
         return self.vignetting and not self.clean
-
-
-# ----------------------------------------------------------------------------- helpers
-
-def hash01(*keys) -> np.ndarray:
-    """Deterministic hash of integer arrays (broadcast) -> float32 in [0, 1)."""
-    h = np.full(np.broadcast(*keys).shape, 2166136261, dtype=np.uint32)
-    for k in keys:
-        h = (h ^ np.asarray(k).astype(np.int64).astype(np.uint32)) * np.uint32(16777619)
-        h ^= h >> np.uint32(13)
-    h = (h ^ (h >> np.uint32(16))) * np.uint32(0x45D9F3B)
-    h ^= h >> np.uint32(16)
-    return (h >> np.uint32(8)).astype(np.float32) / np.float32(1 << 24)
-
-
-def box_coverage(x, lo, hi, fw):
-    """Fraction of the footprint ``[x - fw/2, x + fw/2]`` inside ``[lo, hi]`` (box-filtered step)."""
-    fw = np.maximum(fw, 1e-6)
-    return np.clip((np.minimum(x + fw / 2, hi) - np.maximum(x - fw / 2, lo)) / fw, 0.0, 1.0)
-
-
-def _noise_tile(rng, n: int, beta: float) -> np.ndarray:
-    """Tileable 1/f^beta noise (n, n) float32, zero mean, unit std (FFT-filtered white noise)."""
-    f = np.fft.fftfreq(n)
-    fr = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
-    amp = np.maximum(fr, 1.0 / n) ** (-beta / 2)
-    amp[0, 0] = 0.0
-    img = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((n, n))) * amp))
-    return ((img - img.mean()) / (img.std() + 1e-12)).astype(np.float32)
-
-
-@dataclass
-class Texture:
-    """A tileable albedo texture with its mip pyramid packed into one flat (sum n_L^2, 3) array."""
-
-    size: int  # n (power of two): level L is (n >> L) square
-    texels_per_m: float
-    flat: np.ndarray  # (sum_L (n>>L)^2, 3) float32
-    offsets: np.ndarray  # (levels,) int64 start of each level in ``flat``
-
-    @classmethod
-    def from_image(cls, img: np.ndarray, texels_per_m: float) -> "Texture":
-        n = img.shape[0]
-        levels, cur = [], img.astype(np.float32)
-        while True:
-            levels.append(cur)
-            if cur.shape[0] == 1:
-                break
-            cur = cur.reshape(cur.shape[0] // 2, 2, cur.shape[1] // 2, 2, 3).mean((1, 3))
-        offs = np.cumsum([0] + [lv.shape[0] ** 2 for lv in levels[:-1]]).astype(np.int64)
-        return cls(n, float(texels_per_m), np.concatenate([lv.reshape(-1, 3) for lv in levels]), offs)
-
-    def sample(self, u: np.ndarray, v: np.ndarray, footprint: np.ndarray, bias: float = 0.0) -> np.ndarray:
-        """Trilinear (mip-mapped) sample at surface coords (u, v) metres, footprint metres -> (N, 3)."""
-        top = len(self.offsets) - 1
-        lev = np.clip(np.log2(np.maximum(footprint * self.texels_per_m, 1e-6)) + bias, 0.0, top)
-        l0 = np.minimum(lev.astype(np.int64), top)
-        w = (lev - l0).astype(np.float32)[:, None]
-        x, y = u * self.texels_per_m, v * self.texels_per_m
-        c0 = self._bilinear(x, y, l0)
-        l1 = np.minimum(l0 + 1, top)
-        return c0 + w * (self._bilinear(x, y, l1) - c0)
-
-    def _bilinear(self, x, y, lev):
-        n = self.size >> lev
-        sc = 1.0 / (1 << lev)
-        xs, ys = x * sc - 0.5, y * sc - 0.5
-        x0, y0 = np.floor(xs), np.floor(ys)
-        fx = (xs - x0).astype(np.float32)[:, None]
-        fy = (ys - y0).astype(np.float32)[:, None]
-        m = n - 1
-        i0, j0 = x0.astype(np.int64) & m, y0.astype(np.int64) & m
-        i1, j1 = (i0 + 1) & m, (j0 + 1) & m
-        base = self.offsets[lev]
-        f = self.flat
-        a, b = f[base + j0 * n + i0], f[base + j0 * n + i1]
-        c, d = f[base + j1 * n + i0], f[base + j1 * n + i1]
-        top = a + fx * (b - a)
-        return top + fy * (c + fx * (d - c) - top)
-
-
-def _make_textures(rng) -> dict:
-    """Material name -> Texture; colours are albedo, multiplied by a per-object tint."""
-    t = {}
-    n = 256
-    g = 0.30 + 0.035 * _noise_tile(rng, n, 1.8) + 0.025 * rng.standard_normal((n, n))
-    g -= 0.04 * (_noise_tile(rng, n, 3.0) > 1.2)  # patches
-    t["asphalt"] = Texture.from_image(np.clip(g, 0, 1)[..., None] * np.array([1.0, 1.0, 1.04]), 32.0)
-    yy, xx = np.mgrid[0:n, 0:n]
-    tile = hash01(xx // 32, yy // 32, 7)
-    grout = ((xx % 32) < 2) | ((yy % 32) < 2)
-    p = 0.52 + 0.08 * (tile - 0.5) + 0.03 * _noise_tile(rng, n, 1.0)
-    p = np.where(grout, 0.32, p)
-    t["pavers"] = Texture.from_image(np.clip(p, 0, 1)[..., None] * np.array([1.0, 0.97, 0.92]), 64.0)
-    row = yy // 8
-    col = (xx + 16 * (row % 2)) // 32
-    brick = hash01(col, row, 11)
-    mortar = ((yy % 8) < 1) | (((xx + 16 * (row % 2)) % 32) < 2)
-    base = np.stack([0.55 + 0.15 * brick, 0.28 + 0.08 * brick, 0.20 + 0.05 * brick], -1)
-    base *= (1 + 0.05 * _noise_tile(rng, n, 1.5))[..., None]
-    t["brick"] = Texture.from_image(np.where(mortar[..., None], 0.70, base), 128.0)
-    pl = 0.85 + 0.05 * _noise_tile(rng, n, 2.2) + 0.02 * rng.standard_normal((n, n))
-    t["plaster"] = Texture.from_image(np.repeat(np.clip(pl, 0, 1)[..., None], 3, -1), 32.0)
-    seam = ((xx % 64) < 1) | ((yy % 64) < 1)
-    panel = hash01(xx // 64, yy // 64, 3)
-    c = 0.75 + 0.06 * (panel - 0.5) + 0.05 * _noise_tile(rng, n, 1.6)
-    t["concrete"] = Texture.from_image(np.repeat(np.where(seam, 0.45, c)[..., None], 3, -1), 32.0)
-    paint = 0.92 + 0.04 * _noise_tile(rng, n, 2.5)
-    t["paint"] = Texture.from_image(np.repeat(paint[..., None], 3, -1), 64.0)
-    plank = hash01(yy // 16, 5)
-    wood = (0.8 + 0.15 * (plank - 0.5) + 0.06 * np.sin(xx * 0.35 + 3 * plank) + 0.04 * _noise_tile(rng, n, 1.2))
-    wood = np.where((yy % 16) < 1, 0.4, wood)
-    t["wood"] = Texture.from_image(np.clip(wood, 0, 1)[..., None] * np.array([1.0, 0.8, 0.55]), 64.0)
-    cl = _noise_tile(rng, n, 2.6)
-    t["clouds"] = Texture.from_image(np.repeat(np.clip(cl - 0.3, 0, 1.5)[..., None] / 1.5, 3, -1), 0.5)
-    t["haze"] = Texture.from_image(np.repeat((1 + 0.12 * _noise_tile(rng, n, 1.4))[..., None], 3, -1), 2.0)
-    return t
 
 
 # ----------------------------------------------------------------------------- road path
@@ -270,6 +154,10 @@ class RoadPath:
 
 # ----------------------------------------------------------------------------- the scene
 
+def _zeros(*shape, dtype=float):
+    return field(default_factory=lambda: np.zeros(shape, dtype))
+
+
 @dataclass
 class Scene:
     """Static geometry + materials of one sequence (scene frame S). Array shapes in comments."""
@@ -281,27 +169,27 @@ class Scene:
     textures: dict
     sun: np.ndarray  # (3,) unit vector towards the sun, S frame (y < 0 = above)
     # walls: vertical rectangles over segment a->b (xz), from the ground to height ``w_h``
-    w_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2)
-    w_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2)
-    w_h: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) height, m
-    w_u0: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) texture u at a, m
-    w_n: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (N, 2) outward normal (xz)
+    w_a: np.ndarray = _zeros(0, 2)  # (N, 2)
+    w_b: np.ndarray = _zeros(0, 2)  # (N, 2)
+    w_h: np.ndarray = _zeros(0)  # (N,) height, m
+    w_u0: np.ndarray = _zeros(0)  # (N,) texture u at a, m
+    w_n: np.ndarray = _zeros(0, 2)  # (N, 2) outward normal (xz)
     w_mat: list = field(default_factory=list)  # (N,) material name or "" (plain)
-    w_tint: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3)
-    w_win: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (N, 4) period, floor, w, h; 0 = none
-    w_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (N,) building id (hash key)
+    w_tint: np.ndarray = _zeros(0, 3)  # (N, 3)
+    w_win: np.ndarray = _zeros(0, 4)  # (N, 4) period, floor, w, h; 0 = none
+    w_id: np.ndarray = _zeros(0, dtype=np.int64)  # (N,) building id (hash key)
     # boxes: yawed boxes, local x = right, z = forward; heights above ground y0 < y1
-    b_c: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) centre (x, z)
-    b_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (M,)
-    b_half: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) half sizes (x, z)
-    b_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (M, 2) bottom, top height
+    b_c: np.ndarray = _zeros(0, 2)  # (M, 2) centre (x, z)
+    b_yaw: np.ndarray = _zeros(0)  # (M,)
+    b_half: np.ndarray = _zeros(0, 2)  # (M, 2) half sizes (x, z)
+    b_y: np.ndarray = _zeros(0, 2)  # (M, 2) bottom, top height
     b_mat: list = field(default_factory=list)  # (M,)
-    b_tint: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3)
-    b_glass: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (M,) car cabin
+    b_tint: np.ndarray = _zeros(0, 3)  # (M, 3)
+    b_glass: np.ndarray = _zeros(0, dtype=bool)  # (M,) car cabin
     # far background cylinder
-    cyl_c: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    cyl_c: np.ndarray = _zeros(2)
     cyl_r: float = 200.0
-    skyline: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (Q,) skyline heights per azimuth bin
+    skyline: np.ndarray = _zeros(1)  # (Q,) skyline heights per azimuth bin
 
     def add_wall(self, a, b, h, u0, n, mat, tint, win, bid):
         self.w_a = np.vstack([self.w_a, a]); self.w_b = np.vstack([self.w_b, b])  # noqa: E702
@@ -372,7 +260,7 @@ def build_scene(rng, frames_length: float, cfg: SynthConfig) -> Scene:
     curb_r, curb_l = lane / 2 + park, -1.5 * lane - park
     az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.radians(25), np.radians(60))
     sun = np.array([np.cos(el) * np.sin(az), -np.sin(el), np.cos(el) * np.cos(az)])
-    scene = Scene(path, lane, curb_r, curb_l, _make_textures(rng), sun)
+    scene = Scene(path, lane, curb_r, curb_l, make_textures(rng), sun)
     bid = 0
     for side, curb in ((1, curb_r), (-1, -curb_l)):
         walk = rng.uniform(1.8, 4.5)
