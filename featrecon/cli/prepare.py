@@ -151,7 +151,10 @@ def prepare(data_root, dataset: str, width: int, height: int, out, workers: int 
         raise DataError(f"{src}: data root not found")
     mpath = out / PREPARED_MANIFEST
     if mpath.is_file():
-        old = json.loads(mpath.read_text())
+        try:
+            old = json.loads(mpath.read_text())
+        except (OSError, ValueError) as exc:
+            raise DataError(f"{mpath}: unreadable prepare manifest ({exc}); delete it or choose another --out") from None
         if (old.get("dataset"), old.get("width"), old.get("height")) != (dataset, width, height):
             raise DataError(f"{mpath}: cache holds {old.get('dataset')} at {old.get('width')}x{old.get('height')}, "
                             f"not {dataset} at {width}x{height}: choose another --out")

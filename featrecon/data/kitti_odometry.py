@@ -19,6 +19,9 @@ Poses are of camera 0 (the KITTI convention); ``pose_gt`` is for the left colour
 ``C = T_cam0_to_cam2`` from P0/P2 (:func:`~featrecon.data.kitti_raw.stereo_extrinsics`;
 identity when calib.txt has no P0). :meth:`KittiOdometry.poses` returns the file's
 camera-0 poses unchanged (what the KITTI odometry devkit evaluates).
+
+Odometry sequences 00, 04, 05 and 07 are drives of the Eigen depth test split: leave
+them out of training when depth is tested on Eigen (``data.train_sequences``).
 """
 from __future__ import annotations
 
