@@ -285,7 +285,7 @@ def test_census_values():
     assert f5.shape == (1, 24, 5, 5)
 
 
-def test_census_third_party_distribution(tmp_path, synth_kitti):
+def test_census_third_party_distribution(tmp_path):
     project = tomllib.loads((CENSUS_DIR / "pyproject.toml").read_text())["project"]
     site = tmp_path / "site"
     info = site / "featrecon_census-0.1.0.dist-info"
@@ -308,12 +308,14 @@ def test_census_third_party_distribution(tmp_path, synth_kitti):
     assert rows["depth_decoder"] == ["32", "1", "yes", "featrecon"]
 
     out = tmp_path / "run"
-    r = run("train", "--feature", "census", "--data-root", str(synth_kitti), "--out", str(out),
-            "--set", "data.dataset=kitti_odometry", "--set", "data.train_sequences=['00']",
-            "--set", "feature.window=5", *[a for kv in TINY for a in ("--set", kv)])
+    synth = ["data.dataset=synthetic", f"data.cache_dir={tmp_path / 'cache'}", "data.synthetic.sequences=2",
+             "data.synthetic.frames=3", "data.synthetic.test_sequences=1"]  # the default dataset, rendered tiny
+    r = run("train", "--feature", "census", "--out", str(out), "--set", "feature.window=5",
+            *[a for kv in TINY + synth for a in ("--set", kv)])
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads(r.stdout.strip().splitlines()[-1])["finished"] is True
     recs = [json.loads(ln) for ln in (out / "metrics.jsonl").read_text().splitlines()]
     assert len(recs) == 2 and all(math.isfinite(x["loss"]) and x["fr"] > 0 for x in recs)
     cfg = load_checkpoint(out / "latest.pt", kind="depth_vo")["config"]
     assert cfg["feature"]["name"] == "census" and cfg["feature"]["options"] == {"window": 5}
+    assert cfg["data"]["dataset"] == "synthetic" and list((tmp_path / "cache").glob("synth_*/sequences/01"))
