@@ -1,6 +1,6 @@
 """``featrecon eval-depth`` / ``eval-vo --checkpoint`` end to end on a tiny rendered sequence.
 
-One sequence (60 frames, 160x48, ~2.5 m per frame so that 100 m KITTI segments exist)
+One sequence (30 frames, 160x48, ~5 m per frame so that 100 m KITTI segments exist)
 is rendered once; a resnet18 Temporal model (128x40 input, so predictions must be
 resized to the 160x48 ground truth) is trained for 2 steps. Independent checks recompute
 the metrics from the saved predictions and the on-disk ground truth with torch/cv2/numpy,
@@ -20,7 +20,7 @@ from featrecon.config import Config
 from featrecon.data.kitti_files import read_poses
 from featrecon.data.synthetic import SynthConfig, render_dataset
 
-FRAMES = 60
+FRAMES = 30
 PAPER_COLUMNS = ["AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3"]
 METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
 
@@ -31,7 +31,7 @@ def setup(tmp_path_factory):
 
     base = tmp_path_factory.mktemp("evalcmd")
     root = render_dataset(base / "data", sequences=1, frames=FRAMES, width=160, height=48, seed=3,
-                          config=SynthConfig(speed_min=2.0, speed_max=3.0))
+                          config=SynthConfig(speed_min=4.5, speed_max=5.5))
     cfg = Config()
     cfg.data.dataset, cfg.data.root = "kitti_odometry", str(root)
     cfg.data.train_sequences, cfg.data.test_sequences = ["00"], ["00"]
@@ -74,7 +74,7 @@ def test_eval_depth_cli(setup, capsys):
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     res = json.loads((out / "metrics.json").read_text())
-    n = FRAMES - 1  # one sample per pair (t, t+1): frames 1..59 are evaluated
+    n = FRAMES - 1  # one sample per pair (t, t+1): frames 1..29 are evaluated
     assert res["n_images"] == n and res["crop"] == "garg" and res["median_scaling"] is False
     for cap in ("cap50", "cap80"):
         assert all(math.isfinite(res[cap][m]) for m in METRICS) and res[cap]["n_images"] == n
@@ -103,8 +103,8 @@ def test_eval_depth_cli(setup, capsys):
     assert res["cap80"]["abs_rel"] == pytest.approx(np.mean(abs_rels), rel=1e-6)
     assert res["cap80"]["a1"] == pytest.approx(np.mean(a1s), abs=1e-9)
     csv = [ln.split(",") for ln in (out / "per_image.csv").read_text().splitlines()]
-    row = next(r for r in csv[1:] if r[2] == "30" and r[3] == "cap80")  # one image: frame 30
-    assert float(row[4]) == pytest.approx(abs_rels[29], rel=1e-9)
+    row = next(r for r in csv[1:] if r[2] == "15" and r[3] == "cap80")  # one image: frame 15
+    assert float(row[4]) == pytest.approx(abs_rels[14], rel=1e-9)
 
     # the saved prediction of frame 1 is the depth net's output on that frame
     from featrecon.data.kitti_odometry import KittiOdometry
@@ -183,11 +183,11 @@ def test_eval_vo_short_segments_library(setup):
     from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
 
     out = setup["base"] / "vo_short"
-    res = evaluate_vo_checkpoint(setup["ckpt"], sequences=["00"], out_dir=out, lengths=(10, 20), step=5,
+    res = evaluate_vo_checkpoint(setup["ckpt"], sequences=["00"], out_dir=out, lengths=(10, 20), step=2,
                                  progress=False)
     r = res["sequences"]["00"]
     oracle = kitti_odometry_errors_loop(read_poses(setup["root"] / "poses" / "00.txt"), read_poses(out / "00.txt"),
-                                        lengths=(10, 20), step=5)
+                                        lengths=(10, 20), step=2)
     assert r["n_segments"] == oracle["n_segments"] > 10
     assert r["t_err"] == pytest.approx(oracle["t_err"], rel=1e-6)
     assert set(json.loads((out / "vo_metrics.json").read_text())["00"]["per_length"]) == {"10", "20"}
@@ -341,3 +341,21 @@ def test_trajectory_from_relative_matches_gt_with_camera_offset(setup, tmp_path)
     np.testing.assert_allclose(traj, np.linalg.inv(gt[0]) @ gt, atol=1e-5)
     wrong = trajectory_from_relative(rel)  # without the conjugation the positions drift off
     assert np.abs(wrong[:, :3, 3] - gt[:, :3, 3]).max() > 10 * np.abs(traj[:, :3, 3] - gt[:, :3, 3]).max()
+
+
+def test_synthetic_registry_defaults(setup, capsys):
+    """--dataset synthetic renders into data.cache_dir: no crop by default, the held-out sequence for VO,
+    exit 1 when that trajectory is too short for a 100 m segment."""
+    base = setup["base"] / "syn"
+    sets = [f"data.cache_dir={base / 'cache'}", "data.synthetic.sequences=2", "data.synthetic.frames=6",
+            "data.synthetic.test_sequences=1"]
+    over = [a for s in sets for a in ("--set", s)]
+    ck = str(setup["ckpt"])
+    assert main(["eval-depth", "--checkpoint", ck, "--dataset", "synthetic", "--out", str(base / "d"), *over]) == 0
+    res = json.loads((base / "d" / "metrics.json").read_text())
+    assert res["dataset"] == "synthetic" and res["crop"] == "none" and res["n_images"] == 5
+    capsys.readouterr()
+    assert main(["eval-vo", "--checkpoint", ck, "--dataset", "synthetic", "--out", str(base / "v"), *over]) == 1
+    cap = capsys.readouterr()
+    assert "01: no evaluation segment" in cap.err and "segments 0" in cap.out
+    assert len(read_poses(base / "v" / "01.txt")) == 6 and not (base / "v" / "00.txt").exists()
