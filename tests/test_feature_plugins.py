@@ -258,6 +258,24 @@ def test_builtin_feature_trains(plugins, weights, synth_kitti, tmp_path, name):
                 assert torch.equal(v, ref[k]), k
 
 
+def test_weerasekera_from_train_descriptor_run(plugins, synth_kitti, tmp_path):
+    """A checkpoint of a short ``featrecon train-descriptor`` run drives the feature loss."""
+    from featrecon.cli import main
+    from featrecon.data.synthetic import render_dataset
+
+    pairs = render_dataset(tmp_path / "pairs", sequences=1, frames=3, width=64, height=32, format="posed_rgbd")
+    tiny = ["descriptor.steps=2", "descriptor.width=64", "descriptor.height=32", "descriptor.batch_size=1",
+            "descriptor.pixels=64", "descriptor.hypotheses=8", "train.val_every=0", "data.num_workers=0"]
+    rc = main(["train-descriptor", "--data-root", str(pairs), "--out", str(tmp_path / "desc"),
+               *[a for kv in tiny for a in ("--set", kv)]])
+    assert rc == 0
+    wfile = tmp_path / "desc" / "latest.pt"
+    stored = load_checkpoint(wfile, kind="descriptor")["models"]["descriptor"]
+    cfg = load_config(overrides=TINY, updates={"feature": {"name": "weerasekera_kitti", "weights": str(wfile)}})
+    trainer, _ = _train(cfg, tmp_path / "run", plugins, KittiOdometry(synth_kitti, ["00"], W, H, depth_gt=False))
+    assert all(torch.equal(v, stored[k]) for k, v in trainer.system.feature.state_dict().items())
+
+
 # -------------------------------------------------------- third-party example
 
 
