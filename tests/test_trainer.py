@@ -1,0 +1,149 @@
+"""Trainer end to end on synthetic data: learning, exact resume, DDP, run directory contents."""
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from featrecon.config import load_config
+from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
+from featrecon.errors import ConfigError, FeatreconError
+from featrecon.training.checkpoint import load_checkpoint
+from featrecon.training.trainer import Trainer
+
+TINY = ["data.width=128", "data.height=40", "train.batch_size=2", "data.num_workers=0", "train.log_every=1",
+        "train.val_every=0", "train.panel_every=0", "train.ckpt_every=1000", "model.encoder=resnet18"]
+
+
+def _datasets(root):
+    return KittiOdometry(root, ["00"], 128, 40, depth_gt=False), KittiOdometry(root, ["01"], 128, 40)
+
+
+def _params(path):
+    return load_checkpoint(path, kind="depth_vo")["models"]
+
+
+class OnePair(torch.utils.data.Dataset):
+    """One clean synthetic stereo pair, as a training sample (stereo only)."""
+
+    def __init__(self, w=128, h=40):
+        seq = build_sequence(0, 0, 2, w, h, SynthConfig(clean=True))
+        f = render_frame(seq, 1)
+        chw = lambda a: torch.from_numpy(a.transpose(2, 0, 1).copy())  # noqa: E731
+        self.sample = {"ref": chw(f["left"]), "live_stereo": chw(f["right"]), "live_temporal": chw(f["left"]),
+                       "K": torch.from_numpy(f["K"]).float(), "K_stereo": torch.from_numpy(f["K"]).float(),
+                       "T_ref_to_stereo": torch.from_numpy(f["T_left_to_right"]).float()}
+
+    def __len__(self):
+        return 1
+
+    def __getitem__(self, i):
+        return self.sample
+
+
+def test_baseline_overfits_one_stereo_pair(tmp_path):
+    """Gradient-flow check: the photometric loss on one pair drops by more than half in 200 steps."""
+    cfg = load_config(None, TINY + ["train.steps=200", "train.batch_size=1", "loss.temporal=false",
+                                    "model.encoder=resnet50_1by2", "train.schedule=none"])
+    Trainer(cfg, tmp_path, datasets=(OnePair(), None), quiet=True).run()
+    log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    first, last = log[0]["ir"], min(r["ir"] for r in log[-20:])
+    assert len(log) == 200 and log[-1]["step"] == 200
+    assert last < 0.5 * first, (first, last)
+
+
+def test_resume_continues_exactly(tmp_path, tiny_synthetic_root):
+    n = 6
+    over = TINY + ["train.deterministic=true", "train.schedule=step", "train.lr_step=2", "train.lr_gamma=0.5"]
+    full = tmp_path / "full"
+    Trainer(load_config(None, over + [f"train.steps={n}"]), full, datasets=_datasets(tiny_synthetic_root),
+            quiet=True).run()
+    part = tmp_path / "part"
+    s = Trainer(load_config(None, over + [f"train.steps={n // 2}"]), part, datasets=_datasets(tiny_synthetic_root),
+                quiet=True).run()
+    assert s["step"] == n // 2
+    with pytest.raises(FeatreconError, match="--resume"):
+        Trainer(load_config(None, over + [f"train.steps={n}"]), part, datasets=_datasets(tiny_synthetic_root))
+    Trainer(load_config(None, over + [f"train.steps={n}"]), part, resume=True,
+            datasets=_datasets(tiny_synthetic_root), quiet=True).run()
+    a, b = _params(full / "latest.pt"), _params(part / "latest.pt")
+    for net in ("depth_net", "vo_net"):
+        for k in a[net]:
+            assert torch.equal(a[net][k], b[net][k]), (net, k)
+    steps = [json.loads(x)["step"] for x in (part / "metrics.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, n + 1))
+    ckpt = load_checkpoint(part / "latest.pt", kind="depth_vo")
+    assert ckpt["step"] == n and ckpt["config"]["train"]["steps"] == n
+    assert ckpt["sampler"]["samples"] == n * 2
+    # a resumed run must keep the model/loss/feature sections
+    with pytest.raises(ConfigError, match="'loss' config section differs"):
+        Trainer(load_config(None, over + [f"train.steps={n + 2}", "loss.temporal=false"]), part, resume=True,
+                datasets=_datasets(tiny_synthetic_root))
+
+
+def test_run_directory_and_validation(tmp_path, tiny_synthetic_root):
+    cfg = load_config(None, TINY + ["train.steps=4", "train.val_every=2", "train.val_batches=1",
+                                    "train.panel_every=2", "feature.name=rgb"])
+    summary = Trainer(cfg, tmp_path, datasets=_datasets(tiny_synthetic_root), quiet=True).run()
+    assert summary["finished"]
+    for name in ("config.yaml", "run.json", "metrics.jsonl", "val.jsonl", "latest.pt", "summary.json",
+                 "panels/step_0000002.png", "panels/step_0000004.png"):
+        assert (tmp_path / name).exists(), name
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["featrecon_version"] and "command" in run["invocations"][0]
+    val = [json.loads(x) for x in (tmp_path / "val.jsonl").read_text().splitlines()]
+    assert [v["step"] for v in val] == [2, 4]
+    assert set(val[0]["depth"]) == {"cap50", "cap80"} and val[0]["depth"]["cap50"]["n_images"] == 2
+    rec = json.loads((tmp_path / "metrics.jsonl").read_text().splitlines()[0])
+    assert {"step", "loss", "ir", "fr", "ds", "ir_stereo", "ir_temporal", "lr"} <= set(rec)
+
+
+def test_cli_train_on_default_synthetic_dataset(tmp_path):
+    """`featrecon train` with no data root renders the synthetic dataset once into the cache."""
+    args = [sys.executable, "-m", "featrecon", "train", "--out", str(tmp_path / "run"), "--feature", "rgb"]
+    for s in TINY + ["train.steps=2", "data.synthetic.sequences=2", "data.synthetic.frames=4",
+                     "data.synthetic.test_sequences=1"]:
+        args += ["--set", s]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1])["finished"] is True
+    cfg = load_checkpoint(tmp_path / "run" / "latest.pt")["config"]
+    assert cfg["loss"]["temporal"] is True  # the Temporal row is the default config
+    assert cfg["feature"]["name"] == "rgb"
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank, world, port, root, out):
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    cfg = load_config(None, TINY + ["train.steps=3", "train.batch_size=1"])
+    trainer = Trainer(cfg, out, datasets=_datasets(root), quiet=True)
+    trainer.run()
+    torch.save({k: v.detach().clone() for k, v in trainer.system.named_parameters()},
+               os.path.join(out, f"rank{rank}.pt"))
+
+
+def test_ddp_two_gloo_processes_end_identical(tmp_path, tiny_synthetic_root):
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), tiny_synthetic_root, str(tmp_path)), nprocs=2,
+                       join=True, start_method="spawn")
+    """Parameters (not BatchNorm running statistics, which are per rank) agree after training."""
+    a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
+    assert a.keys() == b.keys() and len(a) > 50
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ckpt = load_checkpoint(tmp_path / "latest.pt")
+    assert ckpt["sampler"] == {"samples": 6, "world_size": 2}  # 3 steps x global batch 2
+    saved = ckpt["models"]["vo_net"]
+    assert all(torch.equal(saved[k], a["vo_net." + k]) for k in saved if "vo_net." + k in a)
+    assert saved["fc3.weight"].abs().sum() > 0  # trained away from the zero (identity) init
