@@ -1,0 +1,1 @@
+"""featrecon.ablation: the paper's ablation rows as runs, and the comparison report."""
