@@ -1,0 +1,37 @@
+"""``featrecon export-pseudo-gt``: a Temporal model's depth and chained poses as posed RGB-D pseudo ground truth.
+
+``featrecon export-pseudo-gt --checkpoint TEMPORAL.ckpt [--data-root DIR] [--dataset kitti_raw|kitti_odometry|
+synthetic] --out PSEUDO_DIR [--max-frames N]``; the output is what ``featrecon train-descriptor --format
+kitti_pseudo --data-root PSEUDO_DIR`` reads (see :mod:`featrecon.training.pseudo_gt`).
+"""
+from __future__ import annotations
+
+import json
+
+NAME = "export-pseudo-gt"
+HELP = "write a Temporal checkpoint's predicted depth + chained VO poses over the train split as posed RGB-D"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--checkpoint", required=True, metavar="CKPT", help="a depth+VO checkpoint with a VO net (Temporal)")
+    p.add_argument("--data-root", metavar="DIR", help="dataset root (default: the checkpoint's data)")
+    p.add_argument("--dataset", choices=("kitti_raw", "kitti_odometry", "synthetic"),
+                   help="dataset (default: the checkpoint's; a --data-root for a synthetic checkpoint is read as "
+                        "kitti_odometry)")
+    p.add_argument("--out", required=True, metavar="PSEUDO_DIR", help="output folder (new or empty)")
+    p.add_argument("--max-frames", type=int, metavar="N", help="export only the first N reference frames")
+    p.add_argument("--max-depth", type=float, default=80.0, metavar="M",
+                   help="predicted depths above M metres are stored as invalid (default 80)")
+    p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
+    p.add_argument("--batch-size", type=int, default=8, help="frames per forward pass (default 8)")
+
+
+def run(args) -> int:
+    from featrecon.training.pseudo_gt import export_pseudo_gt
+
+    info = export_pseudo_gt(args.checkpoint, args.out, data_root=args.data_root, dataset=args.dataset,
+                            max_frames=args.max_frames, device=args.device, batch_size=args.batch_size,
+                            max_depth=args.max_depth, overrides=args.overrides)
+    print(json.dumps({k: info[k] for k in ("dataset", "frames", "views")} | {"scenes": len(info["scenes"]),
+                                                                               "out": args.out}))
+    return 0

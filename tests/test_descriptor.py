@@ -1,0 +1,234 @@
+"""Descriptor training (epipolar cost-volume loss, trainer, CLI) and pseudo-ground-truth export."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from featrecon.cli import main
+from featrecon.config import DescriptorConfig, load_config
+from featrecon.data.image_io import read_depth_png
+from featrecon.data.posed_rgbd import PosedRGBDPairs, read_scene
+from featrecon.data.synthetic import SynthConfig, render_dataset
+from featrecon.errors import FeatreconError
+from featrecon.features import FeatureContext, build_feature
+from featrecon.models.descriptor_net import WeerasekeraDescriptor
+from featrecon.plugins import load_plugins
+from featrecon.training.checkpoint import load_checkpoint, save_checkpoint
+from featrecon.training.descriptor import DescriptorTrainer, descriptor_loss, project_hypotheses
+
+W, H = 96, 32
+SMALL = ["descriptor.width=96", "descriptor.height=32", "descriptor.batch_size=2", "descriptor.pixels=256",
+         "train.log_every=1", "data.num_workers=0"]
+
+# rectified stereo pair looking at a fronto-parallel plane: disparity fx * b / Z = 15 px
+FX, CX, CY, Z, B = 60.0, 47.5, 15.5, 2.0, 0.5
+
+
+@pytest.fixture(scope="module")
+def posed(tmp_path_factory):
+    """Two synthetic scenes (4 stereo frames each, 96x32) in the posed RGB-D format."""
+    return render_dataset(tmp_path_factory.mktemp("posed") / "d", sequences=2, frames=4, width=W, height=H,
+                          format="posed_rgbd", workers=1)
+
+
+@pytest.fixture(scope="module")
+def trained(posed, tmp_path_factory):
+    """A 30-step run on scene 00 (scene 01 held out), accuracy measured at steps 0 and 30."""
+    out = tmp_path_factory.mktemp("run") / "desc"
+    cfg = load_config(None, SMALL + ["descriptor.steps=30", "train.val_every=30", f"data.root={posed}"])
+    summary = DescriptorTrainer(cfg, out, quiet=True).run()
+    return out, summary
+
+
+def _stereo_batch(depth: torch.Tensor) -> dict:
+    K = torch.tensor([[FX, 0, CX], [0, FX, CY], [0, 0, 1.0]])
+    T = torch.eye(4)
+    T[0, 3] = -B  # left -> right camera
+    return {"ref": torch.zeros(1, 3, H, W), "src": torch.zeros(1, 3, H, W), "depth_ref": depth[None, None],
+            "K_ref": K[None], "K_src": K[None], "T_ref_to_src": T[None]}
+
+
+def _plane_depth() -> torch.Tensor:
+    """Depth Z where every sampled pixel sees every hypothesis inside the image at levels 0-2."""
+    d = torch.zeros(H, W)
+    d[:H - 4, 24:W - 8] = Z
+    return d
+
+
+def _level_sizes():
+    return [(math.ceil(H / 2 ** lvl), math.ceil(W / 2 ** lvl)) for lvl in range(3)]
+
+
+def test_hypotheses_project_to_the_stereo_disparity():
+    uv = torch.tensor([[[40.0, 10.0], [70.5, 3.0]]])
+    rho = torch.tensor([[[0.5, 0.0, 0.1], [0.25, 1.0, 0.0]]])
+    b = _stereo_batch(_plane_depth())
+    pix, front = project_hypotheses(uv, rho, b["K_ref"], b["K_src"], b["T_ref_to_src"])
+    want_u = uv[..., :1] - FX * B * rho  # u' = u - fx b / Z, same row; rho = 0: the point at infinity
+    assert torch.allclose(pix[..., 0], want_u, atol=1e-4)
+    assert torch.allclose(pix[..., 1], uv[..., 1:].expand_as(rho), atol=1e-4)
+    assert front.all()
+
+
+def test_constant_features_give_log_of_the_hypothesis_count():
+    """All costs equal: loss = log(1 + #negatives); negatives counted from the bin-centre formula."""
+    cfg = DescriptorConfig(pixels=200, hypotheses=32, min_offset_px=3.0, temperature=0.1, levels=[0, 1, 2])
+    feats = [torch.ones(1, 8, h, w) for h, w in _level_sizes()]  # mean |F| = 1: no scale penalty
+    loss, st = descriptor_loss(feats, feats, _stereo_batch(_plane_depth()), cfg, None, "l1")
+    disp = FX * B * (np.arange(31) + 0.5) / 31 * 1.25 / Z  # bins of [0, 1.25 / Z] in inverse depth
+    expected = []
+    for lvl, (h, w) in enumerate(_level_sizes()):
+        n_neg = int((np.abs(disp - FX * B / Z) * (w / W) >= 3.0).sum())
+        expected.append(math.log(1 + n_neg))
+        assert st[f"loss_l{lvl}"] == pytest.approx(expected[-1], abs=1e-5)
+        assert st[f"n_l{lvl}"] == 200 and st[f"acc_l{lvl}"] == 0.0  # ties are not matches
+    assert float(loss) == pytest.approx(np.mean(expected), abs=1e-5)
+
+
+def _scene_features(shift: float, C: int = 32):
+    """A perfect descriptor: multi-frequency encoding of the world x of the plane point seen at each pixel."""
+    out = []
+    freqs = 2.0 ** torch.linspace(-2, 3, C // 2)
+    for h, w in _level_sizes():
+        u = torch.arange(w, dtype=torch.float32) / (w / W)  # full-resolution column of each level column
+        X = ((u - CX) * Z / FX + shift).expand(h, w)  # x of the plane point in the LEFT camera frame
+        out.append(torch.cat([torch.sin(X * freqs[:, None, None]), torch.cos(X * freqs[:, None, None])])[None])
+    return out
+
+
+@pytest.mark.parametrize("cost", ["l1", "cosine"])
+def test_perfect_descriptor_beats_random_features(cost):
+    cfg = DescriptorConfig(pixels=256, hypotheses=32, temperature=0.02, levels=[0, 1, 2])
+    batch = _stereo_batch(_plane_depth())
+    # right-camera point x_R corresponds to left x_R + b
+    _, st = descriptor_loss(_scene_features(0.0), _scene_features(B), batch, cfg, torch.Generator().manual_seed(0),
+                            cost)
+    assert st["match"] < 0.05
+    assert all(st[f"acc_l{k}"] == 1.0 and st[f"n_l{k}"] > 0 for k in range(3))
+    g = torch.Generator().manual_seed(1)
+    rnd = [[torch.randn(f.shape, generator=g) for f in _scene_features(0.0)] for _ in range(2)]
+    _, st_r = descriptor_loss(rnd[0], rnd[1], batch, cfg, torch.Generator().manual_seed(0), cost)
+    assert st_r["match"] > 1.0 and st_r["acc_l0"] < 0.8
+
+
+def test_short_run_improves_held_out_matching(trained):
+    out, summary = trained
+    assert summary["finished"] and summary["step"] == 30
+    val = [json.loads(line) for line in (out / "val.jsonl").read_text().splitlines()]
+    assert [v["step"] for v in val] == [0, 30]
+    assert val[1]["loss"] < val[0]["loss"]
+    assert val[1]["acc"] > val[0]["acc"] + 0.01, (val[0]["acc"], val[1]["acc"])
+    logs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in logs] == list(range(1, 31))
+    assert np.mean([r["loss"] for r in logs[-5:]]) < np.mean([r["loss"] for r in logs[:5]])
+    for name in ("config.yaml", "run.json", "summary.json", "summary.md", "latest.pt"):
+        assert (out / name).is_file()
+    ck = load_checkpoint(out / "latest.pt", kind="descriptor")
+    assert ck["step"] == 30 and ck["config"]["descriptor"]["steps"] == 30 and set(ck["models"]) == {"descriptor"}
+
+
+def test_checkpoint_loads_in_the_weerasekera_plugin(trained):
+    path = trained[0] / "latest.pt"
+    net = WeerasekeraDescriptor()
+    net.load_state_dict(load_checkpoint(path, kind="descriptor")["models"]["descriptor"])
+    net.eval()
+    plugins = load_plugins()
+    x = torch.rand(2, 3, H, W, generator=torch.Generator().manual_seed(3))
+    for name in ("weerasekera", "weerasekera_nyuv2", "weerasekera_kitti"):
+        fx = build_feature(plugins.features, name, {"weights": str(path)}, FeatureContext())
+        with torch.no_grad():
+            assert torch.equal(fx(x), net(x))
+
+
+def test_resume_continues_exactly(posed, tmp_path):
+    args = SMALL + ["descriptor.pixels=64", "descriptor.hypotheses=16", "train.val_every=0", f"data.root={posed}"]
+    DescriptorTrainer(load_config(None, args + ["descriptor.steps=6"]), tmp_path / "full", quiet=True).run()
+    DescriptorTrainer(load_config(None, args + ["descriptor.steps=3"]), tmp_path / "half", quiet=True).run()
+    with pytest.raises(FeatreconError, match="--resume"):
+        DescriptorTrainer(load_config(None, args + ["descriptor.steps=6"]), tmp_path / "half")
+    DescriptorTrainer(load_config(None, args + ["descriptor.steps=6"]), tmp_path / "half", resume=True,
+                      quiet=True).run()
+    a = load_checkpoint(tmp_path / "full" / "latest.pt")
+    b = load_checkpoint(tmp_path / "half" / "latest.pt")
+    assert a["step"] == b["step"] == 6 and a["sampler"] == b["sampler"]
+    for k, v in a["models"]["descriptor"].items():
+        assert torch.equal(v, b["models"]["descriptor"][k]), k
+    strip = lambda p: [{k: v for k, v in json.loads(x).items() if k != "pairs_per_s"}  # noqa: E731
+                       for x in (p / "metrics.jsonl").read_text().splitlines()]
+    assert strip(tmp_path / "full") == strip(tmp_path / "half")
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "unset"])
+def test_cli_data_errors(kind, tmp_path, capsys):
+    root = {"missing": ["--data-root", str(tmp_path / "nope")], "empty": ["--data-root", str(tmp_path)],
+            "unset": []}[kind]
+    rc = main(["train-descriptor", *root, "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("error: ") and "\n" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
+    """Temporal model -> export-pseudo-gt -> posed RGB-D with chained VO poses -> train-descriptor."""
+    from featrecon.data.loader import build_dataset
+    from featrecon.training.system import load_trained
+    from featrecon.training.trainer import Trainer
+
+    cfg = load_config(None, ["model.encoder=resnet18", "data.width=128", "data.height=40", "train.batch_size=1",
+                             "data.num_workers=0", "train.steps=2", "train.val_every=0", "train.panel_every=0",
+                             "train.schedule=none", "data.synthetic.sequences=2", "data.synthetic.frames=4",
+                             "data.synthetic.test_sequences=1", f"data.cache_dir={tmp_path / 'cache'}"])
+    Trainer(cfg, tmp_path / "temporal", quiet=True).run()
+    ckpt = tmp_path / "temporal" / "latest.pt"
+    pseudo = tmp_path / "pseudo"
+    assert main(["export-pseudo-gt", "--checkpoint", str(ckpt), "--out", str(pseudo), "--batch-size", "2"]) == 0
+    info = json.loads((pseudo / "export.json").read_text())
+    assert info["frames"] == 3 and info["views"] == 4 + 3 and list(info["scenes"]) == ["00"]
+
+    # independent truth: the VO net's relative poses chained by hand, T_w<-t+1 = T_w<-t @ T_{t+1->t}
+    _, depth_net, vo_net = load_trained(ckpt)
+    ds = build_dataset(cfg, "train")
+    views = {r.name: r for r in read_scene(pseudo / "00")}
+    T = np.eye(4)
+    assert np.allclose(views["left_000000"].T_world_cam, T, atol=1e-6)
+    for i in range(len(ds)):
+        s = ds[i]
+        f = s["meta"]["frame"]
+        with torch.no_grad():
+            T = T @ vo_net(s["live_temporal"][None], s["ref"][None])["T"][0].double().numpy()
+            depth = depth_net(s["ref"][None])["depth"][0, 0].numpy()
+        left, right = views[f"left_{f:06d}"], views[f"right_{f:06d}"]
+        assert np.allclose(left.T_world_cam, T, atol=1e-5)
+        right_in_left = np.eye(4)
+        right_in_left[0, 3] = SynthConfig().baseline  # the rig: right camera at +b along the left x axis
+        assert np.allclose(np.linalg.inv(left.T_world_cam) @ right.T_world_cam, right_in_left, atol=1e-6)
+        assert np.allclose(left.K, s["K"].numpy(), atol=1e-5) and right.depth_path is None
+        want = np.where(depth <= 80.0, depth, 0.0)  # predicted depth, capped at --max-depth
+        assert np.abs(read_depth_png(left.depth_path) - want).max() <= 0.5 / 256 + 1e-5
+    names = {(a.name, b.name) for _, a, b in PosedRGBDPairs(pseudo).items}
+    assert {("left_000001", "right_000001"), ("left_000001", "left_000000"), ("left_000000", "left_000001"),
+            ("left_000003", "left_000002")} <= names and len(names) == 9
+    capsys.readouterr()
+    assert main(["export-pseudo-gt", "--checkpoint", str(ckpt), "--out", str(pseudo)]) == 2  # not empty
+    assert "not empty" in capsys.readouterr().err
+
+    baseline = load_checkpoint(ckpt)
+    baseline["config"]["loss"]["temporal"] = False
+    del baseline["models"]["vo_net"]
+    save_checkpoint(tmp_path / "baseline.pt", {k: v for k, v in baseline.items() if k != "format"})
+    assert main(["export-pseudo-gt", "--checkpoint", str(tmp_path / "baseline.pt"), "--out",
+                 str(tmp_path / "p2")]) == 2
+    assert "no VO network" in capsys.readouterr().err
+
+    run = tmp_path / "desc_kitti"
+    assert main(["train-descriptor", "--format", "kitti_pseudo", "--data-root", str(pseudo), "--out", str(run),
+                 "--set", "descriptor.steps=3", "--set", "descriptor.width=128", "--set", "descriptor.height=40",
+                 "--set", "descriptor.batch_size=2", "--set", "descriptor.pixels=64", "--set",
+                 "data.num_workers=0"]) == 0
+    ck = load_checkpoint(run / "latest.pt", kind="descriptor")
+    assert ck["step"] == 3 and ck["config"]["descriptor"]["format"] == "kitti_pseudo"
+    fx = build_feature(load_plugins().features, "weerasekera_kitti", {"weights": str(run / "latest.pt")},
+                       FeatureContext())
+    assert fx(torch.rand(1, 3, 40, 128)).shape == (1, 32, 40, 128)
