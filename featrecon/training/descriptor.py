@@ -1,46 +1,43 @@
 """Descriptor training: the Weerasekera-style net from posed RGB-D pairs (true or pseudo ground truth).
 
-LOSS: a multi-view matching cost-volume loss along the epipolar line, deeply supervised.
-For each pair (schema :mod:`featrecon.data.posed_rgbd`) ``descriptor.pixels`` reference
-pixels are drawn uniformly among those with depth whose true correspondence lies inside
-the source image. Along each pixel's ray ``descriptor.hypotheses`` inverse depths are
-taken: the true one (index 0) plus D-1 stratified samples (uniform within D-1 equal bins;
-bin centres for validation) of ``[0, 1.25 q99(rho)]``, rho = 1/depth of that image, so the
-hypotheses span the whole epipolar line from the point at infinity to the nearest
-surface. At every supervised level l (``descriptor.levels``; fine-to-coarse maps of
-:meth:`WeerasekeraDescriptor.forward_levels`) pixel coordinates and K are scaled by the
-level size (:func:`featrecon.geometry.scale_intrinsics` rule, integer pixel centres), the
-reference descriptor and the source descriptors at the D projections are sampled
-bilinearly (``align_corners=True``), and ``cost_d = mean_c |f_ref - f_src,d| / s_l`` with
-``s_l`` the mean |f_ref| of the level's sampled pixels. Hypotheses that project behind the
-source camera or outside the image are dropped, and negatives within
-``descriptor.min_offset_px`` (in level-l pixels) of the true match are excluded. The loss
-is the cross-entropy of ``softmax(-cost / descriptor.temperature)`` with the true
-hypothesis as target, averaged over pixels (that have a negative), then over levels.
+LOSS (multi-view matching cost volume along the epipolar line, deeply supervised). Per pair
+(:mod:`featrecon.data.posed_rgbd`), ``descriptor.pixels`` reference pixels are drawn among
+those with depth whose true match lies in the source image. Each gets D =
+``descriptor.hypotheses`` inverse depths: the true one (index 0) and D-1 stratified samples
+(bin centres for validation) of ``[0, 1.25 q99(1/depth)]`` of that image: the whole line,
+from the point at infinity to the nearest surface. At each level l of ``descriptor.levels``
+(:meth:`WeerasekeraDescriptor.forward_levels`, fine to coarse) pixels and K are scaled to the
+level (:func:`featrecon.geometry.scale_intrinsics` rule, integer pixel centres), descriptors
+are sampled bilinearly (``align_corners=True``) and ``cost_d = mean_c |f_ref - f_src,d| /
+s_l`` (s_l = mean |f_ref| of the sampled pixels). Hypotheses behind the source camera or
+outside it are dropped, negatives within ``descriptor.min_offset_px`` level-l pixels of the
+true match excluded. Loss = cross-entropy of ``softmax(-cost / temperature)`` with the true
+hypothesis as target, averaged over pixels, then levels, plus ``SCALE_WEIGHT *
+mean_l log(mean |F_l|)^2``.
 
-WHY: L1 on RAW (not L2-normalised) descriptors is exactly the metric the feature
-reconstruction loss later uses (L1 between warped raw features), so the descriptor
-is trained to be discriminative where it is used. Dividing by ``s_l`` makes the loss
-invariant to a global feature scale: the net cannot lower it by inflating its output,
-and the temperature keeps one meaning. ``cost="cosine"`` (1 - cosine similarity of
-L2-normalised descriptors) is offered as the alternative. Matching ACCURACY = the
-fraction of pixels whose true hypothesis has a strictly lower cost than every
-negative (winner-take-all along the line); logged per level on training batches and
-on held-out pairs (``val.jsonl``; step 0 = the untrained net).
+WHY. L1 on RAW (not L2-normalised) descriptors is the metric the feature reconstruction loss
+and ``featrecon match`` use, so the net is trained where it is used. Dividing by s_l makes
+the cross-entropy invariant to the level's scale (the net cannot sharpen the softmax by
+inflating its output; the temperature keeps one meaning). Scale invariance alone lets the
+coarse levels grow (measured: mean |F| x20 at 1/16 in 40 steps) until the top-down sum makes
+the full-resolution map a blurred copy of them, and fine matching got WORSE; the log-scale
+penalty pins every supervised level near unit magnitude, which also keeps the feature loss's
+size predictable. ``cost="cosine"`` (1 - cosine of L2-normalised descriptors) is the
+alternative. ACCURACY = fraction of pixels whose true hypothesis costs strictly less than
+every negative (winner-take-all along the line), per level, on training batches and on
+held-out pairs (``val.jsonl``; step 0 = the untrained net).
 
-Run directory: as ``featrecon train`` (config.yaml, run.json, metrics.jsonl, val.jsonl,
-atomic ``latest.pt``, summary.json + summary.md). Checkpoint ``kind="descriptor"`` with
-``models["descriptor"]``, the resolved config, optimiser, step, RNG states (also the
-pixel-sampling generator) and sampler position: ``resume=True`` continues exactly.
-Intervals and device come from ``train.log_every``, ``train.ckpt_every``,
-``train.val_every`` (0 = off), ``train.max_bad_steps``, ``train.device``,
-``train.deterministic`` and ``data.num_workers``. Held-out pairs: ``val_root``, else
-the last scene when the data has two or more, else none.
+Run directory as ``featrecon train``: config.yaml, run.json, metrics.jsonl, val.jsonl, atomic
+``latest.pt`` (``kind="descriptor"``, ``models["descriptor"]``, resolved config, optimiser,
+step, RNG states with the pixel-sampling generator, sampler position: ``resume=True``
+continues exactly), summary.json + summary.md. Also used: ``train.log_every``,
+``train.ckpt_every``, ``train.val_every`` (0 = off), ``train.max_bad_steps``,
+``train.device``, ``train.deterministic``, ``data.num_workers``. Held-out pairs:
+``val_root``, else the last scene when there are two or more, else none.
 """
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 import threading
@@ -183,7 +180,7 @@ def descriptor_loss(levels_ref: list, levels_src: list, batch: dict, cfg, genera
     generator and bin centres, for reproducible validation). loss = mean over the levels that
     have countable pixels of the matching cross-entropy + ``scale_weight`` * mean over levels of ``log(mean |F_l|)^2``.
     Stats: ``match``, ``scale_reg`` and per supervised level ``loss_l{k}`` (cross-entropy),
-    ``acc_l{k}``, ``n_l{k}`` (pixels counted), ``scale_l{k}`` (mean |F_l|).
+    ``acc_l{k}`` (None without pixels), ``n_l{k}`` (pixels counted), ``scale_l{k}`` (mean |F_l|).
     """
     depth, K_ref, K_src, T = batch["depth_ref"], batch["K_ref"], batch["K_src"], batch["T_ref_to_src"]
     hw, src_hw = tuple(batch["ref"].shape[-2:]), tuple(batch["src"].shape[-2:])
@@ -199,7 +196,7 @@ def descriptor_loss(levels_ref: list, levels_src: list, batch: dict, cfg, genera
         n = int(r["correct"].numel())
         match, reg, used = match + r["loss"], reg + torch.log(mag + 1e-12) ** 2, used + (n > 0)
         stats.update({f"loss_l{lvl}": float(r["loss"].detach()), f"n_l{lvl}": n, f"scale_l{lvl}": float(mag.detach()),
-                      f"acc_l{lvl}": float(r["correct"].float().mean()) if n else float("nan")})
+                      f"acc_l{lvl}": float(r["correct"].float().mean()) if n else None})
     match, reg = match / max(used, 1), reg / len(cfg.levels)  # levels without a countable pixel add 0
     stats.update({"match": float(match.detach()), "scale_reg": float(reg.detach())})
     return match + scale_weight * reg, stats
@@ -313,36 +310,36 @@ class DescriptorTrainer:
     def _signal(self, signum, frame):  # noqa: ARG002
         self._stop = signum
 
+    def _loss(self, batch: dict, generator):
+        """One forward pass of reference and source through the net -> :func:`descriptor_loss`."""
+        batch = _to_device(batch, self.device)
+        f = self.net.forward_levels(torch.cat([batch["ref"], batch["src"]], 0))
+        B = batch["ref"].shape[0]
+        return descriptor_loss([x[:B] for x in f], [x[B:] for x in f], batch, self.cfg.descriptor, generator,
+                               self.cost)
+
     @torch.no_grad()
     def evaluate(self, dataset=None) -> dict:
         """Loss and accuracy per level on ``dataset`` (default: the held-out pairs), reproducibly."""
         ds = self.val_ds if dataset is None else dataset
         was = self.net.training
         self.net.eval()
-        sums: dict = {}
+        lv = self.cfg.descriptor.levels
+        tot = {k: [0.0, 0.0, 0] for k in lv}  # sum of loss * n, acc * n, n per level
         for batch in DataLoader(ds, batch_size=self.cfg.descriptor.batch_size, shuffle=False, num_workers=0):
-            batch = _to_device(batch, self.device)
-            f = self.net.forward_levels(torch.cat([batch["ref"], batch["src"]], 0))
-            B = batch["ref"].shape[0]
-            _, st = descriptor_loss([x[:B] for x in f], [x[B:] for x in f], batch, self.cfg.descriptor, None,
-                                    self.cost)
-            for lvl in self.cfg.descriptor.levels:
-                n = st[f"n_l{lvl}"]
-                for k in ("loss", "acc"):
-                    if n:
-                        sums[f"{k}_l{lvl}"] = sums.get(f"{k}_l{lvl}", 0.0) + st[f"{k}_l{lvl}"] * n
-                sums[f"n_l{lvl}"] = sums.get(f"n_l{lvl}", 0) + n
+            _, st = self._loss(batch, None)
+            for k in lv:
+                n = st[f"n_l{k}"]
+                if n:
+                    tot[k] = [tot[k][0] + st[f"loss_l{k}"] * n, tot[k][1] + st[f"acc_l{k}"] * n, tot[k][2] + n]
         self.net.train(was)
         out = {}
-        for lvl in self.cfg.descriptor.levels:
-            n = sums.get(f"n_l{lvl}", 0)
-            out[f"n_l{lvl}"] = n
-            for k in ("loss", "acc"):
-                out[f"{k}_l{lvl}"] = sums[f"{k}_l{lvl}"] / n if n else float("nan")
-        lv = [k for k in self.cfg.descriptor.levels if out[f"n_l{k}"]]
-        out["loss"] = sum(out[f"loss_l{k}"] for k in lv) / len(lv) if lv else float("nan")
-        out["acc"] = out[f"acc_l{self.cfg.descriptor.levels[0]}"]
-        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
+        for k, (loss, acc, n) in tot.items():  # None where a level had no countable pixel
+            out.update({f"n_l{k}": n, f"loss_l{k}": loss / n if n else None, f"acc_l{k}": acc / n if n else None})
+        used = [out[f"loss_l{k}"] for k in lv if tot[k][2]]
+        out["loss"] = sum(used) / len(used) if used else None
+        out["acc"] = out[f"acc_l{lv[0]}"]
+        return out
 
     def _validate(self) -> None:
         res = {"step": self.step, **self.evaluate()}
@@ -378,10 +375,7 @@ class DescriptorTrainer:
         self.net.train()
         try:
             for batch in loader:
-                batch = _to_device(batch, self.device)
-                f = self.net.forward_levels(torch.cat([batch["ref"], batch["src"]], 0))
-                B = batch["ref"].shape[0]
-                loss, st = descriptor_loss([x[:B] for x in f], [x[B:] for x in f], batch, d, self.gen, self.cost)
+                loss, st = self._loss(batch, self.gen)
                 self.optimizer.zero_grad(set_to_none=True)
                 ok = bool(torch.isfinite(loss))
                 if ok:
@@ -406,7 +400,7 @@ class DescriptorTrainer:
                     log_f.write(json.dumps(rec) + "\n")
                     log_f.flush()
                     if bar is not None:
-                        bar.set_postfix(loss=f"{rec['loss']:.4g}", acc=f"{st[f'acc_l{d.levels[0]}']:.3f}",
+                        bar.set_postfix(loss=f"{rec['loss']:.4g}", acc=_fmt(st[f"acc_l{d.levels[0]}"]),
                                         pairs_s=f"{rate:.1f}")
                 if bar is not None:
                     bar.update(1)
@@ -447,6 +441,8 @@ def _summary_md(summary: dict, levels) -> str:
             if r:
                 lines.append(f"| {name} | {_fmt(r['loss'])} | " + " | ".join(_fmt(r[f"acc_l{k}"]) for k in levels)
                              + " |")
+    else:
+        lines.append("No held-out pairs (a single scene and no --val-root, or train.val_every=0).")
     return "\n".join(lines) + "\n"
 
 
