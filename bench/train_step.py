@@ -1,0 +1,145 @@
+"""Benchmark: one full training step against the networks' forward+backward alone.
+
+At 608x160, batch 4 on this machine (CPU by default): the Temporal objective with the
+``rgb`` feature loss (stereo + temporal warps, image and feature L1, smoothness) versus
+the depth and VO networks' forward+backward on the same inputs with a trivial loss.
+``overhead = full / networks - 1`` is the cost of everything that is not the networks
+(warps, losses, features, data handling); target <= 25 %. Variants (channels_last,
+fused Adam, torch.compile with --compile) are measured in the same run and reported as
+images/s with their ratio to the fp32 default.
+
+    python bench/train_step.py [--device cpu|cuda] [--batch 4] [--repeats 5] [--compile] [--amp bf16]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from featrecon.config import load_config
+from featrecon.features import FeatureContext, build_feature
+from featrecon.plugins import load_plugins
+from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
+
+
+def make_batch(B, H, W, device, channels_last=False):
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[721.5 * W / 1242, 0, 609.6 * W / 1242], [0, 721.5 * H / 375, 172.9 * H / 375], [0, 0, 1]])
+    T = torch.eye(4).repeat(B, 1, 1)
+    T[:, 0, 3] = -0.54
+    batch = {k: torch.rand(B, 3, H, W, generator=g) for k in ("ref", "live_stereo", "live_temporal")}
+    batch.update(K=K.expand(B, 3, 3).clone(), K_stereo=K.expand(B, 3, 3).clone(), T_ref_to_stereo=T)
+    mf = torch.channels_last if channels_last else torch.contiguous_format
+    return {k: (v.to(device).contiguous(memory_format=mf) if v.dim() == 4 else v.to(device)) for k, v in batch.items()}
+
+
+def build(device, feature="rgb", channels_last=False, compile_nets=False, overrides=()):
+    cfg = load_config(None, [f"feature.name={feature}", *overrides])
+    depth_net, vo_net = build_networks(cfg)
+    plugins = load_plugins(warn=False)
+    fx = build_feature(plugins.features, feature, {"weights": "", "detach": False}, FeatureContext(depth_net=depth_net))
+    system = DepthVOSystem(cfg, depth_net, vo_net, fx).to(device)
+    if channels_last:
+        system.to(memory_format=torch.channels_last)
+    if compile_nets:
+        system.depth_net = torch.compile(system.depth_net)
+        system.vo_net = torch.compile(system.vo_net)
+    return system
+
+
+def _sync(device):
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_fn(fn, device, repeats):
+    fn()
+    fn()  # warm-up (allocator, compile)
+    best = float("inf")
+    for _ in range(repeats):
+        _sync(device)
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def variant(name, device, B, H, W, repeats, amp="none", channels_last=False, fused=False, compile_nets=False):
+    system = build(device, channels_last=channels_last, compile_nets=compile_nets)
+    system.train()
+    batch = make_batch(B, H, W, device, channels_last)
+    params = [p for p in system.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=1e-4, fused=fused or None)
+
+    def full():
+        with autocast_context(device, amp):
+            total, _, _ = system(batch)
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+
+    def nets_only():
+        with autocast_context(device, amp):
+            out = system.depth_net(batch["ref"])
+            T = system.vo_net(batch["live_temporal"], batch["ref"])["T"]
+            loss = out["inv_depth"].float().mean() + T.float().sum()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    t_full = time_fn(full, device, repeats)
+    t_nets = time_fn(nets_only, device, repeats)
+    res = {"variant": name, "full_s": t_full, "nets_s": t_nets, "overhead": t_full / t_nets - 1,
+           "images_per_s": B / t_full}
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+        full()
+        _sync(device)
+        res["peak_gpu_mib"] = torch.cuda.max_memory_allocated() / 2**20
+    return res
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--width", type=int, default=608)
+    ap.add_argument("--height", type=int, default=160)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--compile", action="store_true", help="also measure torch.compile'd networks")
+    ap.add_argument("--amp", default=None, help="also measure autocast in this dtype (bf16|fp16; CUDA)")
+    args = ap.parse_args(argv)
+    device = torch.device(args.device)
+    B, H, W = args.batch, args.height, args.width
+    variants = [("fp32 default", {}), ("channels_last", {"channels_last": True}),
+                ("fused Adam", {"fused": True}), ("channels_last + fused Adam", {"channels_last": True, "fused": True})]
+    if args.amp:
+        variants.append((f"{args.amp} autocast", {"amp": args.amp}))
+        variants.append((f"{args.amp} + channels_last", {"amp": args.amp, "channels_last": True}))
+    if args.compile:
+        variants.append(("compiled", {"compile_nets": True}))
+    rows = []
+    for name, kw in variants:
+        try:
+            rows.append(variant(name, device, B, H, W, args.repeats, **kw))
+        except Exception as exc:  # a variant unsupported on this platform
+            rows.append({"variant": name, "error": f"{type(exc).__name__}: {str(exc)[:100]}"})
+    base = rows[0]["images_per_s"]
+    print(f"training step, Temporal + rgb feature, {W}x{H} batch {B} on {device} (best of {args.repeats})")
+    print("| variant | full step s | networks fwd+bwd+Adam s | non-network overhead | images/s | vs default |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['variant']} | unsupported: {r['error']} | | | | |")
+            continue
+        r["speedup"] = r["images_per_s"] / base
+        print(f"| {r['variant']} | {r['full_s']:.3f} | {r['nets_s']:.3f} | {100 * r['overhead']:.1f} % | "
+              f"{r['images_per_s']:.2f} | {r['speedup']:.2f}x |")
+    print("target: non-network overhead <= 25 %")
+    return {"train_step": rows}
+
+
+if __name__ == "__main__":
+    main()
