@@ -1,0 +1,249 @@
+"""Ablation report: ``OUT/report.md``, ``report.csv``, ``report.json`` and ``abs_rel.png``.
+
+Per row, every cap of ``eval.caps`` (the paper's ablation table is cap50; cap80 as
+well): mean ± std over the seeds that finished (``runs/<row>/seed<k>/eval_depth/
+metrics.json``), std = SAMPLE standard deviation (n - 1; omitted for a single seed).
+The best mean per column is bold (lower is better, except a1-a3). Under each of our
+rows the paper's own KITTI number (REFERENCE.md section 4), labelled as such, for
+reference only. VO (``eval_vo/result.json``): t_err / r_err averaged over the evaluated
+sequences per seed, then mean ± std over seeds. Rows that were not run are listed with
+the reason (a missing artefact, a failed step from ``ablation_log.jsonl``, or no run
+yet). The report depends only on the run folders and the log, so ``--report-only``
+reproduces it. Every file is written atomically.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from featrecon.ablation.paper import PAPER_DEPTH, PAPER_LABEL, PAPER_VO
+from featrecon.ablation.planner import Plan, plan, run_dir, run_id
+from featrecon.ablation.suite import Suite
+from featrecon.io import atomic_write_text
+
+__all__ = ["mean_std", "collect", "aggregate", "write_report", "HIGHER_IS_BETTER", "METRICS"]
+
+METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+HEADERS = ("abs rel", "sq rel", "rmse", "rmse log", "a1", "a2", "a3")
+HIGHER_IS_BETTER = ("a1", "a2", "a3")
+_CAP_TITLE = {"cap50": "cap 50 m (1-50 m; the paper's ablation table)", "cap80": "cap 80 m (1e-3-80 m)"}
+
+
+def mean_std(values) -> tuple:
+    """``(mean, sample std or None, n)`` of the finite values (None, None, 0 when empty)."""
+    v = [float(x) for x in values if x is not None and math.isfinite(float(x))]
+    n = len(v)
+    if not n:
+        return None, None, 0
+    m = sum(v) / n
+    s = math.sqrt(sum((x - m) ** 2 for x in v) / (n - 1)) if n > 1 else None
+    return m, s, n
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def collect(suite: Suite, out) -> dict:
+    """``{row: {seed: {"depth": {cap: {metric: v}}, "vo": {"t_err", "r_err", "sequences"} | None}}}``."""
+    res: dict = {}
+    for row in suite.rows:
+        per = {}
+        for seed in suite.seeds:
+            rdir = run_dir(out, row, seed)
+            summ = _read_json(rdir / "summary.json")
+            depth = _read_json(rdir / "eval_depth" / "metrics.json")
+            if not (summ and summ.get("finished") and depth):
+                continue
+            entry = {"depth": {c: {m: depth[c].get(m) for m in METRICS} for c in suite.eval.caps if c in depth},
+                     "vo": None}
+            vo = _read_json(rdir / "eval_vo" / "result.json")
+            if vo:
+                seqs = {s: r for s, r in vo.get("sequences", {}).items() if r.get("has_gt")}
+                t = [r["t_err"] for r in seqs.values() if r.get("t_err") is not None]
+                r_ = [r["r_err"] for r in seqs.values() if r.get("r_err") is not None]
+                entry["vo"] = {"t_err": sum(t) / len(t) if t else None, "r_err": sum(r_) / len(r_) if r_ else None,
+                               "sequences": sorted(seqs), "ate": [r["ate"]["rmse"] for r in seqs.values()
+                                                                  if r.get("ate")], "lengths": vo.get("lengths")}
+            per[seed] = entry
+        res[row] = per
+    return res
+
+
+def aggregate(per_seed: dict, caps) -> dict:
+    """One row's per-seed results -> ``{"n", "seeds", cap: {metric: (mean, std, n)}, "vo": {...}}``."""
+    out = {"n": len(per_seed), "seeds": sorted(per_seed)}
+    for cap in caps:
+        out[cap] = {m: mean_std([e["depth"].get(cap, {}).get(m) for e in per_seed.values()]) for m in METRICS}
+    vos = [e["vo"] for e in per_seed.values() if e.get("vo")]
+    out["vo"] = {k: mean_std([v[k] for v in vos]) for k in ("t_err", "r_err")} if vos else None
+    if vos:
+        out["vo"]["ate"] = mean_std([sum(v["ate"]) / len(v["ate"]) for v in vos if v["ate"]])
+        out["vo_info"] = {"sequences": vos[0]["sequences"], "lengths": vos[0]["lengths"], "n_runs": len(vos)}
+    return out
+
+
+def _reasons(suite: Suite, out, agg: dict) -> dict:
+    """row -> why it has no result: a blocked step, a failed step in the log, or not run yet."""
+    from featrecon.ablation.runner import read_log, row_command
+
+    full = plan(suite)
+    blocked = {s.id: s.blocked for s in full.steps if s.blocked}
+    last: dict = {}
+    for ev in read_log(out):
+        if ev.get("event") in ("failed", "done", "blocked", "run_complete", "skip"):
+            last[ev["step"]] = ev
+    reasons = {}
+    for row in suite.rows:
+        if agg[row]["n"]:
+            continue
+        ids = [run_id(row, s) for s in suite.seeds]
+        why = next((blocked[i] for i in ids if i in blocked), None)
+        if why is None:
+            ev = next((last[i] for i in ids if last.get(i, {}).get("event") in ("failed", "blocked")), None)
+            if ev is not None:
+                why = f"{ev['step']} failed (see {ev.get('log', 'the log')})" if ev["event"] == "failed" \
+                    else ev.get("reason", "blocked")
+        reasons[row] = why or f"no finished run yet (run: {row_command(suite, out, row, suite.seeds[0])})"
+    return reasons
+
+
+def _fmt(ms: tuple, best: bool) -> str:
+    m, s, n = ms
+    if m is None:
+        return "-"
+    text = f"{m:.3f}" + (f" ± {s:.3f}" if s is not None else "")
+    return f"**{text}**" if best else text
+
+
+def _best(agg: dict, cap: str, metric: str):
+    vals = [a[cap][metric][0] for a in agg.values() if a["n"] and a[cap][metric][0] is not None]
+    if not vals:
+        return None
+    return max(vals) if metric in HIGHER_IS_BETTER else min(vals)
+
+
+def _markdown(suite: Suite, agg: dict, reasons: dict) -> str:
+    src = f"ours ({suite.dataset or 'this suite'})"
+    lines = [f"# Ablation: {suite.name}", ""]
+    if suite.description:
+        lines += [suite.description.strip(), ""]
+    lines += [f"Suite `{suite.path}`; seeds {', '.join(map(str, suite.seeds))}. Our rows: mean ± std over the "
+              "finished seeds (sample std, n - 1; no std for one seed); **bold** = best of our rows per column "
+              "(lower is better, except a1-a3). The paper's rows are its own KITTI numbers (REFERENCE.md "
+              "section 4), for reference only: they are not comparable with another dataset.", ""]
+    for cap in suite.eval.caps:
+        lines += [f"## Depth, {_CAP_TITLE.get(cap, cap)}", "",
+                  "| row | source | n | " + " | ".join(HEADERS) + " |", "|---|---|---|" + "---|" * len(HEADERS)]
+        best = {m: _best(agg, cap, m) for m in METRICS}
+        for row, spec in suite.rows.items():
+            a = agg[row]
+            if a["n"]:
+                cells = [_fmt(a[cap][m], best[m] is not None and a[cap][m][0] == best[m]) for m in METRICS]
+                lines.append(f"| {spec.label} | {src} | {a['n']} | " + " | ".join(cells) + " |")
+            else:
+                lines.append(f"| {spec.label} | {src} | 0 | not run | " + " | ".join([""] * (len(METRICS) - 1)) + " |")
+            paper = PAPER_DEPTH.get(cap, {}).get(row)
+            if paper:
+                lines.append(f"| | *{PAPER_LABEL[cap]}* | | " + " | ".join(f"*{v:.3f}*" for v in paper) + " |")
+        lines.append("")
+    vo_rows = [r for r in suite.rows if agg[r].get("vo")]
+    if vo_rows:
+        info = agg[vo_rows[0]]["vo_info"]
+        lengths = info["lengths"]
+        lines += ["## Visual odometry", "",
+                  f"Held-out sequences {', '.join(info['sequences'])}; KITTI segment metric over "
+                  f"{'lengths ' + ', '.join(f'{x:g}' for x in lengths) + ' m' if isinstance(lengths, list) else '100-800 m'}"
+                  "; t_err / r_err averaged over sequences per seed, then mean ± std over seeds.", "",
+                  f"| row | n | t_err (%) | r_err (deg/100 m) | ATE rmse (m) | {PAPER_LABEL['vo']} |", "|---|---|---|---|---|---|"]
+        bt = min((agg[r]["vo"]["t_err"][0] for r in vo_rows if agg[r]["vo"]["t_err"][0] is not None), default=None)
+        br = min((agg[r]["vo"]["r_err"][0] for r in vo_rows if agg[r]["vo"]["r_err"][0] is not None), default=None)
+        for r in vo_rows:
+            v = agg[r]["vo"]
+            p = PAPER_VO.get(r)
+            ptxt = " / ".join(f"{a:.2f} % {b:.2f}" for a, b in p.values()) if p else ""
+            lines.append(f"| {suite.rows[r].label} | {agg[r]['vo_info']['n_runs']} | "
+                         f"{_fmt(v['t_err'], v['t_err'][0] is not None and v['t_err'][0] == bt)} | "
+                         f"{_fmt(v['r_err'], v['r_err'][0] is not None and v['r_err'][0] == br)} | "
+                         f"{_fmt(v['ate'], False)} | {ptxt} |")
+        lines.append("")
+    if reasons:
+        lines += ["## Not run", ""] + [f"- {suite.rows[r].label} (`{r}`): not run: {why}" for r, why in reasons.items()]
+        lines.append("")
+    lines += ["![abs rel per row](abs_rel.png)", ""]
+    return "\n".join(lines)
+
+
+def _csv(suite: Suite, agg: dict, reasons: dict) -> str:
+    cols = ["table", "row", "label", "source", "n"] + [c for m in METRICS for c in (m, m + "_std")] + \
+        ["t_err", "t_err_std", "r_err", "r_err_std", "status"]
+    lines = [",".join(cols)]
+
+    def num(x):
+        return "" if x is None else repr(float(x))
+
+    for cap in suite.eval.caps:
+        for row, spec in suite.rows.items():
+            a = agg[row]
+            vals = [num(v) for m in METRICS for v in a[cap][m][:2]]
+            status = "ok" if a["n"] else "not run: " + reasons.get(row, "")
+            lines.append(",".join([cap, row, _q(spec.label), "ours", str(a["n"])] + vals + [""] * 4 + [_q(status)]))
+            paper = PAPER_DEPTH.get(cap, {}).get(row)
+            if paper:
+                lines.append(",".join([cap, row, _q(spec.label), _q(PAPER_LABEL[cap]), ""] +
+                                      [c for v in paper for c in (num(v), "")] + [""] * 4 + ["reference"]))
+    for row, spec in suite.rows.items():
+        v = agg[row].get("vo")
+        if v:
+            lines.append(",".join(["vo", row, _q(spec.label), "ours", str(agg[row]["vo_info"]["n_runs"])] +
+                                  [""] * (2 * len(METRICS)) + [num(v["t_err"][0]), num(v["t_err"][1]),
+                                                               num(v["r_err"][0]), num(v["r_err"][1]), "ok"]))
+    return "\n".join(lines) + "\n"
+
+
+def _q(text: str) -> str:
+    text = str(text)
+    return '"' + text.replace('"', '""') + '"' if any(c in text for c in ',"\n') else text
+
+
+def _plot(suite: Suite, agg: dict, path: Path) -> None:
+    from featrecon.evaluation.plots import _figure, _save
+
+    cap = "cap50" if "cap50" in suite.eval.caps else suite.eval.caps[0]
+    rows = list(suite.rows)
+    means = [agg[r][cap]["abs_rel"][0] for r in rows]
+    stds = [agg[r][cap]["abs_rel"][1] or 0.0 for r in rows]
+    fig = _figure(max(6.0, 0.9 * len(rows)), 4.0)
+    ax = fig.add_subplot(1, 1, 1)
+    xs = list(range(len(rows)))
+    ax.bar(xs, [m if m is not None else 0.0 for m in means], yerr=stds, capsize=4, color="tab:blue", alpha=0.8)
+    top = max([m + s for m, s in zip(means, stds) if m is not None] or [1.0])
+    for x, m in zip(xs, means):
+        if m is None:
+            ax.text(x, 0.02 * top, "not run", rotation=90, ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(xs)
+    ax.set_xticklabels([suite.rows[r].label for r in rows], rotation=35, ha="right")
+    ax.set_ylabel(f"abs rel ({cap})")
+    ax.set_title(f"{suite.name}: abs rel per row, mean ± std over seeds")
+    ax.grid(True, axis="y", alpha=0.3)
+    _save(fig, path)
+
+
+def write_report(suite: Suite, out, p: Plan | None = None) -> list[str]:  # noqa: ARG001 - plan kept for callers
+    """Gather the results under ``out`` and write the four report files; returns their paths."""
+    out = Path(out)
+    per = collect(suite, out)
+    agg = {row: aggregate(per[row], suite.eval.caps) for row in suite.rows}
+    reasons = _reasons(suite, out, agg)
+    paths = [out / "report.md", out / "report.csv", out / "report.json", out / "abs_rel.png"]
+    atomic_write_text(paths[0], _markdown(suite, agg, reasons))
+    atomic_write_text(paths[1], _csv(suite, agg, reasons))
+    atomic_write_text(paths[2], json.dumps({"suite": str(suite.path), "name": suite.name, "seeds": suite.seeds,
+                                            "per_seed": {r: {str(s): e for s, e in v.items()} for r, v in per.items()},
+                                            "aggregate": agg, "not_run": reasons}, indent=2, default=str) + "\n")
+    _plot(suite, agg, paths[3])
+    return [str(x) for x in paths]
