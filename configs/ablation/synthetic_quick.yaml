@@ -55,6 +55,7 @@ artifacts:
           descriptor.pixels=64, descriptor.hypotheses=8, train.val_every=0, train.log_every=1, data.num_workers=0]
 eval:
   caps: [cap50, cap80]
+  set: [eval.grid_frames=0]   # no depth-grid PNG per run (time)
   batch_size: 4
   vo: auto
   vo_lengths: [2, 4]
