@@ -1,16 +1,40 @@
 """Atomic file writes: a failed write never replaces a good file.
 
 Every output file of featrecon (checkpoints, reports, images, data) goes through these:
-write to a temporary file in the same directory, flush and fsync, then ``os.replace``.
+write to a temporary file ``.<name>.<random>.tmp`` in the same directory, flush and
+fsync, then ``os.replace`` (and fsync the directory, so the rename survives a crash).
+A process killed mid-write leaves the old file and, at worst, a stale temp file that
+:func:`remove_stale_temps` deletes.
 """
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
 from pathlib import Path
 
 from featrecon.errors import FeatreconError
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where /proc allows."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _fsync_dir(directory: Path) -> None:
+    with contextlib.suppress(OSError):  # not supported everywhere (e.g. Windows): best effort
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 @contextlib.contextmanager
@@ -19,6 +43,7 @@ def atomic_path(path: str | os.PathLike, mode: str = "wb"):
 
     On any exception the temp file is removed and ``path`` is untouched. An OSError
     (disk full, read-only directory) is re-raised as a one-line FeatreconError.
+    The new file gets the usual permissions (0666 minus the umask), not mkstemp's 0600.
     """
     path = Path(path)
     try:
@@ -28,6 +53,7 @@ def atomic_path(path: str | os.PathLike, mode: str = "wb"):
         raise FeatreconError(f"{path}: cannot write ({exc.strerror or exc})") from exc
     try:
         with os.fdopen(fd, mode) as f:
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
             yield f
             f.flush()
             os.fsync(f.fileno())
@@ -36,8 +62,10 @@ def atomic_path(path: str | os.PathLike, mode: str = "wb"):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(exc, OSError):
-            raise FeatreconError(f"{path}: write failed, previous file kept ({exc.strerror or exc})") from exc
+            kept = "previous file kept" if path.exists() else "nothing written"
+            raise FeatreconError(f"{path}: write failed, {kept} ({exc.strerror or exc})") from exc
         raise
+    _fsync_dir(path.parent)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -47,3 +75,18 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def remove_stale_temps(path: str | os.PathLike) -> list[Path]:
+    """Delete the temp files an interrupted :func:`atomic_path` left next to ``path``.
+
+    Only call this when no other process is writing ``path``. Returns the removed files.
+    """
+    path = Path(path)
+    removed = []
+    if path.parent.is_dir():
+        for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed

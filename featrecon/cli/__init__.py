@@ -3,12 +3,14 @@
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and
 ``run(args) -> int``. Every command also gets ``--set key=value`` (config overrides)
 and ``--debug`` (show tracebacks). User errors (:class:`featrecon.errors.FeatreconError`)
-print one line ``error: ...`` and exit with status 2.
+and OS errors (unwritable output, disk full) print one line ``error: ...`` and exit with
+status 2; a closed stdout pipe (``featrecon plugins | head``) ends the command quietly (1).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from featrecon.errors import FeatreconError
@@ -57,23 +59,80 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    """The user-facing message of ``exc`` on one line.
+
+    An error raised in a DataLoader worker reaches the main process re-wrapped, its message
+    holding the worker's whole traceback; the original message is its last line
+    (``featrecon.errors.DataError: <message>``).
+    """
+    text = str(exc).strip()
+    if "\nOriginal Traceback" in text:
+        last = text.splitlines()[-1].strip()
+        prefix = f"{type(exc).__module__}.{type(exc).__qualname__}: "
+        text = last[len(prefix):] if last.startswith(prefix) else last.split(": ", 1)[-1]
+    return " ".join(text.split()) or type(exc).__name__
+
+
+def _os_error_line(exc: OSError) -> str:
+    if exc.filename is not None:
+        return f"{exc.filename}: {exc.strerror or exc}"
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _close_progress_bars() -> None:
+    """End any progress bar left open by the failed command, so ``error:`` starts its own line."""
+    tqdm_mod = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm_mod, "tqdm", None), "_instances", ())):
+        try:
+            bar.close()
+        except Exception:  # a bar in an odd state must not hide the error itself
+            pass
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe: send further output (and the exit flush) to /dev/null."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()
         return 0
     debug = bool(getattr(args, "debug", False))
+    saved_argv = sys.argv
+    sys.argv = ["featrecon", *argv]  # what run directories record as the command line
     try:
         rc = args._run(args)
+        sys.stdout.flush()
+    except BrokenPipeError:  # e.g. `featrecon plugins | head`: the reader left; stop quietly
+        _silence_stdout()
+        return 1
     except FeatreconError as exc:
         if debug:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        _close_progress_bars()
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # unwritable output, disk full, missing file outside the checked paths
+        if debug:
+            raise
+        _close_progress_bars()
+        print(f"error: {_os_error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        _close_progress_bars()
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        sys.argv = saved_argv
     return int(rc or 0)
 
 

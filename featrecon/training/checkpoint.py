@@ -14,6 +14,8 @@ import io
 import os
 import pickle
 import random
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -42,17 +44,31 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None, map_locati
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4": the error below says enough
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: refused to load: not a plain-data checkpoint ({first[:160]})") from None
+        raise CheckpointError(f"{path}: refused to load: not a plain-data checkpoint "
+                              f"({_unpickling_reason(exc)[:160]})") from None
     except Exception as exc:  # truncated zip, garbage bytes, ...
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
+        detail = " ".join(str(exc).split())[:120]
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {detail})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a featrecon checkpoint (no 'format: {FORMAT}' entry)")
     if kind is not None and ckpt.get("kind") != kind:
         raise CheckpointError(f"{path}: expected a {kind!r} checkpoint, got {ckpt.get('kind')!r}")
     return ckpt
+
+
+def _unpickling_reason(exc: Exception) -> str:
+    """The informative line of torch's multi-line weights_only refusal (what it would have run)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    named = [ln for ln in lines if "GLOBAL" in ln or "Unsupported" in ln]
+    if named:  # e.g. "WeightsUnpickler error: Unsupported global: GLOBAL posix.system was not an allowed ..."
+        return named[0].replace("WeightsUnpickler error: ", "").split(" Please use")[0]
+    boiler = ("Weights only load failed", "Please file an issue", "Check the documentation")
+    return next((ln for ln in lines if not ln.startswith(boiler)), lines[0] if lines else type(exc).__name__)
 
 
 def checkpoint_config(ckpt: dict, path: str | os.PathLike = "checkpoint") -> Config:

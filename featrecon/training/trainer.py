@@ -17,18 +17,20 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import signal
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from featrecon.config import Config, to_dict
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.features import FeatureContext, build_feature
-from featrecon.io import atomic_write_text
+from featrecon.io import atomic_write_text, remove_stale_temps
 from featrecon.plugins import load_plugins
 from featrecon.training import distributed as dist_utils
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
@@ -89,10 +91,13 @@ class Trainer:
             torch.use_deterministic_algorithms(True)
             torch.backends.cudnn.benchmark = False
         torch.manual_seed(cfg.train.seed + self.rank)
+        random.seed(cfg.train.seed + self.rank)  # numpy / python RNGs too: same seed, same run
+        np.random.seed(cfg.train.seed + self.rank)
         self.step = 0
         self.samples = 0  # global samples consumed (sampler position)
         self.bad_steps = 0
         self.metrics: dict = {}
+        self.saved_step: int | None = None  # step of the checkpoint in out_dir/latest.pt, when known
         self._stop_signal: int | None = None
         self._datasets = datasets
         latest = self.out / LATEST
@@ -172,9 +177,7 @@ class Trainer:
         self.samples = int(ckpt["sampler"]["samples"])
         self.bad_steps = int(ckpt.get("bad_steps", 0))
         self.metrics = dict(ckpt.get("metrics", {}))
-        if self.is_main:
-            for name in ("metrics.jsonl", "val.jsonl"):
-                _truncate_jsonl(self.out / name, self.step)
+        self.saved_step = self.step
 
     def _data(self):
         from featrecon.data.loader import build_dataset
@@ -218,6 +221,7 @@ class Trainer:
         path = self.out / LATEST
         if self.is_main:
             save_checkpoint(path, self.state())
+        self.saved_step = self.step
         return path
 
     # ------------------------------------------------------------------ loop
@@ -228,6 +232,10 @@ class Trainer:
         cfg = self.cfg
         if self.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
+            for name in (LATEST, "metrics.jsonl", "val.jsonl", "config.yaml", "run.json", "summary.json"):
+                remove_stale_temps(self.out / name)  # left by a process killed mid-write
+            for name in ("metrics.jsonl", "val.jsonl"):  # drop what a killed process logged past the checkpoint
+                _truncate_jsonl(self.out / name, self.step)
             write_run_info(self.out, cfg, "train", {"world_size": self.world, "resumed_at_step": self.step})
         loader, val_loader = self._data()
         old_handlers = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)} \
@@ -252,8 +260,10 @@ class Trainer:
         last_good = None
         t_last, step_last = time.perf_counter(), self.step
         self.system.train()
+        buffers = list(self.system.buffers())  # BatchNorm statistics: restored when a step is skipped
         try:
             for batch in loader:
+                saved_buffers = [b.detach().clone() for b in buffers]
                 batch = _to_device(batch, self.device)
                 if cfg.channels_last:
                     batch = {k: (v.contiguous(memory_format=torch.channels_last) if torch.is_tensor(v) and v.dim() == 4
@@ -267,11 +277,15 @@ class Trainer:
                     consecutive_bad = 0
                     last_good = self.step
                 else:
+                    with torch.no_grad():  # a NaN batch must not poison the running statistics
+                        for b, old in zip(buffers, saved_buffers):
+                            b.copy_(old)
                     self.bad_steps += 1
                     consecutive_bad += 1
                     if consecutive_bad >= cfg.max_bad_steps:
                         ck = self.out / LATEST
-                        where = f"last good checkpoint: {ck}" if ck.exists() else "no checkpoint was written"
+                        at = f" (step {self.saved_step})" if self.saved_step is not None else ""
+                        where = f"last good checkpoint: {ck}{at}" if ck.exists() else "no checkpoint was written"
                         raise NumericalFault(f"{consecutive_bad} consecutive steps with non-finite {bad_term} "
                                              f"(step {self.step}, last finite step {last_good}); {where}")
                 if isinstance(self.scheduler, torch.optim.lr_scheduler.StepLR):
@@ -283,11 +297,12 @@ class Trainer:
                     rec = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
                            "lr": self.optimizer.param_groups[0]["lr"], "samples_per_s": rate,
                            "bad_steps": self.bad_steps}
+                    rec = _json_safe(rec)  # a skipped step logs its non-finite terms as null
                     if log_f is not None:
                         log_f.write(json.dumps(rec) + "\n")
                         log_f.flush()
                     if bar is not None:
-                        bar.set_postfix(loss=f"{rec['loss']:.4g}", img_s=f"{rate:.1f}")
+                        bar.set_postfix(loss=f"{float(total.detach()):.4g}", img_s=f"{rate:.1f}")
                 if bar is not None:
                     bar.update(1)
                 if self.is_main and cfg.panel_every and self.step % cfg.panel_every == 0:
@@ -316,8 +331,14 @@ class Trainer:
 
     def _apply_step(self, total: torch.Tensor, terms: dict) -> str | None:
         """Backward + optimiser step; returns the name of the bad term when skipped."""
-        if not torch.isfinite(total):
-            return next((k for k, v in terms.items() if not torch.isfinite(v)), "loss")
+        bad = None if torch.isfinite(total) else next((k for k, v in terms.items() if not torch.isfinite(v)), "loss")
+        if self.world > 1:  # every rank skips together, or DDP's gradient all-reduce would hang
+            flag = torch.tensor([0.0 if bad is None else 1.0], device=self.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            if flag.item() > 0 and bad is None:
+                bad = "loss (on another rank)"
+        if bad is not None:
+            return bad
         self.optimizer.zero_grad(set_to_none=True)
         if self.scaler is not None:
             self.scaler.scale(total).backward()
@@ -348,13 +369,24 @@ class Trainer:
             self.scheduler.step(res["loss"])
         if self.is_main:
             with open(self.out / "val.jsonl", "a") as f:
-                f.write(json.dumps(res, default=float) + "\n")
+                f.write(json.dumps(_json_safe(res), default=float) + "\n")
             if not self.quiet:
                 d = res.get("depth", {})
                 first = next(iter(d.values()), None) if d else None
                 extra = f" abs_rel {first['abs_rel']:.3f} scale {res.get('scale_ratio', float('nan')):.3f}" \
                     if first and first.get("abs_rel") is not None else ""
                 print(f"\n[val step {self.step}] loss {res['loss']:.4g}{extra}", file=sys.stderr)
+
+
+def _json_safe(obj):
+    """Non-finite floats -> None (strict JSON), recursively through dicts and lists."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
 
 
 def _plain(module):

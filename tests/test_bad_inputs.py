@@ -1,0 +1,373 @@
+"""Bad inputs across the CLI: one ``error:`` line naming the file or key, exit 2, no traceback unless --debug.
+
+A table of malformed configs, data and checkpoints for train, eval-depth, eval-vo, synth,
+config show, train-descriptor and match; checkpoints that would execute code on load are
+refused without running it; the sources load checkpoints and YAML only in their safe modes.
+"""
+import ast
+import os
+import pickle
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+import torch
+
+from featrecon.cli import main
+from featrecon.config import load_config, to_dict
+from featrecon.data.synthetic import render_dataset
+from featrecon.errors import FeatreconError
+from featrecon.models.descriptor_net import WeerasekeraDescriptor
+from featrecon.training.checkpoint import save_checkpoint
+from featrecon.training.system import build_networks
+
+REPO = Path(__file__).resolve().parents[1]
+W, H = 96, 32
+
+
+class Evil:
+    """Unpickling this calls ``open(marker, 'w')``: a checkpoint that runs code when loaded."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _truncate(p: Path, keep: float = 0.4) -> None:
+    b = p.read_bytes()
+    p.write_bytes(b[: int(len(b) * keep)])
+
+
+@pytest.fixture(scope="module")
+def fx(tmp_path_factory):
+    """Paths of good and broken data / checkpoints / configs (module scope: built once)."""
+    t = tmp_path_factory.mktemp("bad_inputs")
+    kitti = render_dataset(t / "kitti", sequences=2, frames=4, width=W, height=H, seed=0, workers=1)
+    posed = render_dataset(t / "posed", sequences=2, frames=4, width=W, height=H, seed=0, workers=1,
+                           format="posed_rgbd")
+    f = {"t": t, "kitti": kitti, "posed": posed, "marker": t / "PWNED"}
+    data = ["data.dataset=kitti_odometry", f"data.root={kitti}", "data.train_sequences=['00']",
+            "data.test_sequences=['01']", f"data.width={W}", f"data.height={H}"]
+    cfg = load_config(None, data + ["model.encoder=resnet18"])
+    depth_net, vo_net = build_networks(cfg)
+    models = {"depth_net": depth_net.state_dict(), "vo_net": vo_net.state_dict()}
+    save_checkpoint(t / "depth.pt", {"kind": "depth_vo", "step": 0, "config": to_dict(cfg), "models": models})
+    wrong = load_config(None, data + ["model.encoder=resnet50"])  # stored config disagrees with the weights
+    save_checkpoint(t / "mismatch.pt", {"kind": "depth_vo", "step": 0, "config": to_dict(wrong), "models": models})
+    save_checkpoint(t / "desc.pt", {"kind": "descriptor", "step": 0, "config": to_dict(cfg),
+                                    "models": {"descriptor": WeerasekeraDescriptor().state_dict()}})
+    shutil.copy(t / "depth.pt", t / "trunc.pt")
+    _truncate(t / "trunc.pt")
+    (t / "garbage.pt").write_bytes(os.urandom(4096))
+    torch.save([1, 2, 3], t / "list.pt")
+    torch.save({"format": "featrecon-checkpoint", "kind": "depth_vo", "x": Evil(f["marker"])}, t / "evil.pt")
+    (t / "evil.pkl").write_bytes(pickle.dumps({"format": "featrecon-checkpoint", "x": Evil(f["marker"])}))
+    # broken copies of the KITTI-layout data
+    for name in ("bad_png", "bad_calib", "bad_poses", "bad_gt"):
+        shutil.copytree(kitti, t / name)
+    for p in (t / "bad_png" / "sequences" / "00" / "image_2").glob("*.png"):
+        _truncate(p)
+    calib = t / "bad_calib" / "sequences" / "00" / "calib.txt"
+    calib.write_text("".join(ln + "\n" for ln in calib.read_text().splitlines() if not ln.startswith("P3")))
+    poses = t / "bad_poses" / "poses" / "00.txt"
+    lines = poses.read_text().splitlines()
+    poses.write_text("\n".join(lines[:2] + ["1 0 0 0 0 1 0"] + lines[3:]) + "\n")
+    for p in (t / "bad_gt" / "sequences" / "01" / "depth_2").glob("*.png"):
+        _truncate(p)
+    shutil.copytree(posed, t / "bad_posed")
+    for p in (t / "bad_posed").rglob("rgb/*.png"):
+        _truncate(p)
+    gt = kitti / "poses" / "00.txt"
+    rows = gt.read_text().splitlines()
+    for name, bad in (("short", "1 2 3"), ("word", rows[2].replace(rows[2].split()[3], "x", 1)),
+                      ("nan", " ".join(["nan"] * 12))):
+        (t / f"pose_{name}.txt").write_text("\n".join(rows[:2] + [bad] + rows[3:]) + "\n")
+    (t / "syntax.yaml").write_text("train:\n  steps: [1, 2\n")
+    (t / "unknown.yaml").write_text("train:\n  stpes: 10\n")
+    (t / "wrongtype.yaml").write_text("train:\n  lr: fast\n")
+    (t / "bad.pfm").write_bytes(b"PF\n96 32\n-1.0\n" + bytes(100))
+    for name in ("resume_trunc", "resume_evil"):
+        (t / name).mkdir()
+    shutil.copy(t / "trunc.pt", t / "resume_trunc" / "latest.pt")
+    shutil.copy(t / "evil.pt", t / "resume_evil" / "latest.pt")
+    (t / "desc_resume").mkdir()
+    shutil.copy(t / "depth.pt", t / "desc_resume" / "latest.pt")
+    f["data"] = [a for s in data if not s.startswith("data.root=") for a in ("--set", s)]
+    f["data"] += ["--data-root", str(kitti)]
+    return f
+
+
+TINY = ["--set", f"data.width={W}", "--set", f"data.height={H}", "--set", "model.encoder=resnet18",
+        "--set", "train.steps=2", "--set", "train.batch_size=1", "--set", "data.num_workers=0",
+        "--set", "train.val_every=0", "--set", "train.panel_every=0"]
+
+
+def _train(f, *extra, root=None, out=None):
+    """A tiny train invocation on the fixture data (or on the broken copy ``root``), in a fresh run folder."""
+    data = f["data"][:-1] + [str(f["t"] / root)] if root else f["data"]
+    run = f["t"] / out if out else Path(tempfile.mkdtemp(dir=f["t"])) / "run"
+    return ["train", "--out", str(run), *TINY, *data, *extra]
+
+
+def _pair(f, root="kitti", frame=1):
+    seq = f["t"] / root / "sequences" / "00"
+    return ["--left", str(seq / "image_2" / f"{frame:06d}.png"), "--right", str(seq / "image_3" / f"{frame:06d}.png")]
+
+
+def _p(f, name):
+    return str(f["t"] / name)
+
+
+# (id, argv(f), needles(f): strings the error line must contain)
+CASES = [
+    # ------------------------------------------------------------ config show
+    ("config-unknown-key", lambda f: ["config", "show", "--set", "train.nope=1"], lambda f: ["train.nope"]),
+    ("config-wrong-type", lambda f: ["config", "show", "--set", "train.steps=abc"], lambda f: ["train.steps"]),
+    ("config-negative-size", lambda f: ["config", "show", "--set", "data.width=-3"], lambda f: ["data.width"]),
+    ("config-zero-batch", lambda f: ["config", "show", "--set", "train.batch_size=0"], lambda f: ["train.batch_size"]),
+    ("config-bad-choice", lambda f: ["config", "show", "--set", "model.encoder=resnet7"],
+     lambda f: ["model.encoder", "resnet18"]),
+    ("config-not-key-value", lambda f: ["config", "show", "--set", "train.steps"], lambda f: ["train.steps"]),
+    ("config-yaml-syntax", lambda f: ["config", "show", _p(f, "syntax.yaml")], lambda f: [_p(f, "syntax.yaml") + ":"]),
+    ("config-yaml-unknown-key", lambda f: ["config", "show", _p(f, "unknown.yaml")],
+     lambda f: [_p(f, "unknown.yaml"), "train.stpes", "train.steps"]),
+    ("config-yaml-wrong-type", lambda f: ["config", "show", _p(f, "wrongtype.yaml")],
+     lambda f: [_p(f, "wrongtype.yaml"), "train.lr"]),
+    ("config-missing-file", lambda f: ["config", "show", _p(f, "nope.yaml")], lambda f: [_p(f, "nope.yaml")]),
+    # ------------------------------------------------------------ train: config and plugins
+    ("train-unknown-feature", lambda f: _train(f, "--feature", "nope"), lambda f: ["'nope'", "known:", "rgb"]),
+    ("train-unknown-dataset", lambda f: _train(f, "--set", "data.dataset=nope"),
+     lambda f: ["'nope'", "known:", "kitti_odometry"]),
+    ("train-feature-needs-weights", lambda f: _train(f, "--feature", "weerasekera"), lambda f: ["feature.weights"]),
+    ("train-unknown-key", lambda f: _train(f, "--set", "train.nope=1"), lambda f: ["train.nope"]),
+    ("train-negative-steps", lambda f: _train(f, "--set", "train.steps=-1"), lambda f: ["train.steps"]),
+    ("train-missing-config", lambda f: _train(f, "--config", _p(f, "nope.yaml")), lambda f: [_p(f, "nope.yaml")]),
+    # ------------------------------------------------------------ train: data
+    ("train-truncated-png", lambda f: _train(f, root="bad_png"), lambda f: [_p(f, "bad_png/sequences/00/image_2/")]),
+    ("train-calib-missing-key", lambda f: _train(f, root="bad_calib"),
+     lambda f: [_p(f, "bad_calib/sequences/00/calib.txt"), "P3"]),
+    ("train-pose-bad-line", lambda f: _train(f, root="bad_poses"), lambda f: [_p(f, "bad_poses/poses/00.txt") + ":3"]),
+    ("train-missing-root", lambda f: _train(f, root="nope"), lambda f: [_p(f, "nope")]),
+    # ------------------------------------------------------------ train: checkpoints
+    ("train-init-from-descriptor", lambda f: _train(f, "--set", f"train.init_from={_p(f, 'desc.pt')}"),
+     lambda f: [_p(f, "desc.pt"), "descriptor"]),
+    ("train-init-from-truncated", lambda f: _train(f, "--set", f"train.init_from={_p(f, 'trunc.pt')}"),
+     lambda f: [_p(f, "trunc.pt")]),
+    ("train-init-from-garbage", lambda f: _train(f, "--set", f"train.init_from={_p(f, 'garbage.pt')}"),
+     lambda f: [_p(f, "garbage.pt")]),
+    ("train-init-from-missing", lambda f: _train(f, "--set", f"train.init_from={_p(f, 'nope.pt')}"),
+     lambda f: [_p(f, "nope.pt"), "not found"]),
+    ("train-init-from-other-encoder",
+     lambda f: _train(f, "--set", f"train.init_from={_p(f, 'depth.pt')}", "--set", "model.encoder=resnet50"),
+     lambda f: [_p(f, "depth.pt"), "do not fit"]),
+    ("train-resume-truncated", lambda f: _train(f, "--resume", out="resume_trunc"),
+     lambda f: [_p(f, "resume_trunc/latest.pt")]),
+    ("train-feature-weights-depth-ckpt",
+     lambda f: _train(f, "--feature", "weerasekera", "--set", f"feature.weights={_p(f, 'depth.pt')}"),
+     lambda f: [_p(f, "depth.pt"), "descriptor"]),
+    ("train-feature-weights-truncated",
+     lambda f: _train(f, "--feature", "weerasekera", "--set", f"feature.weights={_p(f, 'trunc.pt')}"),
+     lambda f: [_p(f, "trunc.pt")]),
+    # ------------------------------------------------------------ eval-depth
+    ("eval-depth-descriptor", lambda f: ["eval-depth", "--checkpoint", _p(f, "desc.pt")],
+     lambda f: [_p(f, "desc.pt"), "depth_vo"]),
+    ("eval-depth-truncated", lambda f: ["eval-depth", "--checkpoint", _p(f, "trunc.pt")],
+     lambda f: [_p(f, "trunc.pt")]),
+    ("eval-depth-garbage", lambda f: ["eval-depth", "--checkpoint", _p(f, "garbage.pt")],
+     lambda f: [_p(f, "garbage.pt")]),
+    ("eval-depth-not-a-checkpoint", lambda f: ["eval-depth", "--checkpoint", _p(f, "list.pt")],
+     lambda f: [_p(f, "list.pt"), "not a featrecon checkpoint"]),
+    ("eval-depth-missing", lambda f: ["eval-depth", "--checkpoint", _p(f, "nope.pt")], lambda f: [_p(f, "nope.pt")]),
+    ("eval-depth-weights-mismatch", lambda f: ["eval-depth", "--checkpoint", _p(f, "mismatch.pt")],
+     lambda f: [_p(f, "mismatch.pt"), "do not fit"]),
+    ("eval-depth-truncated-gt", lambda f: ["eval-depth", "--checkpoint", _p(f, "depth.pt"), "--data-root",
+                                           _p(f, "bad_gt"), "--out", _p(f, "ed")],
+     lambda f: [_p(f, "bad_gt/sequences/01/depth_2/")]),
+    ("eval-depth-unknown-key", lambda f: ["eval-depth", "--checkpoint", _p(f, "depth.pt"), "--set", "eval.nope=1"],
+     lambda f: ["eval.nope"]),
+    # ------------------------------------------------------------ eval-vo
+    ("eval-vo-pose-short-line", lambda f: ["eval-vo", "--pred", _p(f, "pose_short.txt"), "--gt",
+                                           str(f["kitti"] / "poses" / "00.txt")],
+     lambda f: [_p(f, "pose_short.txt") + ":3"]),
+    ("eval-vo-pose-non-numeric", lambda f: ["eval-vo", "--gt", _p(f, "pose_word.txt"), "--pred",
+                                            str(f["kitti"] / "poses" / "00.txt")],
+     lambda f: [_p(f, "pose_word.txt") + ":3"]),
+    ("eval-vo-pose-nan", lambda f: ["eval-vo", "--pred", _p(f, "pose_nan.txt"), "--gt",
+                                    str(f["kitti"] / "poses" / "00.txt")],
+     lambda f: [_p(f, "pose_nan.txt") + ":3"]),
+    ("eval-vo-missing-gt", lambda f: ["eval-vo", "--pred", str(f["kitti"] / "poses" / "00.txt"), "--gt",
+                                      _p(f, "nope.txt")], lambda f: [_p(f, "nope.txt")]),
+    ("eval-vo-descriptor-ckpt", lambda f: ["eval-vo", "--checkpoint", _p(f, "desc.pt")], lambda f: [_p(f, "desc.pt")]),
+    ("eval-vo-truncated-ckpt", lambda f: ["eval-vo", "--checkpoint", _p(f, "trunc.pt")], lambda f: [_p(f, "trunc.pt")]),
+    # ------------------------------------------------------------ synth
+    ("synth-zero-sequences", lambda f: ["synth", "--out", _p(f, "s"), "--sequences", "0"], lambda f: ["sequences"]),
+    ("synth-negative-frames", lambda f: ["synth", "--out", _p(f, "s"), "--frames", "-2"], lambda f: ["frames"]),
+    ("synth-set-unused", lambda f: ["synth", "--out", _p(f, "s"), "--set", "train.steps=1"], lambda f: ["--set"]),
+    # ------------------------------------------------------------ train-descriptor
+    ("train-descriptor-missing-root", lambda f: ["train-descriptor", "--data-root", _p(f, "nope"), "--out",
+                                                 _p(f, "d1")], lambda f: [_p(f, "nope")]),
+    ("train-descriptor-unknown-key", lambda f: ["train-descriptor", "--data-root", str(f["posed"]), "--out",
+                                                _p(f, "d2"), "--set", "descriptor.nope=1"],
+     lambda f: ["descriptor.nope"]),
+    ("train-descriptor-zero-batch", lambda f: ["train-descriptor", "--data-root", str(f["posed"]), "--out",
+                                               _p(f, "d3"), "--set", "descriptor.batch_size=0"],
+     lambda f: ["descriptor.batch_size"]),
+    ("train-descriptor-truncated-png", lambda f: ["train-descriptor", "--data-root", _p(f, "bad_posed"), "--out",
+                                                  _p(f, "d4"), "--set", "descriptor.steps=2", "--set",
+                                                  "data.num_workers=0", "--set", "descriptor.width=96", "--set",
+                                                  "descriptor.height=32"],
+     lambda f: [_p(f, "bad_posed/")]),
+    ("train-descriptor-resume-depth-ckpt", lambda f: ["train-descriptor", "--data-root", str(f["posed"]), "--out",
+                                                      _p(f, "desc_resume"), "--resume"],
+     lambda f: [_p(f, "desc_resume/latest.pt"), "descriptor"]),
+    # ------------------------------------------------------------ match
+    ("match-missing-image", lambda f: ["match", "--left", _p(f, "nope.png"), "--right", _p(f, "nope.png"),
+                                       "--features", "rgb", "--out", _p(f, "m")], lambda f: [_p(f, "nope.png")]),
+    ("match-truncated-png", lambda f: ["match", *_pair(f, "bad_png"), "--features", "rgb", "--out", _p(f, "m")],
+     lambda f: [_p(f, "bad_png/sequences/00/image_2/000001.png")]),
+    ("match-calib-missing-key", lambda f: ["match", *_pair(f), "--depth",
+                                           str(f["kitti"] / "sequences/00/depth_2/000001.png"), "--calib",
+                                           _p(f, "bad_calib/sequences/00/calib.txt"), "--features", "rgb",
+                                           "--out", _p(f, "m")],
+     lambda f: [_p(f, "bad_calib/sequences/00/calib.txt"), "P3"]),
+    ("match-unknown-feature", lambda f: ["match", *_pair(f), "--features", "nope", "--out", _p(f, "m")],
+     lambda f: ["'nope'", "known:", "rgb"]),
+    ("match-bad-disparity", lambda f: ["match", *_pair(f), "--disparity", _p(f, "bad.pfm"), "--features", "rgb",
+                                       "--out", _p(f, "m")], lambda f: [_p(f, "bad.pfm")]),
+    ("match-truncated-weights", lambda f: ["match", *_pair(f), "--features", "w=weerasekera", "--weights",
+                                           f"w={_p(f, 'trunc.pt')}", "--out", _p(f, "m")],
+     lambda f: [_p(f, "trunc.pt")]),
+]
+
+
+def _error_lines(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.startswith("error:")]
+
+
+@pytest.mark.parametrize("argv,needles", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_gives_one_error_line(fx, capfd, argv, needles):
+    rc = main(argv(fx))
+    err = capfd.readouterr().err
+    lines = _error_lines(err)
+    assert rc == 2, err[-2000:]
+    assert len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    for needle in needles(fx):
+        assert needle in lines[0], (needle, lines[0])
+
+
+DEBUG = [c for c in CASES if c[0] in ("config-unknown-key", "train-calib-missing-key", "eval-depth-truncated",
+                                      "eval-vo-pose-short-line", "synth-zero-sequences",
+                                      "train-descriptor-missing-root", "match-missing-image")]
+
+
+@pytest.mark.parametrize("argv", [c[1] for c in DEBUG], ids=[c[0] for c in DEBUG])
+def test_debug_raises_the_error_in_process(fx, argv):
+    with pytest.raises(FeatreconError):
+        main(argv(fx) + ["--debug"])
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=120)
+
+
+def test_traceback_only_with_debug_in_a_real_process(fx):
+    """`--debug` before or after the command shows the traceback; without it, one line."""
+    bad = ["eval-depth", "--checkpoint", _p(fx, "trunc.pt")]
+    plain, debug = _cli(*bad), _cli(*bad, "--debug")
+    assert plain.returncode == 2 and "Traceback" not in plain.stderr
+    assert [ln for ln in plain.stderr.splitlines() if ln.strip()] == _error_lines(plain.stderr)
+    assert _error_lines(plain.stderr)[0].startswith(f"error: {_p(fx, 'trunc.pt')}: not a readable checkpoint")
+    assert debug.returncode != 0 and "Traceback" in debug.stderr and "CheckpointError" in debug.stderr
+    with pytest.raises(FeatreconError):  # the global flag, before the command name
+        main(["--debug", *bad])
+
+
+def test_data_error_in_a_loader_worker_is_one_line(fx, capfd):
+    """A DataError raised in a DataLoader worker process reaches the user as its own one-line message."""
+    rc = main(_train(fx, "--set", "data.num_workers=1", root="bad_png", out="workers"))
+    err = capfd.readouterr().err
+    lines = _error_lines(err)
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    assert lines[0].startswith(f"error: {_p(fx, 'bad_png/sequences/00/image_2/')}")
+    assert lines[0].endswith("truncated or corrupt PNG (no IEND chunk)")
+
+
+# ---------------------------------------------------------------------------- safe loading
+
+EVIL = [
+    ("eval-depth-zip", lambda f: ["eval-depth", "--checkpoint", _p(f, "evil.pt")], "evil.pt"),
+    ("eval-depth-pickle", lambda f: ["eval-depth", "--checkpoint", _p(f, "evil.pkl")], "evil.pkl"),
+    ("train-init-from", lambda f: _train(f, "--set", f"train.init_from={_p(f, 'evil.pt')}"), "evil.pt"),
+    ("train-resume", lambda f: _train(f, "--resume", out="resume_evil"), "resume_evil/latest.pt"),
+    ("eval-vo", lambda f: ["eval-vo", "--checkpoint", _p(f, "evil.pkl")], "evil.pkl"),
+    ("feature-weights", lambda f: _train(f, "--feature", "weerasekera", "--set", f"feature.weights={_p(f, 'evil.pt')}"),
+     "evil.pt"),
+]
+
+
+@pytest.mark.parametrize("argv,name", [c[1:] for c in EVIL], ids=[c[0] for c in EVIL])
+def test_code_executing_checkpoint_is_refused(fx, capfd, argv, name):
+    rc = main(argv(fx))
+    err = capfd.readouterr().err
+    lines = _error_lines(err)
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    assert _p(fx, name) in lines[0] and ("refused to load" in lines[0] or "not a readable" in lines[0])
+    assert not fx["marker"].exists()  # the payload never ran
+
+
+def test_evil_checkpoint_refusal_names_the_payload(fx, capfd):
+    assert main(["eval-depth", "--checkpoint", _p(fx, "evil.pt")]) == 2
+    (line,) = _error_lines(capfd.readouterr().err)
+    assert "refused to load: not a plain-data checkpoint" in line and re.search(r"GLOBAL \S*open\b", line), line
+    assert not fx["marker"].exists()
+
+
+def _unsafe_calls(source: str) -> list[str]:
+    """Unsafe deserialisation calls in Python source: torch.load without weights_only=True, yaml.load & co."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Attribute):
+            base = node.value.id if isinstance(node.value, ast.Name) else None
+            if base == "yaml" and node.attr in ("load", "load_all", "unsafe_load", "unsafe_load_all", "full_load",
+                                                "full_load_all", "Loader", "UnsafeLoader", "FullLoader"):
+                found.append(f"{node.lineno}: yaml.{node.attr}")
+            if base in ("pickle", "cPickle", "dill", "marshal") and node.attr in ("load", "loads", "Unpickler"):
+                found.append(f"{node.lineno}: {base}.{node.attr}")
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+            base = node.func.value.id if isinstance(node.func.value, ast.Name) else None
+            kw = {k.arg: k.value for k in node.keywords}
+            if base == "torch" and node.func.attr == "load":
+                wo = kw.get("weights_only")
+                if not (isinstance(wo, ast.Constant) and wo.value is True):
+                    found.append(f"{node.lineno}: torch.load without weights_only=True")
+            if base in ("np", "numpy") and node.func.attr == "load":
+                ap = kw.get("allow_pickle")
+                if ap is not None and not (isinstance(ap, ast.Constant) and ap.value is False):
+                    found.append(f"{node.lineno}: np.load with allow_pickle")
+        if isinstance(node, ast.ImportFrom) and node.module in ("torch", "yaml", "pickle"):
+            if any(a.name in ("load", "unsafe_load", "full_load", "loads") for a in node.names):
+                found.append(f"{node.lineno}: from {node.module} import load")
+    return found
+
+
+def test_scanner_flags_unsafe_loading():
+    bad = ("import torch, yaml, pickle, numpy as np\n"
+           "a = torch.load(p)\nb = torch.load(p, weights_only=False)\nc = yaml.load(s, Loader=yaml.Loader)\n"
+           "d = pickle.loads(b)\ne = np.load(p, allow_pickle=True)\nfrom torch import load\n")
+    assert len(_unsafe_calls(bad)) == 7
+    good = "import torch, yaml\na = torch.load(p, map_location='cpu', weights_only=True)\nb = yaml.safe_load(s)\n"
+    assert _unsafe_calls(good) == []
+
+
+def test_sources_only_use_safe_loaders():
+    files = sorted((REPO / "featrecon").rglob("*.py")) + sorted((REPO / "plugins").rglob("*.py"))
+    assert len(files) > 20
+    bad = {str(p.relative_to(REPO)): hits for p in files if (hits := _unsafe_calls(p.read_text()))}
+    assert bad == {}

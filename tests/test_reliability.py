@@ -1,0 +1,500 @@
+"""Reliability of training runs: SIGKILL at random moments, SIGINT/SIGTERM, disk full, NaN/Inf, run records.
+
+Kill and signal tests drive real ``python -m featrecon train`` subprocesses on the built-in
+synthetic data (rendered into the session's temporary FEATRECON_CACHE); the others run
+the trainer in-process on a tiny in-memory dataset.
+"""
+import errno
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import featrecon
+from featrecon import hookimpl
+from featrecon.cli import main
+from featrecon.config import load_config, to_dict
+from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
+from featrecon.errors import FeatreconError
+from featrecon.features import FeatureExtractor
+from featrecon.io import atomic_write_bytes, atomic_write_text
+from featrecon.plugins import load_plugins
+from featrecon.training.checkpoint import load_checkpoint, save_checkpoint
+from featrecon.training.trainer import NumericalFault, Trainer
+
+REPO = Path(__file__).resolve().parents[1]
+W, H = 96, 32
+# tiny default-synthetic runs (stereo only: the checkpoint is the depth net + Adam state, ~130 MB)
+CLI_SET = ["data.width=96", "data.height=32", "model.encoder=resnet18", "train.batch_size=1", "data.num_workers=0",
+           "train.log_every=1", "train.val_every=0", "train.panel_every=0", "data.synthetic.sequences=2",
+           "data.synthetic.frames=4", "data.synthetic.test_sequences=1", "loss.temporal=false"]
+
+
+def _sets(items):
+    return [a for s in items for a in ("--set", s)]
+
+
+def _steps(run: Path) -> list[int]:
+    return [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def _temps(run: Path) -> list[Path]:
+    return sorted(run.glob(".*.tmp"))
+
+
+def _error_lines(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.startswith("error:")]
+
+
+def _all_finite(state: dict) -> bool:
+    return all(torch.isfinite(v).all() for v in state.values() if torch.is_tensor(v) and v.is_floating_point())
+
+
+# ---------------------------------------------------------------------------- kill safety
+
+def _spawn(run: Path, steps: int, resume: bool, log: Path, extra=()) -> subprocess.Popen:
+    args = [sys.executable, "-m", "featrecon", "train", "--out", str(run)] + (["--resume"] if resume else [])
+    args += _sets(CLI_SET + [f"train.steps={steps}", *extra])
+    f = open(log, "ab")
+    p = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, cwd=REPO)
+    f.close()
+    return p
+
+
+def _wait(cond, proc, timeout=240.0, poll=0.002) -> bool:
+    """Poll ``cond()`` until true (-> True) or the process exits (-> False)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if cond():
+            return True
+        if proc.poll() is not None:
+            return cond()
+        time.sleep(poll)
+    proc.kill()
+    raise AssertionError("timed out waiting for the training process")
+
+
+def _mtime(p: Path) -> int:
+    try:
+        return p.stat().st_mtime_ns
+    except FileNotFoundError:
+        return 0
+
+
+def _n_lines(p: Path) -> int:
+    try:
+        return p.read_text().count("\n")
+    except FileNotFoundError:
+        return 0
+
+
+def test_sigkill_at_random_moments_always_leaves_a_loadable_checkpoint(tmp_path):
+    """SIGKILL during a checkpoint write, just after one, and mid-step; --resume finishes with steps 1..N once."""
+    seed = random.randrange(1 << 30)
+    rnd = random.Random(seed)
+    n, run, log = 6, tmp_path / "run", tmp_path / "log.txt"
+    ckpt = run / "latest.pt"
+    writing = lambda: any(run.glob(".latest.pt.*.tmp"))  # noqa: E731 - a checkpoint write in progress
+    triggers = [
+        ("during a checkpoint write", lambda p: _wait(writing, p), 0.03),
+        ("after a checkpoint replace", lambda p: _wait(lambda: _mtime(ckpt) != t0, p), 0.4),
+        ("mid-run", lambda p: _wait(lambda: _n_lines(run / "metrics.jsonl") > base, p), 1.5),
+    ]
+    killed_mid_write, last_ckpt_step = 0, 0
+    for i, (what, trigger, jitter) in enumerate(triggers):
+        t0, base = _mtime(ckpt), _n_lines(run / "metrics.jsonl")
+        p = _spawn(run, n, resume=i > 0, log=log, extra=["train.ckpt_every=1"])
+        fired = trigger(p)
+        time.sleep(rnd.uniform(0, jitter))
+        p.send_signal(signal.SIGKILL)
+        rc = p.wait(timeout=60)
+        assert fired or rc == 0, f"seed {seed}, kill {what}: process ended with {rc}\n{log.read_text()[-3000:]}"
+        killed_mid_write += writing()
+        if ckpt.exists():  # the latest checkpoint is always complete and loadable
+            c = load_checkpoint(ckpt, kind="depth_vo")
+            assert last_ckpt_step <= c["step"] <= n, (seed, what, c["step"])
+            assert c["sampler"]["samples"] == c["step"]
+            assert c["step"] <= max(_steps(run), default=0), (seed, what)
+            last_ckpt_step = c["step"]
+    assert killed_mid_write >= 1, f"seed {seed}: no kill landed inside a checkpoint write"
+    p = _spawn(run, n, resume=True, log=log, extra=["train.ckpt_every=1"])
+    assert p.wait(timeout=300) == 0, f"seed {seed}\n{log.read_text()[-3000:]}"
+    assert _steps(run) == list(range(1, n + 1)), seed  # each step logged exactly once across the resumes
+    c = load_checkpoint(ckpt, kind="depth_vo")
+    assert c["step"] == n and c["sampler"]["samples"] == n
+    assert json.loads((run / "summary.json").read_text())["finished"] is True
+    assert _temps(run) == []  # temp files of the killed writes were cleaned up on resume
+    invocations = json.loads((run / "run.json").read_text())["invocations"]
+    assert invocations[-1]["command"][:2] == ["featrecon", "train"] and "--resume" in invocations[-1]["command"]
+
+
+def test_sigint_and_sigterm_save_a_final_checkpoint_and_resume_completes(tmp_path):
+    n, run, log = 8, tmp_path / "run", tmp_path / "log.txt"
+    for i, sig in enumerate((signal.SIGINT, signal.SIGTERM)):
+        base = _n_lines(run / "metrics.jsonl")
+        p = _spawn(run, n, resume=i > 0, log=log, extra=["train.ckpt_every=1000"])
+        assert _wait(lambda: _n_lines(run / "metrics.jsonl") >= base + 2, p), log.read_text()[-3000:]
+        p.send_signal(sig)
+        assert p.wait(timeout=120) == 128 + sig, log.read_text()[-3000:]
+        c = load_checkpoint(run / "latest.pt", kind="depth_vo")
+        steps = _steps(run)
+        assert c["step"] == steps[-1] and base + 2 <= c["step"] < n, (c["step"], steps)
+        assert steps == list(range(1, c["step"] + 1))
+        assert not (run / "summary.json").exists()
+    p = _spawn(run, n, resume=True, log=log, extra=["train.ckpt_every=1000"])
+    assert p.wait(timeout=300) == 0, log.read_text()[-3000:]
+    assert _steps(run) == list(range(1, n + 1))
+    assert load_checkpoint(run / "latest.pt")["step"] == n
+    assert "Traceback" not in log.read_text()
+
+
+# ---------------------------------------------------------------------------- disk full
+
+def _enospc(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+class _HalfWriter:
+    """A file object that writes half of what it is given, then fails like a full disk."""
+
+    def __init__(self, f):
+        self._f = f
+
+    def write(self, data):
+        self._f.write(data[: len(data) // 2])
+        self._f.flush()
+        _enospc()
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return self._f.__exit__(*exc)
+
+
+@pytest.mark.parametrize("where", ["write", "fsync", "replace"])
+def test_failed_write_keeps_the_previous_file(tmp_path, monkeypatch, where):
+    target = tmp_path / "report.json"
+    target.write_bytes(b'{"old": 1}\n')
+    if where == "write":
+        real = os.fdopen
+        monkeypatch.setattr(os, "fdopen", lambda *a, **k: _HalfWriter(real(*a, **k)))
+    else:
+        monkeypatch.setattr(os, where, _enospc)
+    with pytest.raises(FeatreconError) as info:
+        atomic_write_text(target, '{"new": 2}\n' * 1000)
+    msg = str(info.value)
+    assert str(target) in msg and "No space left on device" in msg and "previous file kept" in msg
+    assert "\n" not in msg
+    assert target.read_bytes() == b'{"old": 1}\n'
+    assert list(tmp_path.iterdir()) == [target]  # no temp file left behind
+
+
+def test_atomic_write_gives_normal_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        atomic_write_bytes(tmp_path / "a.bin", b"x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.bin").stat().st_mode & 0o777 == 0o644
+
+
+def test_failed_checkpoint_write_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "latest.pt"
+    save_checkpoint(path, {"kind": "depth_vo", "step": 1, "models": {"m": {"w": torch.ones(3)}}})
+    before = path.read_bytes()
+    monkeypatch.setattr(os, "replace", _enospc)
+    with pytest.raises(FeatreconError, match="latest.pt: write failed, previous file kept"):
+        save_checkpoint(path, {"kind": "depth_vo", "step": 2, "models": {"m": {"w": torch.zeros(3)}}})
+    assert path.read_bytes() == before and load_checkpoint(path)["step"] == 1
+    assert _temps(tmp_path) == []
+
+
+def _replace_failing_on(name: str, after: int):
+    """An os.replace that raises ENOSPC for destination ``name`` from its ``after``-th call on."""
+    real, calls = os.replace, []
+
+    def replace(src, dst, *a, **k):
+        if Path(dst).name == name:
+            calls.append(dst)
+            if len(calls) >= after:
+                _enospc()
+        return real(src, dst, *a, **k)
+    return replace
+
+
+def test_cli_train_stops_with_one_line_when_the_disk_fills(tmp_path, monkeypatch, capfd):
+    run = tmp_path / "run"
+    monkeypatch.setattr(os, "replace", _replace_failing_on("latest.pt", after=2))
+    rc = main(["train", "--out", str(run), *_sets(CLI_SET + ["train.steps=4", "train.ckpt_every=1"])])
+    err = capfd.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    (line,) = _error_lines(err)
+    assert str(run / "latest.pt") in line and "No space left on device" in line
+    assert load_checkpoint(run / "latest.pt")["step"] == 1  # the previous good checkpoint
+    assert _temps(run) == []
+
+
+def test_cli_report_write_failure_keeps_the_old_report(tmp_path, monkeypatch, capfd):
+    from featrecon.data.kitti_files import write_poses
+    t = np.linspace(0, 20, 30)
+    poses = np.tile(np.eye(4), (30, 1, 1))
+    poses[:, 2, 3] = t
+    write_poses(tmp_path / "gt.txt", poses)
+    report = tmp_path / "res.json"
+    report.write_text("old report\n")
+    monkeypatch.setattr(os, "replace", _replace_failing_on("res.json", after=1))
+    rc = main(["eval-vo", "--pred", str(tmp_path / "gt.txt"), "--gt", str(tmp_path / "gt.txt"), "--json", str(report)])
+    err = capfd.readouterr().err
+    (line,) = _error_lines(err)
+    assert rc == 2 and str(report) in line and "No space left" in line and "Traceback" not in err
+    assert report.read_text() == "old report\n" and _temps(tmp_path) == []
+
+
+def test_cli_unwritable_log_is_one_line(tmp_path, capfd):
+    run = tmp_path / "run"
+    (run / "metrics.jsonl").mkdir(parents=True)  # cannot be opened as a file
+    rc = main(["train", "--out", str(run), *_sets(CLI_SET + ["train.steps=1"])])
+    err = capfd.readouterr().err
+    (line,) = _error_lines(err)
+    assert rc == 2 and "metrics.jsonl" in line and "Traceback" not in err
+
+
+# ---------------------------------------------------------------------------- numerical faults
+
+class Pairs(torch.utils.data.Dataset):
+    """A few clean synthetic stereo pairs; ``bad(call_index)`` decides which calls return NaN images."""
+
+    def __init__(self, bad=lambda i: False, n=4):
+        seq = build_sequence(0, 0, n + 1, W, H, SynthConfig(clean=True))
+        chw = lambda a: torch.from_numpy(a.transpose(2, 0, 1).copy())  # noqa: E731
+        self.samples = []
+        for i in range(n):
+            f, g = render_frame(seq, i + 1), render_frame(seq, i)
+            K = torch.from_numpy(f["K"]).float()
+            T = torch.from_numpy(f["T_left_to_right"]).float()
+            self.samples.append({"ref": chw(f["left"]), "live_stereo": chw(f["right"]), "live_temporal": chw(g["left"]),
+                                 "K": K, "K_stereo": K, "T_ref_to_stereo": T})
+        self.bad, self.calls, self.nan_calls = bad, 0, 0
+
+    def __len__(self):
+        return len(self.samples)
+
+    def __getitem__(self, i):
+        s = dict(self.samples[i])
+        if self.bad(self.calls):
+            s["ref"] = torch.full_like(s["ref"], float("nan"))
+            self.nan_calls += 1
+        self.calls += 1
+        return s
+
+
+TRAIN = ["data.width=96", "data.height=32", "model.encoder=resnet18", "train.batch_size=1", "data.num_workers=0",
+         "train.log_every=1", "train.val_every=0", "train.panel_every=0", "loss.temporal=false",
+         "train.schedule=none", "train.max_bad_steps=3"]
+
+
+def test_transient_nan_batches_are_skipped_and_counted(tmp_path):
+    ds = Pairs(bad=lambda i: i in (1, 3, 4))
+    cfg = load_config(None, TRAIN + ["train.steps=6", "train.ckpt_every=1000"])
+    summary = Trainer(cfg, tmp_path, datasets=(ds, None), quiet=True).run()
+    assert summary["finished"] and summary["bad_steps"] == ds.nan_calls == 3
+    log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == list(range(1, 7))
+    assert [r["step"] for r in log if r["loss"] is None] == [2, 4, 5]  # logged as null: strict JSON
+    assert [r["bad_steps"] for r in log] == [0, 1, 1, 2, 3, 3]
+    ck = load_checkpoint(tmp_path / "latest.pt")
+    assert ck["bad_steps"] == 3
+    # parameters and BatchNorm statistics stay finite (a NaN batch must not reach running_mean)
+    assert _all_finite(ck["models"]["depth_net"])
+    assert all(_all_finite(st) for st in ck["optimizer"]["state"].values())
+
+
+def test_persistent_nan_stops_naming_the_term_and_the_last_checkpoint(tmp_path):
+    ds = Pairs(bad=lambda i: i >= 2)
+    cfg = load_config(None, TRAIN + ["train.steps=20", "train.ckpt_every=2"])
+    with pytest.raises(NumericalFault) as info:
+        Trainer(cfg, tmp_path, datasets=(ds, None), quiet=True).run()
+    msg = str(info.value)
+    assert "3 consecutive steps with non-finite ir_stereo" in msg and "last finite step 2" in msg
+    assert f"last good checkpoint: {tmp_path / 'latest.pt'} (step 4)" in msg
+    ck = load_checkpoint(tmp_path / "latest.pt")
+    assert ck["step"] == 4 and ck["bad_steps"] == 2 and _all_finite(ck["models"]["depth_net"])
+
+
+class _Fault(FeatureExtractor):
+    """RGB features that turn NaN / Inf (forward) or give a NaN gradient (backward) on chosen calls."""
+
+    channels, stride = 3, 1
+
+    def __init__(self, mode: str, calls: set | None, after: int | None):
+        super().__init__()
+        self.mode, self.calls, self.after, self.n = mode, calls, after, 0
+        self.trainable = mode == "nan_grad"
+        self.w = torch.nn.Parameter(torch.ones(1)) if self.trainable else None
+
+    def _hit(self) -> bool:
+        i, self.n = self.n, self.n + 1
+        return (self.calls is not None and i in self.calls) or (self.after is not None and i >= self.after)
+
+    def forward(self, images):
+        hit = self._hit()
+        if self.mode == "nan_grad":
+            return _NanGrad.apply(images * self.w, hit)
+        return images + (float(self.mode) if hit else 0.0)
+
+
+class _NanGrad(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, hit):
+        ctx.hit = hit
+        return x.clone()
+
+    @staticmethod
+    def backward(ctx, g):
+        return (torch.full_like(g, float("nan")) if ctx.hit else g), None
+
+
+class FaultPlugin:
+    @hookimpl
+    def featrecon_register_features(self, registry):
+        def factory(options, context):
+            calls = options.get("calls")
+            return _Fault(str(options.get("mode", "nan")), set(calls) if calls is not None else None,
+                          options.get("after"))
+        registry.add("fault", factory, channels=3, stride=1, description="test: injected numerical faults")
+
+
+@pytest.fixture
+def fault_plugin(monkeypatch):
+    """Trainers built by the CLI in this process see the 'fault' feature."""
+    import featrecon.training.trainer as trainer_mod
+    monkeypatch.setattr(trainer_mod, "load_plugins", lambda: load_plugins(extra=[("fault", FaultPlugin())]))
+
+
+@pytest.mark.parametrize("mode", ["inf", "nan_grad"])
+def test_cli_transient_feature_fault_is_skipped(tmp_path, fault_plugin, capfd, mode):
+    run = tmp_path / "run"
+    rc = main(["train", "--out", str(run), "--feature", "fault",
+               *_sets(CLI_SET + ["train.steps=3", "train.ckpt_every=1000", f"feature.mode={mode}",
+                                 "feature.calls=[1]"])])
+    out = capfd.readouterr().out
+    assert rc == 0 and json.loads(out.strip().splitlines()[-1])["bad_steps"] == 1
+    ck = load_checkpoint(run / "latest.pt")
+    assert ck["bad_steps"] == 1 and ck["step"] == 3
+    assert _all_finite(ck["models"]["depth_net"])
+    if mode == "nan_grad":  # the trainable feature's own parameter is untouched by the bad step
+        assert torch.isfinite(ck["models"]["feature"]["w"]).all()
+    log = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert log[1]["bad_steps"] == 1 and (log[1]["fr_stereo"] is None) == (mode == "inf")
+
+
+def test_cli_persistent_feature_fault_exits_2_naming_the_term(tmp_path, fault_plugin, capfd):
+    run = tmp_path / "run"
+    rc = main(["train", "--out", str(run), "--feature", "fault",
+               *_sets(CLI_SET + ["train.steps=10", "train.ckpt_every=1", "train.max_bad_steps=2", "feature.mode=nan",
+                                 "feature.after=2"])])
+    err = capfd.readouterr().err
+    (line,) = _error_lines(err)
+    assert rc == 2 and "Traceback" not in err
+    assert "non-finite fr_stereo" in line and f"last good checkpoint: {run / 'latest.pt'}" in line
+    assert _all_finite(load_checkpoint(run / "latest.pt")["models"]["depth_net"])
+
+
+def _dead_depth_net(cfg):
+    """The real depth net with its output ReLU dead: inverse depth exactly 0 everywhere."""
+    from featrecon.training.system import build_networks
+    depth_net, vo_net = build_networks(cfg)
+    with torch.no_grad():
+        depth_net.decoder.top.bias.fill_(-5.0)
+    return depth_net, vo_net
+
+
+class _Pool2(FeatureExtractor):
+    channels, stride = 3, 2
+
+    def forward(self, images):
+        return torch.nn.functional.avg_pool2d(images, 2)
+
+
+def test_zero_inverse_depth_gives_finite_losses_and_gradients():
+    """A dead output ReLU (inverse depth exactly 0): depth 1e4 m, finite losses and gradients, with and
+    without a feature loss, at the image resolution and at a feature stride of 2."""
+    from featrecon_plugins.rgb import RGBFeature
+
+    from featrecon.training.system import DepthVOSystem
+    cfg = load_config(None, TRAIN + ["loss.temporal=true"])
+    depth_net, vo_net = _dead_depth_net(cfg)
+    batch = {k: v[None] for k, v in Pairs(n=1).samples[0].items()}
+    for fx in (None, RGBFeature(), _Pool2()):
+        system = DepthVOSystem(cfg, depth_net, vo_net, fx).train()
+        system.zero_grad()
+        total, terms, out = system(batch)
+        assert torch.equal(out["inv_depth"], torch.zeros_like(out["inv_depth"]))
+        assert torch.isfinite(out["depth"]).all() and out["depth"].max() <= 1.0001e4
+        assert terms["ds"] == 0  # a constant inverse depth is perfectly smooth
+        assert torch.isfinite(total) and all(torch.isfinite(v) for v in terms.values()), (fx, terms)
+        total.backward()
+        assert all(torch.isfinite(p.grad).all() for p in system.parameters() if p.grad is not None), fx
+
+
+# ---------------------------------------------------------------------------- reproducibility
+
+@pytest.fixture
+def restore_determinism():
+    yield
+    torch.use_deterministic_algorithms(False)
+
+
+def test_deterministic_runs_are_bit_identical_and_recorded(tmp_path, capfd, restore_determinism):
+    over = CLI_SET + ["train.steps=3", "loss.temporal=true", "train.seed=7"]
+    argv = {}
+    for name, (np_seed, torch_seed) in {"a": (1, 2), "b": (3, 4)}.items():
+        np.random.seed(np_seed)  # leftover global RNG states must not matter
+        torch.manual_seed(torch_seed)
+        random.seed(np_seed)
+        argv[name] = ["train", "--deterministic", "--out", str(tmp_path / name), *_sets(over)]
+        assert main(argv[name]) == 0
+    capfd.readouterr()
+    a, b = load_checkpoint(tmp_path / "a" / "latest.pt"), load_checkpoint(tmp_path / "b" / "latest.pt")
+    for net in ("depth_net", "vo_net"):
+        assert a["models"][net].keys() == b["models"][net].keys()
+        for k in a["models"][net]:
+            assert torch.equal(a["models"][net][k], b["models"][net][k]), (net, k)
+    assert float(a["models"]["depth_net"]["decoder.top.bias"]) != 0.01  # trained away from its constant init
+    losses = lambda r: [{k: v for k, v in json.loads(x).items() if k != "samples_per_s"}  # noqa: E731
+                        for x in (tmp_path / r / "metrics.jsonl").read_text().splitlines()]
+    assert losses("a") == losses("b") and len(losses("a")) == 3
+    # the run directory records version, commit, command line and the resolved config
+    info = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert info["featrecon_version"] == featrecon.__version__ and info["torch_version"] == torch.__version__
+    assert info["invocations"][0]["command"] == ["featrecon", *argv["a"]]
+    head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:
+        assert info["git_commit"].split("-")[0] == head.stdout.strip()
+    stored = load_config(tmp_path / "a" / "config.yaml")
+    assert to_dict(stored) == a["config"] == to_dict(load_config(None, over + ["train.deterministic=true"]))
+
+
+# ---------------------------------------------------------------------------- broken pipe
+
+def test_closed_stdout_pipe_is_quiet():
+    """`featrecon plugins | head`: the reader leaves early; no BrokenPipeError traceback."""
+    p = subprocess.Popen([sys.executable, "-m", "featrecon", "plugins"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         cwd=REPO)
+    p.stdout.close()  # the reader is gone before the command prints (like `| head` after its lines)
+    err = p.stderr.read().decode()
+    rc = p.wait(timeout=60)
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
+    assert rc == 1
