@@ -333,6 +333,44 @@ def test_persistent_nan_stops_naming_the_term_and_the_last_checkpoint(tmp_path):
     assert ck["step"] == 4 and ck["bad_steps"] == 2 and _all_finite(ck["models"]["depth_net"])
 
 
+def _ddp_nan_worker(rank, world, port, out):
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    cfg = load_config(None, TRAIN + ["train.steps=3", "train.ckpt_every=1000"])
+    ds = Pairs(bad=lambda i: rank == 0 and i == 1, n=2)  # only rank 0's second batch is NaN
+    trainer = Trainer(cfg, out, datasets=(ds, None), quiet=True)
+    summary = trainer.run()
+    torch.save({"bad_steps": summary["bad_steps"], "finished": summary["finished"],
+                "params": {k: v.detach().clone() for k, v in trainer.system.named_parameters()}},
+               os.path.join(out, f"rank{rank}.pt"))
+
+
+def test_ddp_nan_on_one_rank_is_skipped_by_all_ranks(tmp_path):
+    """A NaN loss on one rank only: every rank skips that step (no all-reduce hang), parameters stay equal."""
+    import socket
+
+    import torch.multiprocessing as mp
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    ctx = mp.start_processes(_ddp_nan_worker, args=(2, port, str(tmp_path)), nprocs=2, join=False,
+                             start_method="spawn")
+    deadline = time.monotonic() + 300
+    while not ctx.join(timeout=2):
+        if time.monotonic() > deadline:
+            for proc in ctx.processes:
+                proc.kill()
+            pytest.fail("DDP training hung after a NaN loss on one rank")
+    a, b = torch.load(tmp_path / "rank0.pt", weights_only=True), torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert a["finished"] and b["finished"] and a["bad_steps"] == b["bad_steps"] == 1
+    assert a["params"].keys() == b["params"].keys()
+    for k in a["params"]:
+        assert torch.equal(a["params"][k], b["params"][k]) and torch.isfinite(a["params"][k]).all(), k
+    log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["bad_steps"] for r in log] == [0, 1, 1]
+
+
 class _Fault(FeatureExtractor):
     """RGB features that turn NaN / Inf (forward) or give a NaN gradient (backward) on chosen calls."""
 
