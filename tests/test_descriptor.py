@@ -160,6 +160,23 @@ def test_resume_continues_exactly(posed, tmp_path):
     assert strip(tmp_path / "full") == strip(tmp_path / "half")
 
 
+def test_pose_chain_of_a_camera_driving_forward_and_turning():
+    """Camera t+1 is 1 m ahead of camera t (its +z) and yawed by 90 degrees: a square of side 1 m."""
+    from featrecon.training.pseudo_gt import chain_left_poses, right_pose
+
+    R = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # camera t+1 axes expressed in camera t
+    step = np.eye(4)
+    step[:3, :3], step[:3, 3] = R, [0, 0, 1]  # T_{t+1 -> t}: maps points of camera t+1 into camera t
+    T = chain_left_poses(np.stack([step] * 4))
+    centres = T[:, :3, 3]
+    assert np.allclose(centres, [[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 0, 0], [0, 0, 0]], atol=1e-9)
+    assert np.allclose(T[4], np.eye(4), atol=1e-9)  # four quarter turns: back at the start
+    T_l2r = np.eye(4)
+    T_l2r[0, 3] = -0.5  # right camera 0.5 m along the left camera's x axis
+    assert np.allclose(right_pose(T[1], T_l2r)[:3, 3], [0, 0, 0.5])  # x axis of camera 1 is world -z
+    assert np.allclose(right_pose(T[2], T_l2r)[:3, 3], [0.5, 0, 1])  # x axis of camera 2 is world -x
+
+
 @pytest.mark.parametrize("kind", ["missing", "empty", "unset"])
 def test_cli_data_errors(kind, tmp_path, capsys):
     root = {"missing": ["--data-root", str(tmp_path / "nope")], "empty": ["--data-root", str(tmp_path)],

@@ -20,7 +20,8 @@ def add_arguments(p) -> None:
     p.add_argument("--data-root", metavar="DIR", help="training pairs (sets data.root)")
     p.add_argument("--format", choices=("posed_rgbd", "tum", "kitti_pseudo"),
                    help="data layout (sets descriptor.format; default: the config's, posed_rgbd)")
-    p.add_argument("--out", default="runs/descriptor", metavar="RUN_DIR", help="run directory (default runs/descriptor)")
+    p.add_argument("--out", default="runs/descriptor", metavar="RUN_DIR",
+                   help="run directory (default runs/descriptor)")
     p.add_argument("--config", metavar="CFG", help="YAML config (e.g. configs/descriptor/ground_truth.yaml)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--val-root", metavar="DIR",

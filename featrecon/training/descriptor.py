@@ -387,8 +387,8 @@ class DescriptorTrainer:
                 else:
                     self.bad_steps, consecutive = self.bad_steps + 1, consecutive + 1
                     if consecutive >= cfg.train.max_bad_steps:
-                        raise FeatreconError(f"{consecutive} consecutive steps with a non-finite descriptor loss "
-                                             f"or gradient (step {self.step + 1}); last checkpoint: {self.out / LATEST}")
+                        raise FeatreconError(f"{consecutive} consecutive steps with a non-finite descriptor loss or "
+                                             f"gradient (step {self.step + 1}); last checkpoint: {self.out / LATEST}")
                 self.step += 1
                 self.samples += d.batch_size
                 if self.step % cfg.train.log_every == 0 or self.step == d.steps:
