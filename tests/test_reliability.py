@@ -156,6 +156,17 @@ def test_sigint_and_sigterm_save_a_final_checkpoint_and_resume_completes(tmp_pat
     assert "Traceback" not in log.read_text()
 
 
+def test_resume_truncation_drops_later_and_cut_log_lines(tmp_path):
+    """A log written by a killed process: records after the checkpoint step and a half-written line go."""
+    from featrecon.training.trainer import _truncate_jsonl
+    log = tmp_path / "metrics.jsonl"
+    log.write_text("".join(json.dumps({"step": i, "loss": 1.0 / i}) + "\n" for i in range(1, 6)) + '{"step": 6, "lo')
+    _truncate_jsonl(log, 3)
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 2, 3]
+    _truncate_jsonl(log, 0)  # a fresh start (no checkpoint yet) keeps nothing
+    assert log.read_text() == ""
+
+
 # ---------------------------------------------------------------------------- disk full
 
 def _enospc(*args, **kwargs):
@@ -333,42 +344,47 @@ def test_persistent_nan_stops_naming_the_term_and_the_last_checkpoint(tmp_path):
     assert ck["step"] == 4 and ck["bad_steps"] == 2 and _all_finite(ck["models"]["depth_net"])
 
 
-def _ddp_nan_worker(rank, world, port, out):
+def _ddp_worker(rank, world, port, out):
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
                       MASTER_PORT=str(port))
     torch.set_num_threads(1)
-    cfg = load_config(None, TRAIN + ["train.steps=3", "train.ckpt_every=1000"])
+    cfg = load_config(None, TRAIN + ["train.steps=40", "train.ckpt_every=1000"])
     ds = Pairs(bad=lambda i: rank == 0 and i == 1, n=2)  # only rank 0's second batch is NaN
     trainer = Trainer(cfg, out, datasets=(ds, None), quiet=True)
     summary = trainer.run()
-    torch.save({"bad_steps": summary["bad_steps"], "finished": summary["finished"],
+    torch.save({"summary": {k: summary[k] for k in ("step", "finished", "bad_steps", "interrupted_by")},
                 "params": {k: v.detach().clone() for k, v in trainer.system.named_parameters()}},
                os.path.join(out, f"rank{rank}.pt"))
 
 
-def test_ddp_nan_on_one_rank_is_skipped_by_all_ranks(tmp_path):
-    """A NaN loss on one rank only: every rank skips that step (no all-reduce hang), parameters stay equal."""
+def test_ddp_nan_and_sigterm_on_one_rank_are_handled_by_all_ranks(tmp_path):
+    """Rank 0 alone sees a NaN loss, later rank 0 alone gets SIGTERM: every rank skips the same step and
+    stops after the same step (no all-reduce hang); parameters stay equal; the checkpoint is the last step."""
     import socket
 
     import torch.multiprocessing as mp
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
-    ctx = mp.start_processes(_ddp_nan_worker, args=(2, port, str(tmp_path)), nprocs=2, join=False,
-                             start_method="spawn")
-    deadline = time.monotonic() + 300
-    while not ctx.join(timeout=2):
+    ctx = mp.start_processes(_ddp_worker, args=(2, port, str(tmp_path)), nprocs=2, join=False, start_method="spawn")
+    deadline, signalled = time.monotonic() + 300, False
+    while not ctx.join(timeout=0.2):
+        if not signalled and _n_lines(tmp_path / "metrics.jsonl") >= 3:
+            os.kill(ctx.processes[0].pid, signal.SIGTERM)
+            signalled = True
         if time.monotonic() > deadline:
             for proc in ctx.processes:
                 proc.kill()
-            pytest.fail("DDP training hung after a NaN loss on one rank")
+            pytest.fail("DDP training hung")
     a, b = torch.load(tmp_path / "rank0.pt", weights_only=True), torch.load(tmp_path / "rank1.pt", weights_only=True)
-    assert a["finished"] and b["finished"] and a["bad_steps"] == b["bad_steps"] == 1
+    assert a["summary"] == b["summary"], (a["summary"], b["summary"])
+    assert a["summary"]["interrupted_by"] == signal.SIGTERM and a["summary"]["bad_steps"] == 1
     assert a["params"].keys() == b["params"].keys()
     for k in a["params"]:
         assert torch.equal(a["params"][k], b["params"][k]) and torch.isfinite(a["params"][k]).all(), k
     log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    assert [r["bad_steps"] for r in log] == [0, 1, 1]
+    assert [r["bad_steps"] for r in log[:3]] == [0, 1, 1]
+    assert load_checkpoint(tmp_path / "latest.pt")["step"] == log[-1]["step"] == a["summary"]["step"] < 40
 
 
 class _Fault(FeatureExtractor):

@@ -228,6 +228,15 @@ class Trainer:
     def _signal(self, signum, frame):  # noqa: ARG002
         self._stop_signal = signum
 
+    def _stop_requested(self) -> bool:
+        """A signal reached this process, or (under DDP) any rank: all ranks stop after the same step."""
+        if self.world > 1:
+            flag = torch.tensor([float(self._stop_signal or 0)], device=self.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            if flag.item() > 0 and self._stop_signal is None:
+                self._stop_signal = int(flag.item())
+        return self._stop_signal is not None
+
     def run(self) -> dict:
         cfg = self.cfg
         if self.is_main:
@@ -311,7 +320,7 @@ class Trainer:
                     self._validate(val_loader)
                 if self.step % cfg.ckpt_every == 0 and self.step < cfg.steps:
                     self.save()
-                if self._stop_signal is not None:
+                if self._stop_requested():
                     break
         finally:
             if bar is not None:
