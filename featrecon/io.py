@@ -53,7 +53,8 @@ def atomic_path(path: str | os.PathLike, mode: str = "wb"):
         raise FeatreconError(f"{path}: cannot write ({exc.strerror or exc})") from exc
     try:
         with os.fdopen(fd, mode) as f:
-            os.fchmod(f.fileno(), 0o666 & ~_umask())
+            with contextlib.suppress(OSError, AttributeError):  # e.g. file systems without chmod: keep 0600
+                os.fchmod(f.fileno(), 0o666 & ~_umask())
             yield f
             f.flush()
             os.fsync(f.fileno())

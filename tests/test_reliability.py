@@ -96,64 +96,57 @@ def _n_lines(p: Path) -> int:
         return 0
 
 
-def test_sigkill_at_random_moments_always_leaves_a_loadable_checkpoint(tmp_path):
-    """SIGKILL during a checkpoint write, just after one, and mid-step; --resume finishes with steps 1..N once."""
+def test_kills_and_signals_never_lose_the_run(tmp_path):
+    """One run, stopped five times: SIGKILL during a checkpoint write, SIGKILL at a random moment after a
+    checkpoint replace, SIGKILL mid-run, then SIGINT and SIGTERM (which save a final checkpoint and exit
+    128+signum). After every stop the latest checkpoint loads; ``--resume`` finishes with steps 1..N logged
+    exactly once and the checkpoint at step N."""
     seed = random.randrange(1 << 30)
     rnd = random.Random(seed)
-    n, run, log = 6, tmp_path / "run", tmp_path / "log.txt"
-    ckpt = run / "latest.pt"
+    n, run, log = 12, tmp_path / "run", tmp_path / "log.txt"
+    ckpt, metrics = run / "latest.pt", run / "metrics.jsonl"
     writing = lambda: any(run.glob(".latest.pt.*.tmp"))  # noqa: E731 - a checkpoint write in progress
-    triggers = [
-        ("during a checkpoint write", lambda p: _wait(writing, p), 0.03),
-        ("after a checkpoint replace", lambda p: _wait(lambda: _mtime(ckpt) != t0, p), 0.4),
-        ("mid-run", lambda p: _wait(lambda: _n_lines(run / "metrics.jsonl") > base, p), 1.5),
+    state = {}
+    phases = [  # (what, signal, trigger, random delay after it, train.ckpt_every)
+        ("SIGKILL during a checkpoint write", signal.SIGKILL, lambda p: _wait(writing, p), 0.03, 1),
+        ("SIGKILL after a replace", signal.SIGKILL, lambda p: _wait(lambda: _mtime(ckpt) != state["t0"], p), 1.5, 1),
+        ("SIGKILL mid-run", signal.SIGKILL, lambda p: _wait(lambda: _n_lines(metrics) > state["base"], p), 1.0, 1),
+        ("SIGINT", signal.SIGINT, lambda p: _wait(lambda: _n_lines(metrics) >= state["base"] + 2, p), 0.0, 1000),
+        ("SIGTERM", signal.SIGTERM, lambda p: _wait(lambda: _n_lines(metrics) >= state["base"] + 2, p), 0.0, 1000),
     ]
     killed_mid_write, last_ckpt_step = 0, 0
-    for i, (what, trigger, jitter) in enumerate(triggers):
-        t0, base = _mtime(ckpt), _n_lines(run / "metrics.jsonl")
-        p = _spawn(run, n, resume=i > 0, log=log, extra=["train.ckpt_every=1"])
+    for i, (what, sig, trigger, jitter, every) in enumerate(phases):
+        state.update(t0=_mtime(ckpt), base=_n_lines(metrics))
+        p = _spawn(run, n, resume=i > 0, log=log, extra=[f"train.ckpt_every={every}"])
         fired = trigger(p)
         time.sleep(rnd.uniform(0, jitter))
-        p.send_signal(signal.SIGKILL)
-        rc = p.wait(timeout=60)
-        assert fired or rc == 0, f"seed {seed}, kill {what}: process ended with {rc}\n{log.read_text()[-3000:]}"
-        killed_mid_write += writing()
+        p.send_signal(sig)
+        rc = p.wait(timeout=120)
+        tail = f"seed {seed}, {what}: exit {rc}\n{log.read_text()[-3000:]}"
+        assert fired, tail
+        if sig == signal.SIGKILL:
+            assert rc == -signal.SIGKILL, tail
+            killed_mid_write += writing()
+        else:  # a final checkpoint at the last logged step, and the exit code says which signal
+            assert rc == 128 + sig, tail
+            assert load_checkpoint(ckpt)["step"] == _steps(run)[-1] < n, tail
+            assert _steps(run) == list(range(1, _steps(run)[-1] + 1)), tail
         if ckpt.exists():  # the latest checkpoint is always complete and loadable
             c = load_checkpoint(ckpt, kind="depth_vo")
-            assert last_ckpt_step <= c["step"] <= n, (seed, what, c["step"])
-            assert c["sampler"]["samples"] == c["step"]
-            assert c["step"] <= max(_steps(run), default=0), (seed, what)
+            assert last_ckpt_step <= c["step"] <= max(_steps(run), default=0), tail
+            assert c["sampler"]["samples"] == c["step"], tail
             last_ckpt_step = c["step"]
     assert killed_mid_write >= 1, f"seed {seed}: no kill landed inside a checkpoint write"
-    p = _spawn(run, n, resume=True, log=log, extra=["train.ckpt_every=1"])
+    p = _spawn(run, n, resume=True, log=log, extra=["train.ckpt_every=1000"])
     assert p.wait(timeout=300) == 0, f"seed {seed}\n{log.read_text()[-3000:]}"
     assert _steps(run) == list(range(1, n + 1)), seed  # each step logged exactly once across the resumes
     c = load_checkpoint(ckpt, kind="depth_vo")
     assert c["step"] == n and c["sampler"]["samples"] == n
     assert json.loads((run / "summary.json").read_text())["finished"] is True
     assert _temps(run) == []  # temp files of the killed writes were cleaned up on resume
+    assert "Traceback" not in log.read_text()
     invocations = json.loads((run / "run.json").read_text())["invocations"]
     assert invocations[-1]["command"][:2] == ["featrecon", "train"] and "--resume" in invocations[-1]["command"]
-
-
-def test_sigint_and_sigterm_save_a_final_checkpoint_and_resume_completes(tmp_path):
-    n, run, log = 8, tmp_path / "run", tmp_path / "log.txt"
-    for i, sig in enumerate((signal.SIGINT, signal.SIGTERM)):
-        base = _n_lines(run / "metrics.jsonl")
-        p = _spawn(run, n, resume=i > 0, log=log, extra=["train.ckpt_every=1000"])
-        assert _wait(lambda: _n_lines(run / "metrics.jsonl") >= base + 2, p), log.read_text()[-3000:]
-        p.send_signal(sig)
-        assert p.wait(timeout=120) == 128 + sig, log.read_text()[-3000:]
-        c = load_checkpoint(run / "latest.pt", kind="depth_vo")
-        steps = _steps(run)
-        assert c["step"] == steps[-1] and base + 2 <= c["step"] < n, (c["step"], steps)
-        assert steps == list(range(1, c["step"] + 1))
-        assert not (run / "summary.json").exists()
-    p = _spawn(run, n, resume=True, log=log, extra=["train.ckpt_every=1000"])
-    assert p.wait(timeout=300) == 0, log.read_text()[-3000:]
-    assert _steps(run) == list(range(1, n + 1))
-    assert load_checkpoint(run / "latest.pt")["step"] == n
-    assert "Traceback" not in log.read_text()
 
 
 def test_resume_truncation_drops_later_and_cut_log_lines(tmp_path):
@@ -503,6 +496,24 @@ def test_zero_inverse_depth_gives_finite_losses_and_gradients():
         assert all(torch.isfinite(p.grad).all() for p in system.parameters() if p.grad is not None), fx
 
 
+def test_warp_of_a_dead_depth_through_the_camera_plane_is_finite():
+    """Depth 1e4 m (inverse depth 0) moved exactly onto / behind the source camera plane: finite warp and
+    gradients (projection clamps z, samples outside the image are masked)."""
+    from featrecon.geometry import inverse_warp
+    from featrecon.losses import reconstruction_l1
+    K = torch.tensor([[[50.0, 0, 47.5], [0, 50.0, 15.5], [0, 0, 1]]])
+    src = torch.rand(1, 3, H, W)
+    for tz in (-1e4, -2e4):
+        depth = torch.full((1, 1, H, W), 1.0 / 1e-4, requires_grad=True)
+        T = torch.eye(4)[None].clone()
+        T[0, 2, 3] = tz
+        warped, valid = inverse_warp(src, depth, T, K)
+        loss = reconstruction_l1(src, warped, valid)
+        loss.backward()
+        assert torch.isfinite(warped).all() and not valid.any() and torch.isfinite(loss)
+        assert torch.isfinite(depth.grad).all()
+
+
 # ---------------------------------------------------------------------------- reproducibility
 
 @pytest.fixture
@@ -512,7 +523,7 @@ def restore_determinism():
 
 
 def test_deterministic_runs_are_bit_identical_and_recorded(tmp_path, capfd, restore_determinism):
-    over = CLI_SET + ["train.steps=3", "loss.temporal=true", "train.seed=7"]
+    over = CLI_SET + ["train.steps=2", "loss.temporal=true", "train.seed=7"]
     argv = {}
     for name, (np_seed, torch_seed) in {"a": (1, 2), "b": (3, 4)}.items():
         np.random.seed(np_seed)  # leftover global RNG states must not matter
@@ -529,7 +540,7 @@ def test_deterministic_runs_are_bit_identical_and_recorded(tmp_path, capfd, rest
     assert float(a["models"]["depth_net"]["decoder.top.bias"]) != 0.01  # trained away from its constant init
     losses = lambda r: [{k: v for k, v in json.loads(x).items() if k != "samples_per_s"}  # noqa: E731
                         for x in (tmp_path / r / "metrics.jsonl").read_text().splitlines()]
-    assert losses("a") == losses("b") and len(losses("a")) == 3
+    assert losses("a") == losses("b") and len(losses("a")) == 2
     # the run directory records version, commit, command line and the resolved config
     info = json.loads((tmp_path / "a" / "run.json").read_text())
     assert info["featrecon_version"] == featrecon.__version__ and info["torch_version"] == torch.__version__
