@@ -88,7 +88,8 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
     ``images[i]``: (H, W, 3) float RGB in [0, 1]; ``preds[i]``: (h, w) depth in metres;
     ``gts[i]``: (H', W') depth with 0 = invalid, or None (column left out). Sparse gt
     (under half the pixels valid, e.g. LiDAR) is drawn as points. Prediction and gt of
-    a row share one colour scale (0 to the 95th percentile of predicted inverse depth).
+    a row share one colour scale: 0 to the 95th percentile of the gt's inverse depth when
+    there is gt (so a wrong prediction looks wrong), else of the prediction's.
     """
     n = len(images)
     if n == 0 or len(preds) != n or (gts is not None and len(gts) != n):
@@ -98,7 +99,9 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
     fig = _figure(4.0 * cols, n * (4.0 * h0 / max(w0, 1) + 0.4))  # 4 in per panel
     for r in range(n):
         inv_p = _inv(preds[r])
-        vmax = float(np.percentile(inv_p, 95)) or 1.0
+        g_valid = np.asarray(gts[r], dtype=np.float64) if gts is not None else None
+        ref = _inv(g_valid)[g_valid > 0] if g_valid is not None and (g_valid > 0).any() else inv_p
+        vmax = float(np.percentile(ref, 95)) or 1.0
         ax = fig.add_subplot(n, cols, r * cols + 1)
         ax.imshow(np.clip(np.asarray(images[r]), 0, 1))
         ax.set_title("image" if r == 0 else "", fontsize=9)
