@@ -221,29 +221,39 @@ def inverse_warp(
         inside the source image (between the first and last pixel centres).
 
     Cost: the whole geometry is folded into one 3x3 matrix and a translation per batch
-    item (``M = N K_src R K_ref^-1``, ``N`` = pixel -> normalised coordinates), so per
-    pixel only one multiply-add, one division and the bilinear sampling remain.
+    item (``M = N K_src R K_ref^-1``, ``N`` = pixel -> normalised coordinates); the pixel
+    grid enters by broadcasting (no grid tensor is built), so per pixel only one
+    multiply-add, one division and the bilinear sampling remain. When no geometric input
+    needs a gradient (evaluation, frozen geometry) the arithmetic runs in place.
     """
     if K_src is None:
         K_src = K_ref
     B, _, hs, ws = source.shape
     h, w = depth.shape[-2:]
-    dt = depth.dtype
+    dt, dev = depth.dtype, depth.device
     T = T_ref_to_src.to(dt)
     N = torch.tensor(
-        [[2.0 / max(ws - 1, 1), 0.0, -1.0], [0.0, 2.0 / max(hs - 1, 1), -1.0], [0.0, 0.0, 1.0]],
-        dtype=dt, device=depth.device,
+        [[2.0 / max(ws - 1, 1), 0.0, -1.0], [0.0, 2.0 / max(hs - 1, 1), -1.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev,
     )
     NK = N @ K_src.to(dt)
     M = NK @ T[:, :3, :3] @ torch.linalg.inv(K_ref.to(dt))  # (B,3,3)
-    t = NK @ T[:, :3, 3:]  # (B,3,1)
-    p = torch.baddbmm(t, M, pixel_grid(h, w, dt, depth.device).expand(B, 3, h * w) * depth.reshape(B, 1, h * w))
-    z = p[:, 2]
-    zs = z.clamp_min(eps)
-    x = p[:, 0] / zs
-    y = p[:, 1] / zs
-    grid = torch.stack([x, y], -1).reshape(B, h, w, 2)
+    t = (NK @ T[:, :3, 3:])[..., None]  # (B,3,1,1)
+    u = torch.arange(w, dtype=dt, device=dev).view(1, 1, 1, w)
+    v = torch.arange(h, dtype=dt, device=dev).view(1, 1, h, 1)
+    rays = (M[:, :, 1, None, None] * v + M[:, :, 2, None, None]) + M[:, :, 0, None, None] * u  # (B,3,h,w)
+    geometry_grad = torch.is_grad_enabled() and any(
+        x.requires_grad for x in (depth, T_ref_to_src, K_ref, K_src))
+    if geometry_grad:
+        p = rays * depth + t
+        z = p[:, 2:3]
+        xy = p[:, :2] / z.clamp_min(eps)
+    else:  # same arithmetic, no temporaries
+        p = rays.mul_(depth).add_(t)
+        z = p[:, 2:3]
+        xy = p[:, :2]
+        xy.div_(z.clamp_min(eps))
+    grid = xy.permute(0, 2, 3, 1)  # (B,h,w,2) view, no copy
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
-    tol = 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
-    valid = (z > eps) & (x.abs() <= 1 + tol) & (y.abs() <= 1 + tol)
-    return warped, valid.reshape(B, 1, h, w)
+    lim = 1 + 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
+    valid = (z > eps) & (xy[:, :1].abs() <= lim) & (xy[:, 1:].abs() <= lim)
+    return warped, valid

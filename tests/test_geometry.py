@@ -174,3 +174,15 @@ def test_gradcheck_warp_wrt_source_depth_pose(rng):
         return inverse_warp(s, d, se3_exp(p), K)[0]
 
     assert torch.autograd.gradcheck(f, (src, depth, vec), eps=1e-6, atol=1e-5)
+
+
+def test_inplace_no_grad_path_equals_autograd_path(rng):
+    src = torch.rand(2, 4, 24, 70, generator=rng)
+    depth = 2 + 30 * torch.rand(2, 1, 24, 70, generator=rng)
+    T = random_pose(2, rng, dtype=torch.float32)
+    K = kitti_K(24, 70, torch.float32, 2)
+    with torch.no_grad():
+        a, va = inverse_warp(src, depth, T, K)
+    b, vb = inverse_warp(src, depth.clone().requires_grad_(), T, K)
+    assert torch.equal(va, vb)
+    assert torch.allclose(a, b.detach(), atol=1e-6)
