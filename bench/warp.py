@@ -1,8 +1,10 @@
 """Benchmark: featrecon.geometry.inverse_warp vs kornia's warp_frame_depth vs grid_sample alone.
 
 At B=4, 160x608 on this machine, for C=3 and C=32: forward and forward+backward times.
-The floor is ``F.grid_sample`` on the very same sampling grid: no warp can beat its own
-sampling, so ``ours / floor`` is the cost of the geometry on top. All figures are
+The floor is ``F.grid_sample`` on the very same sampling grid and the same (contiguous)
+source: ``ours / floor`` is the cost of the geometry on top (below 1 when our warp's own
+channels_last sampling beats the contiguous kernel). A second set of rows gives the source
+in channels_last, as the feature maps of networks run in that format. All figures are
 measured in one run; ratios are printed, not asserted.
 
     python bench/warp.py [--device cpu|cuda] [--repeats N]
@@ -65,9 +67,18 @@ def bench_one(C: int, device, repeats: int) -> dict:
     def kornia():
         return warp_frame_depth(src, depth, T, K)
 
+    src_cl = src.contiguous(memory_format=torch.channels_last)  # feature maps of nets run in channels_last
+
+    def floor_cl():
+        return F.grid_sample(src_cl, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+
+    def ours_cl():
+        return inverse_warp(src_cl, depth, T, K)[0]
+
     res = {"C": C}
     with torch.no_grad():
-        for name, fn in (("floor", floor), ("ours", ours), ("kornia", kornia)):
+        for name, fn in (("floor", floor), ("ours", ours), ("kornia", kornia), ("floor_cl", floor_cl),
+                         ("ours_cl", ours_cl)):
             res[f"fwd_{name}_ms"] = _time(fn, repeats, device)
     src.requires_grad_(True)
     depth.requires_grad_(True)
@@ -94,6 +105,13 @@ def main(argv=None) -> dict:
             f, o, k = r[f"{p}_floor_ms"], r[f"{p}_ours_ms"], r[f"{p}_kornia_ms"]
             r[f"{p}_speedup_vs_kornia"], r[f"{p}_over_floor"] = k / o, o / f
             print(f"| {r['C']} | {label} | {f:.2f} | {o:.2f} | {k:.2f} | {k / o:.2f}x | {o / f:.2f}x |")
+    print("source already in channels_last (as the features of nets run with train.channels_last):")
+    for r in rows:
+        r["fwd_cl_over_floor_cl"] = r["fwd_ours_cl_ms"] / r["fwd_floor_cl_ms"]
+        r["fwd_kornia_over_ours_cl"] = r["fwd_kornia_ms"] / r["fwd_ours_cl_ms"]
+        print(f"| {r['C']} | forward, channels_last source | {r['fwd_floor_cl_ms']:.2f} | {r['fwd_ours_cl_ms']:.2f} | "
+              f"{r['fwd_kornia_ms']:.2f} (contiguous) | {r['fwd_kornia_over_ours_cl']:.2f}x | "
+              f"{r['fwd_cl_over_floor_cl']:.2f}x |")
     print("targets (forward): kornia/ours >= 3 at C=3, >= 1.5 at C=32; ours/floor <= 1.3")
     return {"warp": rows}
 

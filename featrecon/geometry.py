@@ -223,7 +223,8 @@ def inverse_warp(
     Cost: the whole geometry is folded into one 3x3 matrix and a translation per batch
     item (``M = N K_src R K_ref^-1``, ``N`` = pixel -> normalised coordinates); the pixel
     grid enters by broadcasting (no grid tensor is built), so per pixel only one
-    multiply-add, one division and the bilinear sampling remain. When no geometric input
+    multiply-add, one division and the bilinear sampling remain (on the CPU in channels_last
+    memory format, whose kernel is faster). When no geometric input
     needs a gradient (evaluation, frozen geometry) the arithmetic runs in place.
     """
     if K_src is None:
@@ -253,6 +254,10 @@ def inverse_warp(
         xy = p[:, :2]
         xy.div_(z.clamp_min(eps))
     grid = xy.permute(0, 2, 3, 1)  # (B,h,w,2) view, no copy
+    if source.device.type == "cpu":
+        # the CPU bilinear kernel vectorises over channels in channels_last: ~2x faster
+        # at C=32, still faster after paying the conversion (bench/warp.py)
+        source = source.contiguous(memory_format=torch.channels_last)
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
     lim = 1 + 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
     valid = (z > eps) & (xy[:, :1].abs() <= lim) & (xy[:, 1:].abs() <= lim)
