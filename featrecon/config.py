@@ -322,6 +322,20 @@ def _deep_merge(a: dict, b: dict) -> dict:
     return out
 
 
+def _field_type(key: str):
+    """The declared type of dotted ``key``, or None when it is not a config field."""
+    cls: Any = Config
+    typ = None
+    for part in key.split("."):
+        if not dataclasses.is_dataclass(cls):
+            return None
+        typ = _fields(cls).get(part)
+        if typ is None:
+            return None
+        cls = typ
+    return typ
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """``'train.lr=1e-4'`` -> ``('train.lr', '1e-4' parsed as YAML)``."""
     if "=" not in text:
@@ -351,6 +365,10 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
         _merge(cfg, updates, "", "", explicit)
     for text in overrides or []:
         key, value = parse_override(text)
+        if _field_type(key) in (str, list[str]):  # keep text as typed: sequence "09" stays "09"
+            raw = text.split("=", 1)[1].strip()
+            value = [v.strip().strip("'\"") for v in raw.strip("[]").replace(",", " ").split()] \
+                if _field_type(key) == list[str] else raw
         if key.startswith("feature.") and key.split(".")[1] not in _fields(FeatureConfig):
             # plugin-specific feature options: feature.foo=1 -> feature.options.foo
             cfg.feature.options[key.split(".", 1)[1]] = value

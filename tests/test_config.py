@@ -61,3 +61,9 @@ def test_cli_config_show(tmp_path, capsys):
     assert main(["config", "show", "--set", "train.stepz=42"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: unknown config key 'train.stepz' (did you mean 'train.steps'?)"]
+
+
+def test_string_overrides_keep_their_text():
+    cfg = load_config(None, ["data.test_sequences=[09, 10]", "data.train_sequences=00,01", "data.root=007"])
+    assert cfg.data.test_sequences == ["09", "10"] and cfg.data.train_sequences == ["00", "01"]
+    assert cfg.data.root == "007"

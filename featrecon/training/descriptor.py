@@ -49,7 +49,7 @@ from torch.utils.data import DataLoader, Subset
 
 from featrecon.config import Config, to_dict
 from featrecon.errors import ConfigError, FeatreconError
-from featrecon.io import atomic_write_text
+from featrecon.io import atomic_write_text, remove_stale_temps
 from featrecon.models.descriptor_net import WeerasekeraDescriptor
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
@@ -155,8 +155,6 @@ class DescriptorTrainer:
         self.gen.set_state(ckpt["rng"]["sampling"])
         self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
         self.bad_steps, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
-        for name in ("metrics.jsonl", "val.jsonl"):
-            _truncate_jsonl(self.out / name, self.step)
 
     def state(self) -> dict:
         return {"kind": "descriptor", "step": self.step, "config": to_dict(self.cfg), "cost": self.cost,
@@ -216,6 +214,10 @@ class DescriptorTrainer:
     def run(self) -> dict:
         cfg, d = self.cfg, self.cfg.descriptor
         self.out.mkdir(parents=True, exist_ok=True)
+        for name in (LATEST, "metrics.jsonl", "val.jsonl", "config.yaml", "run.json", "summary.json"):
+            remove_stale_temps(self.out / name)  # left by a process killed mid-write
+        for name in ("metrics.jsonl", "val.jsonl"):  # drop what a killed process logged past the checkpoint
+            _truncate_jsonl(self.out / name, self.step)
         write_run_info(self.out, cfg, "train-descriptor", {"resumed_at_step": self.step, "cost": self.cost})
         val_on = self.val_ds is not None and len(self.val_ds) > 0 and cfg.train.val_every > 0
         if val_on and self.step == 0:
