@@ -1,6 +1,6 @@
 """``python -m bench [--device cpu|cuda] [--quick]``: every benchmark of the project, one summary table.
 
-Runs bench/warp.py, bench/loader.py, bench/train_step.py and bench/eval_vo.py in this
+Runs bench/warp.py, bench/loader.py, bench/train_step.py, bench/memory.py and bench/eval_vo.py in this
 process, each measuring its own ratios within one run, then prints one table of the
 headline ratios and writes ``bench_results.json`` (or ``--json PATH``).
 """
@@ -21,7 +21,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="bench_results.json")
     args = ap.parse_args(argv)
     reps = "2" if args.quick else "5"
-    from bench import eval_vo, loader, train_step, warp
+    from bench import eval_vo, loader, memory, train_step, warp
 
     results, rows = {}, []
     t0 = time.time()
@@ -43,6 +43,8 @@ def main(argv=None) -> int:
         results.update(loader.main(["--epochs", "2" if args.quick else "3"]))
         rows.append(("loader 2 workers / CPU training step rate", results["loader"]["ratio_2_workers_over_train"],
                      ">= 2"))
+    print("\n== memory", flush=True)
+    results.update(memory.main(["--device", args.device, "--batches", *(["1", "4"] if args.quick else ["1", "2", "4", "8"])]))
     print("\n== eval_vo", flush=True)
     results["eval_vo"] = eval_vo.main(2 if args.quick else 3)
     rows.append(("kitti_odometry_errors 4541 frames: loop / vectorised", results["eval_vo"]["speedup"], ">= 20"))
