@@ -103,8 +103,12 @@ class LearnableDecoder(nn.Module):
     Five up-blocks (strides 16, 8, 4, 2 with encoder skips, then 1 without) with widths
     ``widths`` ending in ``feature_channels`` at full resolution; the head is a 3x3 conv
     to one channel + ReLU. ``forward(blobs, size)`` -> ``{"inv_depth": (B,1,*size),
-    "features": (B, feature_channels, *size)}``. The head starts with small weights
-    (std 1e-3) and bias 0.1 so the ReLU is active everywhere (initial depth ~10 m).
+    "features": (B, feature_channels, *size)}``. Like the bilinear decoder, the head's
+    output is scaled by 0.01 before the ReLU: Adam moves every weight by about ``lr`` per
+    step whatever the gradient size, and without the scaling the head's pre-activation
+    crossed zero everywhere within a few steps (a dead ReLU: measured in the synthetic
+    ablation). It starts with small weights (std 1e-3) and bias 10, so inverse depth starts
+    at 0.1 (depth ~10 m) with the ReLU active everywhere.
     """
 
     def __init__(self, channels: list[int], feature_channels: int = 32, widths=(256, 128, 64, 32)) -> None:
@@ -115,7 +119,7 @@ class LearnableDecoder(nn.Module):
         self.blocks = nn.ModuleList([_UpBlock(i, s, o) for i, s, o in zip(ins, skips, w)])
         self.head = nn.Conv2d(feature_channels, 1, 3, padding=1)
         nn.init.normal_(self.head.weight, std=1e-3)
-        nn.init.constant_(self.head.bias, 0.1)
+        nn.init.constant_(self.head.bias, 10.0)
 
     def forward(self, blobs: list[torch.Tensor], size) -> dict:
         x = blobs[4]
@@ -123,7 +127,7 @@ class LearnableDecoder(nn.Module):
         skips = list(reversed(blobs[:4])) + [None]
         for block, tgt, skip in zip(self.blocks, targets, skips):
             x = block(x, tgt, skip)
-        return {"inv_depth": F.relu(self.head(x)), "features": x}
+        return {"inv_depth": F.relu(0.01 * self.head(x)), "features": x}
 
 
 class DepthNet(nn.Module):
