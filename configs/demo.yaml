@@ -8,17 +8,17 @@ data:
   synthetic:
     frames: 150  # about 150 m per sequence: long enough for KITTI's 100 m segments
 train:
-  steps: 600
+  steps: 400
   batch_size: 4
   schedule: step
-  lr_step: 450
+  lr_step: 300
   log_every: 10
   ckpt_every: 100
   panel_every: 100
   val_every: 100
   val_batches: 4
 descriptor:
-  steps: 300
+  steps: 200
   batch_size: 4
   width: 256
   height: 80
