@@ -44,7 +44,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from featrecon.data import schema
-from featrecon.data.image_io import read_depth_png, read_rgb, write_depth_png, write_rgb
+from featrecon.data.image_io import KITTI_DEPTH_SCALE, read_depth_png, read_rgb, write_depth_png, write_rgb
 from featrecon.errors import DataError
 from featrecon.io import atomic_write_text
 
@@ -228,6 +228,8 @@ class PosedRGBDPairs(Dataset):
         max_pairs: keep only the first ``max_pairs`` pairs.
     """
 
+    depth_scale = KITTI_DEPTH_SCALE  # depth PNG value per metre
+
     def __init__(self, root, width: int | None = None, height: int | None = None, max_pairs: int | None = None):
         if (width is None) != (height is None):
             raise DataError(f"{root}: give both width and height, or neither")
@@ -253,7 +255,7 @@ class PosedRGBDPairs(Dataset):
         img = schema.resize_rgb(img, W, H)
         if not depth:
             return img, K, None
-        dep = read_depth_png(rec.depth_path)
+        dep = read_depth_png(rec.depth_path, self.depth_scale)
         if dep.shape != (h0, w0):
             raise DataError(f"{rec.depth_path}: depth is {dep.shape[1]}x{dep.shape[0]}, image {w0}x{h0}")
         if (W, H) != (w0, h0):

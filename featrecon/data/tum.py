@@ -28,11 +28,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from featrecon.data import schema
-from featrecon.data.image_io import TUM_DEPTH_SCALE, read_depth_png, read_rgb
+from featrecon.data.image_io import TUM_DEPTH_SCALE
 from featrecon.data.posed_rgbd import PosedRGBDPairs, ViewRecord
 from featrecon.errors import DataError
 
@@ -212,6 +210,8 @@ def read_tum_sequence(seq_dir: str | Path, intrinsics=TUM_DEFAULT_INTRINSICS, ma
 class TumRGBDPairs(PosedRGBDPairs):
     """Pairs of TUM RGB-D sequences (module docstring), resized to (width, height) if given."""
 
+    depth_scale = TUM_DEPTH_SCALE  # TUM depth PNGs: value / 5000 = metres
+
     def __init__(self, root, width: int | None = None, height: int | None = None, gap: int = 5, step: int = 1,
                  intrinsics=TUM_DEFAULT_INTRINSICS, max_dt: float = 0.02, max_pose_gap: float = 0.1,
                  max_pairs: int | None = None) -> None:
@@ -231,18 +231,3 @@ class TumRGBDPairs(PosedRGBDPairs):
         if not self.items:
             raise DataError(f"{self.root}: no TUM RGB-D pairs (no associated frames {gap} apart; "
                             f"max_dt={max_dt} s)")
-
-    def _load(self, rec: ViewRecord, depth: bool):
-        img = read_rgb(rec.rgb_path)
-        h0, w0 = img.shape[:2]
-        W, H = (w0, h0) if self.width is None else (self.width, self.height)
-        K = schema.scale_K(rec.K, W / w0, H / h0)
-        img = schema.resize_rgb(img, W, H)
-        if not depth:
-            return img, K, None
-        dep = read_depth_png(rec.depth_path, TUM_DEPTH_SCALE)
-        if dep.shape != (h0, w0):
-            raise DataError(f"{rec.depth_path}: depth is {dep.shape[1]}x{dep.shape[0]}, image {w0}x{h0}")
-        if (W, H) != (w0, h0):
-            dep = cv2.resize(dep, (W, H), interpolation=cv2.INTER_NEAREST)
-        return img, K, dep

@@ -49,7 +49,7 @@ from torch.utils.data import DataLoader, Subset
 
 from featrecon.config import Config, to_dict
 from featrecon.errors import ConfigError, FeatreconError
-from featrecon.io import atomic_write_text, remove_stale_temps
+from featrecon.io import atomic_write_text
 from featrecon.models.descriptor_net import WeerasekeraDescriptor
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
@@ -57,7 +57,7 @@ from featrecon.training.run_info import write_run_info
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon.training.descriptor_loss import (COSTS, descriptor_loss, inverse_depth_hypotheses,
                                                 matching_loss, project_hypotheses, sample_at, sample_pixels)
-from featrecon.training.trainer import _json_safe, _truncate_jsonl
+from featrecon.training.trainer import _json_safe, prepare_run_dir
 
 __all__ = ["COSTS", "sample_pixels", "inverse_depth_hypotheses", "project_hypotheses", "sample_at",
            "matching_loss", "descriptor_loss", "pair_datasets", "DescriptorTrainer"]
@@ -214,10 +214,7 @@ class DescriptorTrainer:
     def run(self) -> dict:
         cfg, d = self.cfg, self.cfg.descriptor
         self.out.mkdir(parents=True, exist_ok=True)
-        for name in (LATEST, "metrics.jsonl", "val.jsonl", "config.yaml", "run.json", "summary.json"):
-            remove_stale_temps(self.out / name)  # left by a process killed mid-write
-        for name in ("metrics.jsonl", "val.jsonl"):  # drop what a killed process logged past the checkpoint
-            _truncate_jsonl(self.out / name, self.step)
+        prepare_run_dir(self.out, self.step)
         write_run_info(self.out, cfg, "train-descriptor", {"resumed_at_step": self.step, "cost": self.cost})
         val_on = self.val_ds is not None and len(self.val_ds) > 0 and cfg.train.val_every > 0
         if val_on and self.step == 0:

@@ -241,10 +241,7 @@ class Trainer:
         cfg = self.cfg
         if self.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
-            for name in (LATEST, "metrics.jsonl", "val.jsonl", "config.yaml", "run.json", "summary.json"):
-                remove_stale_temps(self.out / name)  # left by a process killed mid-write
-            for name in ("metrics.jsonl", "val.jsonl"):  # drop what a killed process logged past the checkpoint
-                _truncate_jsonl(self.out / name, self.step)
+            prepare_run_dir(self.out, self.step)
             write_run_info(self.out, cfg, "train", {"world_size": self.world, "resumed_at_step": self.step})
         loader, val_loader = self._data()
         old_handlers = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)} \
@@ -406,6 +403,15 @@ def _plain(module):
 def _main_thread() -> bool:
     import threading
     return threading.current_thread() is threading.main_thread()
+
+
+def prepare_run_dir(out: Path, step: int) -> None:
+    """Before a (re)started run writes: remove temp files a killed process left, and drop
+    log records past ``step`` (the checkpoint the run continues from)."""
+    for name in (LATEST, "metrics.jsonl", "val.jsonl", "config.yaml", "run.json", "summary.json"):
+        remove_stale_temps(out / name)
+    for name in ("metrics.jsonl", "val.jsonl"):
+        _truncate_jsonl(out / name, step)
 
 
 def _truncate_jsonl(path: Path, step: int) -> None:
