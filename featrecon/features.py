@@ -26,6 +26,16 @@ class FeatureExtractor(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def from_depth_output(self, outputs: dict) -> torch.Tensor | None:
+        """The reference view's features when the depth net's forward already computed them.
+
+        ``outputs`` is the depth network's output dict for the reference batch. An extractor
+        that *is* (part of) the depth network returns its ``(B, C, H/s, W/s)`` features from
+        there, so the training system runs it only on the live views; every other extractor
+        returns ``None`` (the default) and is run on all three images.
+        """
+        return None
+
 
 @dataclass
 class FeatureContext:

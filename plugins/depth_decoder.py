@@ -15,6 +15,12 @@ already belongs to the training system, so registering it again would list its
 parameters under a second name (``feature.*``), duplicate them in the feature's
 ``state_dict`` (saved into checkpoints) and let ``feature.eval()`` flip the depth net's
 mode. This extractor therefore has no parameters and an empty ``state_dict``.
+
+The reference view's features are the ones the depth net computed with its depth
+(:meth:`from_depth_output`), so each step runs the depth net on the reference once and
+on the two live views once, not on the reference twice (a quarter less depth-net work).
+In training mode BatchNorm then normalises the reference features with the statistics of
+the reference batch alone, as it does for the depth, rather than those of all three views.
 """
 from __future__ import annotations
 
@@ -46,6 +52,10 @@ class DepthDecoderFeature(FeatureExtractor):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self._depth_net(images)["features"]
+
+    def from_depth_output(self, outputs: dict) -> torch.Tensor | None:
+        """The reference view's features come with its depth: no second pass over it."""
+        return outputs.get("features")
 
 
 def build(options: dict, context) -> DepthDecoderFeature:

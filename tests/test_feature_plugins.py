@@ -238,6 +238,32 @@ def test_depth_decoder_gradients(plugins, synth_kitti, detach):
         assert g is not None and g.abs().sum() > 0
 
 
+def test_depth_decoder_reuses_reference_features(plugins, synth_kitti):
+    """The reference's features come from the depth forward: same loss as running the extractor
+    on all three views (BatchNorm frozen), one depth-net pass fewer over the reference."""
+    torch.manual_seed(0)
+    net = DepthNet(encoder="resnet18", decoder="learnable")
+    fx = _build(plugins, "depth_decoder", depth_net=net)
+    cfg = load_config(overrides=[*TINY, "loss.weights=[0, 1, 0]"], updates={"feature": {"name": "depth_decoder"}})
+    batch = torch.utils.data.default_collate([KittiOdometry(synth_kitti, ["00"], W, H)[0]])
+
+    class Recompute(type(fx)):
+        def from_depth_output(self, outputs):
+            return None
+
+    seen = []
+    net.register_forward_hook(lambda m, i, o: seen.append(i[0].shape[0]))
+    results = {}
+    for name, extractor in [("reuse", fx), ("recompute", Recompute(net))]:
+        system = DepthVOSystem(cfg, net, VONet(), extractor).eval()
+        seen.clear()
+        _, terms, _ = system(batch)
+        results[name] = (terms["fr"], list(seen))
+    assert results["reuse"][1] == [1, 2] and results["recompute"][1] == [1, 3]
+    torch.testing.assert_close(results["reuse"][0], results["recompute"][0], rtol=1e-5, atol=1e-6)
+    assert results["reuse"][0] > 0
+
+
 # ---------------------------------------------------------------- end to end
 
 

@@ -8,6 +8,8 @@ One forward pass on a training batch (schema: :mod:`featrecon.data.schema`):
 4. ``L_ir`` = masked L1 between reference and each synthesised view (summed over views);
 5. ``L_fr`` = the same on dense features F of the three images, extracted once per step
    (one call on the concatenated batch) and warped with K scaled to the feature stride;
+   an extractor whose reference features came with the depth
+   (:meth:`~featrecon.features.FeatureExtractor.from_depth_output`) runs on the live views only;
 6. ``L_ds`` = edge-aware smoothness of inverse depth;
 7. ``L = l_ir L_ir + l_fr L_fr + l_ds L_ds``.
 
@@ -108,9 +110,14 @@ class DepthVOSystem(nn.Module):
         terms["ir"] = ir
 
         if self.feature is not None:
-            images = [ref] + [live for _, live, _, _ in views]
-            feats = self._features(torch.cat(images, 0)).float()
-            f_ref, *f_live = feats.split(ref.shape[0], 0)
+            lives = [live for _, live, _, _ in views]
+            f_ref = self.feature.from_depth_output(out)
+            if f_ref is None:
+                feats = self._features(torch.cat([ref] + lives, 0)).float()
+                f_ref, *f_live = feats.split(ref.shape[0], 0)
+            else:  # the depth net's own features: the reference's came with its depth
+                f_ref = (f_ref.detach() if self.detach_features else f_ref).float()
+                f_live = list(self._features(torch.cat(lives, 0)).float().split(ref.shape[0], 0)) if lives else []
             h, w = f_ref.shape[-2:]
             sx, sy = w / ref.shape[-1], h / ref.shape[-2]
             if (h, w) == tuple(inv_depth.shape[-2:]):
