@@ -61,7 +61,10 @@ class LossConfig:
     temporal: bool = True  # temporal reconstruction (I_L,t -> I_L,t+1, pose from the VO net)
     reduction: str = "sum"  # sum (released code: sum over C*H*W / batch) | mean (per pixel)
     smoothness: str = "paper"  # paper (|dD| exp(-|dI|)) | caffe (central diff, exp(-0.33 sum|dI|))
-    mask: bool = True  # ignore pixels that project outside the live view (paper/code: no mask)
+    # false (paper, code): every pixel counts, out-of-view taps sample 0. true ignores pixels that
+    # project outside the live view -- which makes "move the whole view out of frame" a zero-cost
+    # pose (measured: the VO net of Full-NYUv2 collapsed to it); see featrecon/losses.py.
+    mask: bool = False
 
 
 @dataclass

@@ -10,6 +10,14 @@ Reductions (``reduction=``):
   reduction matches the sum objective (up to the overall factor H*W) with weights
   ``[l_ir * 3, l_fr * C_feat, l_ds * 1]`` (masks aside), e.g. ``[3, 3.2, 10]`` for a
   32-channel feature; the smoothness term has one channel.
+
+Masks (``loss.mask``): by default every reference pixel counts, and a pixel that projects
+outside the live view is compared with the zeros the bilinear sampler returns there (the
+paper and the released code). Ignoring such pixels (``loss.mask=true``) has a degenerate
+optimum: a pose that moves the whole live view out of frame leaves no valid pixel and a
+loss of 0, below that of the true pose (``tests/test_losses.py`` shows it on rendered
+frames). A feature-loss run with the mask on measured exactly that: its VO net drove the
+temporal terms to 0 within 20 steps.
 """
 from __future__ import annotations
 

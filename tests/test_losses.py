@@ -54,3 +54,32 @@ def test_objective_weights():
     total = obj.combine({"ir": torch.tensor(2.0), "fr": torch.tensor(3.0), "ds": torch.tensor(0.5)})
     assert torch.isclose(total, torch.tensor(2.0 + 0.3 + 5.0))
     assert torch.isclose(obj.combine({"ir": torch.tensor(2.0), "ds": torch.tensor(0.5)}), torch.tensor(7.0))
+
+
+def test_out_of_view_pose_is_free_with_mask_and_costly_without():
+    """Rendered frames, true depth: the true pose vs one that translates 1 km sideways.
+
+    Without the mask (default) out-of-view pixels meet the sampler's zeros, so the true pose
+    wins; with ``loss.mask=true`` the out-of-view pose has no valid pixel and costs 0.
+    """
+    import numpy as np
+
+    from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
+    from featrecon.geometry import inverse_warp
+
+    seq = build_sequence(0, 0, 6, 128, 40, SynthConfig(clean=True))
+    a, b = render_frame(seq, 2), render_frame(seq, 3)
+    chw = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None].float()  # noqa: E731
+    ref, src = chw(b["left"]), chw(a["left"])
+    depth = torch.from_numpy(np.asarray(b["depth_left"], np.float32))[None, None]
+    K = torch.tensor(a["K"], dtype=torch.float32)[None]
+    T_true = torch.tensor(np.linalg.inv(a["T_world_left"]) @ b["T_world_left"], dtype=torch.float32)[None]
+    T_away = T_true.clone()
+    T_away[0, 0, 3] += 1000.0
+    cost = {}
+    for name, T in [("true", T_true), ("away", T_away)]:
+        warped, valid = inverse_warp(src, depth, T, K)
+        cost[name] = (reconstruction_l1(ref, warped), reconstruction_l1(ref, warped, valid), valid.float().mean())
+    assert cost["away"][2] == 0 and cost["true"][2] > 0.8
+    assert cost["away"][1] == 0 < cost["true"][1]  # masked: leaving the frame is the optimum
+    assert cost["away"][0] > 3 * cost["true"][0]  # unmasked (default): the true pose wins clearly
