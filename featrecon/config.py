@@ -61,10 +61,10 @@ class LossConfig:
     temporal: bool = True  # temporal reconstruction (I_L,t -> I_L,t+1, pose from the VO net)
     reduction: str = "sum"  # sum (released code: sum over C*H*W / batch) | mean (per pixel)
     smoothness: str = "paper"  # paper (|dD| exp(-|dI|)) | caffe (central diff, exp(-0.33 sum|dI|))
-    # false (paper, code): every pixel counts, out-of-view taps sample 0. true ignores pixels that
-    # project outside the live view -- which makes "move the whole view out of frame" a zero-cost
-    # pose (measured: the VO net of Full-NYUv2 collapsed to it); see featrecon/losses.py.
-    mask: bool = False
+    # reference pixels that project outside the live view (see featrecon/losses.py):
+    # zeros (paper, code: compared with the sampler's zeros) | ignore (masked out; a pose that
+    # leaves the frame then costs 0) | live (compared with the live view's pixel at the same place)
+    out_of_view: str = "zeros"
 
 
 @dataclass
@@ -102,6 +102,9 @@ class TrainConfig:
     val_batches: int = 4  # batches per validation round
     max_bad_steps: int = 10  # stop after this many consecutive NaN/Inf steps
     grad_clip: float = 0.0  # clip gradient norm (0 = off)
+    # fused Adam kernel: faster, and it skips a non-finite step on the device (found_inf), so the
+    # step has no host sync; bad steps are counted and max_bad_steps checked at log/ckpt steps
+    fused_adam: bool = True
 
 
 @dataclass
@@ -147,6 +150,7 @@ _CHOICES = {
     "model.pose_convention": ("se3", "caffe", "rt"),
     "loss.reduction": ("sum", "mean"),
     "loss.smoothness": ("paper", "caffe"),
+    "loss.out_of_view": ("zeros", "ignore", "live"),
     "train.schedule": ("plateau", "step", "none"),
     "train.amp": ("none", "bf16", "fp16"),
     "eval.crop": ("garg", "none"),

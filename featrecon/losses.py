@@ -11,13 +11,19 @@ Reductions (``reduction=``):
   ``[l_ir * 3, l_fr * C_feat, l_ds * 1]`` (masks aside), e.g. ``[3, 3.2, 10]`` for a
   32-channel feature; the smoothness term has one channel.
 
-Masks (``loss.mask``): by default every reference pixel counts, and a pixel that projects
-outside the live view is compared with the zeros the bilinear sampler returns there (the
-paper and the released code). Ignoring such pixels (``loss.mask=true``) has a degenerate
-optimum: a pose that moves the whole live view out of frame leaves no valid pixel and a
-loss of 0, below that of the true pose (``tests/test_losses.py`` shows it on rendered
-frames). A feature-loss run with the mask on measured exactly that: its VO net drove the
-temporal terms to 0 within 20 steps.
+Out-of-view pixels (``loss.out_of_view``, applied by :func:`fill_out_of_view`): a reference
+pixel that projects outside the live view has nothing to be compared with.
+
+* ``"zeros"`` (default; the paper and the released code): it is compared with the zeros
+  the bilinear sampler returns there. Every pixel counts, but the error pulls depth at the
+  image margins (stereo: the left margin) towards values that keep the tap inside the view.
+* ``"ignore"``: it is masked out. This has a degenerate optimum: a pose that moves the whole
+  live view out of frame leaves no valid pixel and a loss of 0, below the true pose's
+  (``tests/test_losses.py`` shows it on rendered frames); a Full-NYUv2 run measured exactly
+  that, its VO net drove the temporal terms to 0 within 20 steps.
+* ``"live"``: it is compared with the live view's own pixel at the same place (the error of
+  not warping at all). That costs as much as no motion, so leaving the frame gains nothing,
+  and it gives no gradient, so it pulls on nothing.
 """
 from __future__ import annotations
 
@@ -25,9 +31,26 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["reconstruction_l1", "edge_aware_smoothness", "Objective", "REDUCTIONS"]
+__all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "Objective", "REDUCTIONS",
+           "OUT_OF_VIEW"]
 
 REDUCTIONS = ("sum", "mean")
+OUT_OF_VIEW = ("zeros", "ignore", "live")
+
+
+def fill_out_of_view(warped: torch.Tensor, valid: torch.Tensor, live: torch.Tensor, mode: str):
+    """Apply ``loss.out_of_view`` -> ``(synthesised, mask or None)`` for :func:`reconstruction_l1`.
+
+    warped, live: (B, C, H, W) -- the synthesised view and the unwarped live view (images or
+    features); valid: (B, 1, H, W) bool, True where the tap lies inside the live view.
+    """
+    if mode == "zeros":
+        return warped, None  # the sampler already returned zeros outside
+    if mode == "ignore":
+        return warped, valid
+    if mode == "live":
+        return torch.where(valid, warped, live.to(warped.dtype)), None
+    raise ValueError(f"out_of_view must be one of {OUT_OF_VIEW}, got {mode!r}")
 
 
 def _reduce(err: torch.Tensor, mask: torch.Tensor | None, reduction: str) -> torch.Tensor:

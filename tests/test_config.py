@@ -11,6 +11,7 @@ def test_defaults_follow_the_paper():
     assert cfg.loss.weights == [1.0, 0.1, 10.0]
     assert (cfg.data.width, cfg.data.height) == (608, 160)
     assert cfg.train.lr == 1e-3 and cfg.train.betas == [0.9, 0.999] and cfg.train.eps == 1e-8
+    assert cfg.loss.out_of_view == "zeros"  # no mask (paper, released code)
 
 
 def test_yaml_delta_base_and_overrides(tmp_path):
@@ -67,3 +68,18 @@ def test_string_overrides_keep_their_text():
     cfg = load_config(None, ["data.test_sequences=[09, 10]", "data.train_sequences=00,01", "data.root=007"])
     assert cfg.data.test_sequences == ["09", "10"] and cfg.data.train_sequences == ["00", "01"]
     assert cfg.data.root == "007"
+
+
+def test_stored_configs_of_earlier_versions_still_load():
+    """Checkpoints written before ``loss.mask`` became ``loss.out_of_view`` keep loading."""
+    from featrecon.training.checkpoint import checkpoint_config
+
+    for mask, mode in [(True, "ignore"), (False, "zeros")]:
+        stored = to_dict(Config())
+        del stored["loss"]["out_of_view"]
+        stored["loss"]["mask"] = mask
+        assert checkpoint_config({"config": stored}).loss.out_of_view == mode
+    stored = to_dict(Config())
+    stored["loss"]["masks"] = True  # anything else unknown is still an error
+    with pytest.raises(Exception, match="masks"):
+        checkpoint_config({"config": stored})

@@ -2,7 +2,7 @@
 import torch
 from kornia.losses import inverse_depth_smoothness_loss
 
-from featrecon.losses import Objective, edge_aware_smoothness, reconstruction_l1
+from featrecon.losses import OUT_OF_VIEW, Objective, edge_aware_smoothness, fill_out_of_view, reconstruction_l1
 
 
 def test_l1_sum_and_mean_reductions():
@@ -56,11 +56,12 @@ def test_objective_weights():
     assert torch.isclose(obj.combine({"ir": torch.tensor(2.0), "ds": torch.tensor(0.5)}), torch.tensor(7.0))
 
 
-def test_out_of_view_pose_is_free_with_mask_and_costly_without():
+def test_out_of_view_modes_on_a_pose_that_leaves_the_frame():
     """Rendered frames, true depth: the true pose vs one that translates 1 km sideways.
 
-    Without the mask (default) out-of-view pixels meet the sampler's zeros, so the true pose
-    wins; with ``loss.mask=true`` the out-of-view pose has no valid pixel and costs 0.
+    ``ignore``: the out-of-view pose has no valid pixel and costs 0 (the degenerate optimum).
+    ``zeros`` (default) and ``live``: the true pose wins clearly; ``live`` makes leaving the
+    frame cost exactly the unwarped error, and out-of-view pixels give no gradient.
     """
     import numpy as np
 
@@ -79,7 +80,14 @@ def test_out_of_view_pose_is_free_with_mask_and_costly_without():
     cost = {}
     for name, T in [("true", T_true), ("away", T_away)]:
         warped, valid = inverse_warp(src, depth, T, K)
-        cost[name] = (reconstruction_l1(ref, warped), reconstruction_l1(ref, warped, valid), valid.float().mean())
-    assert cost["away"][2] == 0 and cost["true"][2] > 0.8
-    assert cost["away"][1] == 0 < cost["true"][1]  # masked: leaving the frame is the optimum
-    assert cost["away"][0] > 3 * cost["true"][0]  # unmasked (default): the true pose wins clearly
+        assert (valid.float().mean() > 0.8) if name == "true" else not valid.any()
+        cost[name] = {m: reconstruction_l1(ref, *fill_out_of_view(warped, valid, src, m)) for m in OUT_OF_VIEW}
+    assert cost["away"]["ignore"] == 0 < cost["true"]["ignore"]  # masked: leaving the frame is the optimum
+    assert cost["away"]["zeros"] > 3 * cost["true"]["zeros"]
+    torch.testing.assert_close(cost["away"]["live"], reconstruction_l1(ref, src))  # = not warping at all
+    assert cost["away"]["live"] > 1.5 * cost["true"]["live"]
+
+    d = depth.clone().requires_grad_(True)
+    warped, valid = inverse_warp(src, d, T_away, K)
+    reconstruction_l1(ref, *fill_out_of_view(warped, valid, src, "live")).backward()
+    assert d.grad.abs().max() == 0

@@ -13,6 +13,8 @@ from featrecon.config import load_config
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
 from featrecon.errors import ConfigError, FeatreconError
+from featrecon.geometry import inverse_warp
+from featrecon.losses import reconstruction_l1
 from featrecon.training.checkpoint import load_checkpoint
 from featrecon.training.trainer import Trainer
 
@@ -29,7 +31,7 @@ def _params(path):
 
 
 class OnePair(torch.utils.data.Dataset):
-    """One clean synthetic stereo pair, as a training sample (stereo only)."""
+    """One clean synthetic stereo pair, as a training sample (stereo only), with its true depth."""
 
     def __init__(self, w=128, h=40):
         seq = build_sequence(0, 0, 2, w, h, SynthConfig(clean=True))
@@ -38,6 +40,7 @@ class OnePair(torch.utils.data.Dataset):
         self.sample = {"ref": chw(f["left"]), "live_stereo": chw(f["right"]), "live_temporal": chw(f["left"]),
                        "K": torch.from_numpy(f["K"]).float(), "K_stereo": torch.from_numpy(f["K"]).float(),
                        "T_ref_to_stereo": torch.from_numpy(f["T_left_to_right"]).float()}
+        self.depth = torch.from_numpy(f["depth_left"]).float()[None, None]
 
     def __len__(self):
         return 1
@@ -45,16 +48,26 @@ class OnePair(torch.utils.data.Dataset):
     def __getitem__(self, i):
         return self.sample
 
+    def true_depth_loss(self) -> float:
+        """L_ir of the stereo view synthesised with the rendered depth: what a perfect net reaches."""
+        s = self.sample
+        warped, _ = inverse_warp(s["live_stereo"][None], self.depth, s["T_ref_to_stereo"][None], s["K"][None])
+        return float(reconstruction_l1(s["ref"][None], warped))
+
 
 def test_baseline_overfits_one_stereo_pair(tmp_path):
-    """Gradient-flow check: the photometric loss on one pair drops by more than half in 200 steps."""
+    """Gradient-flow check: in 200 steps on one pair the photometric loss closes most of the gap
+    between the untrained net's and the rendered depth's (every pixel counts: the left margin
+    that sees outside the right view stays in both)."""
     cfg = load_config(None, TINY + ["train.steps=200", "train.batch_size=1", "loss.temporal=false",
                                     "model.encoder=resnet50_1by2", "train.schedule=none"])
-    Trainer(cfg, tmp_path, datasets=(OnePair(), None), quiet=True).run()
+    pair = OnePair()
+    Trainer(cfg, tmp_path, datasets=(pair, None), quiet=True).run()
     log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    first, last = log[0]["ir"], min(r["ir"] for r in log[-20:])
+    first, last, floor = log[0]["ir"], min(r["ir"] for r in log[-20:]), pair.true_depth_loss()
     assert len(log) == 200 and log[-1]["step"] == 200
-    assert last < 0.5 * first, (first, last)
+    assert floor < 0.6 * first, (first, floor)
+    assert first - last > 0.8 * (first - floor), (first, last, floor)
 
 
 def test_resume_continues_exactly(tmp_path, tiny_synthetic_root):

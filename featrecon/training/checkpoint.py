@@ -71,9 +71,21 @@ def _unpickling_reason(exc: Exception) -> str:
     return next((ln for ln in lines if not ln.startswith(boiler)), lines[0] if lines else type(exc).__name__)
 
 
+def _migrate_config(stored: dict) -> dict:
+    """Stored configs of earlier versions -> the current keys (checkpoints stay loadable).
+
+    * ``loss.mask`` (bool) became ``loss.out_of_view``: true -> ``ignore``, false -> ``zeros``.
+    """
+    loss = stored.get("loss")
+    if isinstance(loss, dict) and "mask" in loss and "out_of_view" not in loss:
+        stored = {**stored, "loss": {k: v for k, v in loss.items() if k != "mask"}}
+        stored["loss"]["out_of_view"] = "ignore" if loss["mask"] else "zeros"
+    return stored
+
+
 def checkpoint_config(ckpt: dict, path: str | os.PathLike = "checkpoint") -> Config:
     try:
-        return from_dict(ckpt["config"], where=f"{path}: stored config: ")
+        return from_dict(_migrate_config(ckpt["config"]), where=f"{path}: stored config: ")
     except (KeyError, ConfigError) as exc:
         raise CheckpointError(f"{path}: stored config is unusable ({exc})") from None
 

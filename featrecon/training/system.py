@@ -5,7 +5,8 @@ One forward pass on a training batch (schema: :mod:`featrecon.data.schema`):
 1. depth net on the reference view I_L,t+1 -> inverse depth, depth;
 2. VO net on [I_L,t, I_L,t+1] -> T_ref_to_temporal (when ``loss.temporal``);
 3. synthesise the reference from each live view with :func:`inverse_warp`;
-4. ``L_ir`` = masked L1 between reference and each synthesised view (summed over views);
+4. ``L_ir`` = L1 between reference and each synthesised view (summed over views; pixels that
+   project outside the live view as ``loss.out_of_view`` says);
 5. ``L_fr`` = the same on dense features F of the three images, extracted once per step
    (one call on the concatenated batch) and warped with K scaled to the feature stride;
    an extractor whose reference features came with the depth
@@ -27,7 +28,7 @@ from torch import nn
 from featrecon.config import Config
 from featrecon.features import FeatureExtractor
 from featrecon.geometry import inverse_warp, scale_intrinsics
-from featrecon.losses import Objective
+from featrecon.losses import Objective, fill_out_of_view
 from featrecon.models import DepthNet, VONet
 
 
@@ -58,7 +59,7 @@ class DepthVOSystem(nn.Module):
         self.feature = feature
         self.stereo = cfg.loss.stereo
         self.temporal = cfg.loss.temporal
-        self.mask = cfg.loss.mask
+        self.out_of_view = cfg.loss.out_of_view
         self.detach_features = cfg.feature.detach
         self.objective = Objective(tuple(cfg.loss.weights), cfg.loss.reduction, cfg.loss.smoothness)
         if feature is not None and not feature.trainable:
@@ -102,8 +103,8 @@ class DepthVOSystem(nn.Module):
         ir = 0.0
         for name, live, T, K_live in views:
             warped, valid = self._warp(live, depth, T, K, K_live)
-            mask = valid if self.mask else None
-            term = self.objective.image_term(ref.float(), warped, mask)
+            synth, mask = fill_out_of_view(warped, valid, live.float(), self.out_of_view)
+            term = self.objective.image_term(ref.float(), synth, mask)
             terms[f"ir_{name}"] = term
             ir = ir + term
             out[f"warped_{name}"], out[f"valid_{name}"] = warped, valid
@@ -129,7 +130,8 @@ class DepthVOSystem(nn.Module):
             fr = 0.0
             for (name, _, T, K_live), f_src in zip(views, f_live):
                 warped_f, valid_f = self._warp(f_src, depth_f, T, K_f, scale_intrinsics(K_live.float(), sx, sy))
-                term = self.objective.feature_term(f_ref, warped_f, valid_f if self.mask else None)
+                synth_f, mask_f = fill_out_of_view(warped_f, valid_f, f_src, self.out_of_view)
+                term = self.objective.feature_term(f_ref, synth_f, mask_f)
                 terms[f"fr_{name}"] = term
                 fr = fr + term
             terms["fr"] = fr
