@@ -35,9 +35,10 @@ def main(argv=None) -> int:
     extra = ["--amp", "bf16", "--compile"] if args.device.startswith("cuda") else []
     results.update(train_step.main(["--device", args.device, "--repeats", reps, *extra]))
     ts = [r for r in results["train_step"] if "error" not in r]
-    rows.append(("train step 608x160 b4: non-network overhead", ts[0]["overhead"], "<= 0.25"))
+    default = next((r for r in ts if r["variant"].startswith("default")), ts[0])
+    rows.append(("train step 608x160 b4: non-network overhead (default)", default["overhead"], "<= 0.25"))
     for r in ts[1:]:
-        rows.append((f"train step images/s: {r['variant']} / fp32 default", r["speedup"], "> 1"))
+        rows.append((f"train step images/s: {r['variant']} / before", r["speedup"], "> 1"))
     if args.device == "cpu":
         print("\n== loader", flush=True)
         results.update(loader.main(["--epochs", "2" if args.quick else "3"]))

@@ -4,9 +4,13 @@ At 608x160, batch 4 on this machine (CPU by default): the Temporal objective wit
 ``rgb`` feature loss (stereo + temporal warps, image and feature L1, smoothness) versus
 the depth and VO networks' forward+backward on the same inputs with a trivial loss.
 ``overhead = full / networks - 1`` is the cost of everything that is not the networks
-(warps, losses, features, data handling); target <= 25 %. Variants (channels_last,
-fused Adam, torch.compile with --compile) are measured in the same run and reported as
-images/s with their ratio to the fp32 default.
+(warps, losses, features, NaN handling); target <= 25 %. The step is the trainer's own
+code (:class:`~featrecon.training.trainer.Trainer` built from the config, its
+``_apply_step_sync_free`` or checked ``_apply_step``). Variants are measured in the same
+run and reported as images/s with their ratio to the first row, "before": the step as it
+was before the sync-free work (foreach Adam, a host check for NaN/Inf every step); then
+the default (fused Adam, non-finite steps skipped on the device), channels_last, autocast
+(--amp) and torch.compile (--compile).
 
     python bench/train_step.py [--device cpu|cuda] [--batch 4] [--repeats 5] [--compile] [--amp bf16]
 """
@@ -66,33 +70,45 @@ def time_fn(fn, device, repeats):
     return best
 
 
-def variant(name, device, B, H, W, repeats, amp="none", channels_last=False, fused=False, compile_nets=False):
-    system = build(device, channels_last=channels_last, compile_nets=compile_nets)
+def trainer_for(device, overrides=()):
+    """A real :class:`Trainer` (Temporal + rgb, 608x160 defaults) whose step code the bench times."""
+    import tempfile
+
+    from featrecon.training.trainer import Trainer
+
+    cfg = load_config(None, ["feature.name=rgb", f"train.device={device}", *overrides])
+    return Trainer(cfg, tempfile.mkdtemp(prefix="featrecon_bench_"), datasets=(None, None), quiet=True)
+
+
+def variant(name, device, B, H, W, repeats, overrides=()):
+    """Time the trainer's own step (forward, backward, NaN handling, Adam) and the networks alone."""
+    tr = trainer_for(device, overrides)
+    system, cl = tr.system, tr.cfg.train.channels_last
     system.train()
-    batch = make_batch(B, H, W, device, channels_last)
-    params = [p for p in system.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=1e-4, fused=fused or None)
+    batch = make_batch(B, H, W, device, cl)
+    amp = tr.cfg.train.amp
 
     def full():
         with autocast_context(device, amp):
-            total, _, _ = system(batch)
-        opt.zero_grad(set_to_none=True)
-        total.backward()
-        opt.step()
+            total, terms, _ = tr.model(batch)
+        if tr.sync_free:
+            tr._apply_step_sync_free(total)
+        else:
+            tr._apply_step(total, terms)
 
     def nets_only():
         with autocast_context(device, amp):
             out = system.depth_net(batch["ref"])
             T = system.vo_net(batch["live_temporal"], batch["ref"])["T"]
             loss = out["inv_depth"].float().mean() + T.float().sum()
-        opt.zero_grad(set_to_none=True)
+        tr.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        opt.step()
+        tr.optimizer.step()
 
     t_full = time_fn(full, device, repeats)
     t_nets = time_fn(nets_only, device, repeats)
     res = {"variant": name, "full_s": t_full, "nets_s": t_nets, "overhead": t_full / t_nets - 1,
-           "images_per_s": B / t_full}
+           "images_per_s": B / t_full, "sync_free": tr.sync_free}
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
         full()
@@ -113,22 +129,27 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     B, H, W = args.batch, args.height, args.width
-    variants = [("fp32 default", {}), ("channels_last", {"channels_last": True}),
-                ("fused Adam", {"fused": True}), ("channels_last + fused Adam", {"channels_last": True, "fused": True})]
+    # the first row is "before": the session-1 step (foreach Adam, host checks for NaN every step)
+    before = ["train.fused_adam=false"]
+    variants = [("before: foreach Adam, host NaN checks", before),
+                ("default: fused Adam, sync-free step", []),
+                ("default + channels_last", ["train.channels_last=true"])]
     if args.amp:
-        variants.append((f"{args.amp} autocast", {"amp": args.amp}))
-        variants.append((f"{args.amp} + channels_last", {"amp": args.amp, "channels_last": True}))
+        variants.append((f"{args.amp} autocast", [f"train.amp={args.amp}"]))
+        variants.append((f"{args.amp} + channels_last", [f"train.amp={args.amp}", "train.channels_last=true"]))
     if args.compile:
-        variants.append(("compiled", {"compile_nets": True}))
+        variants.append(("compiled", ["train.compile=true"]))
+        if args.amp:
+            variants.append((f"compiled + {args.amp}", ["train.compile=true", f"train.amp={args.amp}"]))
     rows = []
-    for name, kw in variants:
+    for name, kw in variants:  # kw: --set overrides of the trainer config
         try:
-            rows.append(variant(name, device, B, H, W, args.repeats, **kw))
+            rows.append(variant(name, device, B, H, W, args.repeats, kw))
         except Exception as exc:  # a variant unsupported on this platform
             rows.append({"variant": name, "error": f"{type(exc).__name__}: {str(exc)[:100]}"})
     base = rows[0]["images_per_s"]
     print(f"training step, Temporal + rgb feature, {W}x{H} batch {B} on {device} (best of {args.repeats})")
-    print("| variant | full step s | networks fwd+bwd+Adam s | non-network overhead | images/s | vs default |")
+    print("| variant | full step s | networks fwd+bwd+Adam s | non-network overhead | images/s | vs before |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:

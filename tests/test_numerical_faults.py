@@ -94,6 +94,8 @@ def test_transient_nan_batches_are_skipped_and_counted(tmp_path):
     # parameters and BatchNorm statistics stay finite (a NaN batch must not reach running_mean)
     assert _all_finite(ck["models"]["depth_net"])
     assert all(_all_finite(st) for st in ck["optimizer"]["state"].values())
+    # skipped steps leave Adam's step counters alone (fused Adam's found_inf): 6 steps, 3 applied
+    assert {float(st["step"]) for st in ck["optimizer"]["state"].values()} == {3.0}
 
 
 def test_persistent_nan_stops_naming_the_term_and_the_last_checkpoint(tmp_path):

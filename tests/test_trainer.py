@@ -160,3 +160,48 @@ def test_ddp_two_gloo_processes_end_identical(tmp_path, tiny_synthetic_root):
     saved = ckpt["models"]["vo_net"]
     assert all(torch.equal(saved[k], a["vo_net." + k]) for k in saved if "vo_net." + k in a)
     assert saved["fc3.weight"].abs().sum() > 0  # trained away from the zero (identity) init
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_steps_read_nothing_back_between_logging_steps(tmp_path, monkeypatch, tiny_synthetic_root, fused):
+    """With fused Adam no host read (item/bool/float/int/tolist of a tensor) happens in the step
+    (forward, backward, optimiser, step bookkeeping); the counters are read at logging steps
+    only. The checked path (train.fused_adam=false) reads every step: the probe sees it."""
+    from featrecon.training import step_health
+    from featrecon.training.system import DepthVOSystem
+
+    reads, active = [], [False]
+    for name in ("item", "__bool__", "__float__", "__int__", "tolist"):
+        orig = getattr(torch.Tensor, name)
+
+        def probe(self, *a, _orig=orig, _name=name, **k):
+            if active[0]:
+                reads.append(_name)
+            return _orig(self, *a, **k)
+        monkeypatch.setattr(torch.Tensor, name, probe)
+
+    def counted(fn):
+        def wrapper(*a, **k):
+            outer, active[0] = active[0], True
+            try:
+                return fn(*a, **k)
+            finally:
+                active[0] = outer
+        return wrapper
+    monkeypatch.setattr(DepthVOSystem, "forward", counted(DepthVOSystem.forward))
+    monkeypatch.setattr(Trainer, "_apply_step_sync_free", counted(Trainer._apply_step_sync_free))
+    monkeypatch.setattr(Trainer, "_apply_step", counted(Trainer._apply_step))
+    monkeypatch.setattr(step_health.StepHealth, "update", counted(step_health.StepHealth.update))
+    checks = []
+    read = step_health.StepHealth.read
+    monkeypatch.setattr(step_health.StepHealth, "read", lambda self: checks.append(1) or read(self))
+
+    cfg = load_config(None, TINY + ["train.steps=6", "train.log_every=3", f"train.fused_adam={str(fused).lower()}"])
+    trainer = Trainer(cfg, tmp_path, datasets=_datasets(tiny_synthetic_root), quiet=True)
+    assert trainer.sync_free == fused
+    summary = trainer.run()
+    assert summary["finished"] and summary["bad_steps"] == 0
+    if fused:
+        assert reads == [] and len(checks) == 3  # steps 3 and 6, and once after the loop
+    else:
+        assert len(reads) >= 6 and checks == []  # at least one read per step

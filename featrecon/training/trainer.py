@@ -38,6 +38,7 @@ from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_check
 from featrecon.training.panels import training_panel, write_png
 from featrecon.training.run_info import write_run_info
 from featrecon.training.sampler import ResumableBatchSampler
+from featrecon.training.step_health import StepHealth
 from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
 from featrecon.training.validation import validate
 
@@ -126,8 +127,7 @@ class Trainer:
         self.model = dist_utils.wrap_ddp(self.system, self.device) if self.world > 1 else self.system
         params = [p for p in self.system.parameters() if p.requires_grad]
         self.params = params
-        self.optimizer = torch.optim.Adam(params, lr=cfg.train.lr, betas=tuple(cfg.train.betas), eps=cfg.train.eps,
-                                          weight_decay=cfg.train.weight_decay)
+        self.optimizer = self._adam(params)
         if cfg.train.schedule == "step":
             self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, cfg.train.lr_step, cfg.train.lr_gamma)
         elif cfg.train.schedule == "plateau":
@@ -138,8 +138,25 @@ class Trainer:
             self.scheduler = None
         self.scaler = torch.amp.GradScaler("cuda") if (cfg.train.amp == "fp16" and self.device.type == "cuda") \
             else None
+        # sync-free steps need fused Adam's found_inf; fp16's GradScaler keeps the checked path
+        self.sync_free = self.fused and self.scaler is None
         if self._resume_from is not None:
             self._load_resume(self._resume_from)
+
+    def _adam(self, params) -> torch.optim.Adam:
+        """Adam with the fused kernel when ``train.fused_adam`` and this torch/device support it."""
+        t = self.cfg.train
+        kw = dict(lr=t.lr, betas=tuple(t.betas), eps=t.eps, weight_decay=t.weight_decay)
+        self.fused = False
+        if t.fused_adam:
+            try:
+                opt = torch.optim.Adam(params, fused=True, **kw)
+                self.fused = True
+                return opt
+            except (RuntimeError, TypeError, ValueError) as exc:  # e.g. an old torch without CPU fused Adam
+                print(f"warning: fused Adam unavailable ({exc}); using the foreach implementation, which checks "
+                      "every step for non-finite values with a host sync", file=sys.stderr)
+        return torch.optim.Adam(params, **kw)
 
     def _compile(self) -> None:
         try:
@@ -168,6 +185,13 @@ class Trainer:
         if "feature" in ckpt["models"] and self.system.feature is not None:
             load_state(self.system.feature, ckpt["models"]["feature"], "feature", path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
+        for group in self.optimizer.param_groups:  # this run's Adam flavour, whatever the checkpoint's was
+            group["fused"] = True if self.fused else None
+            group["foreach"] = None
+        if self.fused:  # fused Adam keeps its step counters on the parameters' device
+            for p, st in self.optimizer.state.items():
+                if torch.is_tensor(st.get("step")):
+                    st["step"] = st["step"].to(p.device, torch.float32)
         if self.scheduler is not None and ckpt.get("scheduler"):
             self.scheduler.load_state_dict(ckpt["scheduler"])
         if self.scaler is not None and ckpt.get("scaler"):
@@ -262,8 +286,9 @@ class Trainer:
             bar = tqdm(total=cfg.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
                        file=sys.stderr)
         log_f = open(self.out / "metrics.jsonl", "a") if self.is_main else None
-        consecutive_bad = 0
-        last_good = None
+        self._streak, self._last_good = 0, None  # checked path: consecutive bad steps, last good step
+        self.health = StepHealth(self.device)
+        self._bad_base = self.bad_steps  # bad steps before this run segment (resume)
         t_last, step_last = time.perf_counter(), self.step
         self.system.train()
         buffers = list(self.system.buffers())  # BatchNorm statistics: restored when a step is skipped
@@ -276,24 +301,10 @@ class Trainer:
                                  else v) for k, v in batch.items()}
                 with autocast_context(self.device, cfg.amp):
                     total, terms, out = self.model(batch)
-                bad_term = self._apply_step(total, terms)
-                self.step += 1
-                self.samples += gbs
-                if bad_term is None:
-                    consecutive_bad = 0
-                    last_good = self.step
+                if self.sync_free:
+                    self._step_sync_free(total, terms, buffers, saved_buffers)
                 else:
-                    with torch.no_grad():  # a NaN batch must not poison the running statistics
-                        for b, old in zip(buffers, saved_buffers):
-                            b.copy_(old)
-                    self.bad_steps += 1
-                    consecutive_bad += 1
-                    if consecutive_bad >= cfg.max_bad_steps:
-                        ck = self.out / LATEST
-                        at = f" (step {self.saved_step})" if self.saved_step is not None else ""
-                        where = f"last good checkpoint: {ck}{at}" if ck.exists() else "no checkpoint was written"
-                        raise NumericalFault(f"{consecutive_bad} consecutive steps with non-finite {bad_term} "
-                                             f"(step {self.step}, last finite step {last_good}); {where}")
+                    self._step_checked(total, terms, buffers, saved_buffers)
                 if isinstance(self.scheduler, torch.optim.lr_scheduler.StepLR):
                     self.scheduler.step()
                 if self.step % cfg.log_every == 0 or self.step == cfg.steps:
@@ -317,13 +328,16 @@ class Trainer:
                     self._validate(val_loader)
                 if self.step % cfg.ckpt_every == 0 and self.step < cfg.steps:
                     self.save()
-                if self._stop_requested():
+                # under DDP asking the other ranks costs a sync: sync-free runs ask at check steps only
+                if (not self.sync_free or self.world == 1 or self._is_check_step()) and self._stop_requested():
                     break
         finally:
             if bar is not None:
                 bar.close()
             if log_f is not None:
                 log_f.close()
+        if self.sync_free:
+            self._check_health(terms=None)
         interrupted = self._stop_signal is not None and self.step < cfg.steps
         if val_loader is not None and cfg.val_every and not interrupted and self.step % cfg.val_every != 0:
             self._validate(val_loader)
@@ -335,8 +349,82 @@ class Trainer:
             atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
         return summary
 
+    def _step_sync_free(self, total, terms, buffers, saved_buffers) -> None:
+        ok = self._apply_step_sync_free(total)
+        with torch.no_grad():  # a skipped step leaves the BatchNorm statistics as they were
+            for b, old in zip(buffers, saved_buffers):
+                b.copy_(torch.where(ok, b, old))
+        self.step += 1
+        self.samples += self.cfg.train.batch_size * self.world
+        self.health.update(ok, self.step)
+        if self._is_check_step():
+            self._check_health(terms)
+
+    def _step_checked(self, total, terms, buffers, saved_buffers) -> None:
+        bad_term = self._apply_step(total, terms)
+        self.step += 1
+        self.samples += self.cfg.train.batch_size * self.world
+        if bad_term is None:
+            self._streak, self._last_good = 0, self.step
+            return
+        with torch.no_grad():  # a NaN batch must not poison the running statistics
+            for b, old in zip(buffers, saved_buffers):
+                b.copy_(old)
+        self.bad_steps += 1
+        self._streak += 1
+        if self._streak >= self.cfg.train.max_bad_steps:
+            raise NumericalFault(f"{self._streak} consecutive steps with non-finite {bad_term} "
+                                 f"(step {self.step}, last finite step {self._last_good}); {self._last_checkpoint()}")
+
+    def _last_checkpoint(self) -> str:
+        ck = self.out / LATEST
+        at = f" (step {self.saved_step})" if self.saved_step is not None else ""
+        return f"last good checkpoint: {ck}{at}" if ck.exists() else "no checkpoint was written"
+
+    def _is_check_step(self) -> bool:
+        """Steps at which the host reads the device: logging, checkpoint, validation, the last."""
+        t = self.cfg.train
+        return (self.step % t.log_every == 0 or self.step % t.ckpt_every == 0 or self.step >= t.steps
+                or bool(t.val_every and self.step % t.val_every == 0))
+
+    def _apply_step_sync_free(self, total: torch.Tensor) -> torch.Tensor:
+        """Backward + fused Adam step that the device skips when the loss or gradient is not finite.
+
+        Returns ``ok``, a 0-d bool tensor on the device (all ranks agree under DDP); nothing
+        here waits for the device.
+        """
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        clip = self.cfg.train.grad_clip if self.cfg.train.grad_clip > 0 else math.inf
+        norm = torch.nn.utils.clip_grad_norm_(self.params, clip, foreach=True)
+        ok = torch.isfinite(total.detach()) & torch.isfinite(norm)
+        if self.world > 1:  # a NaN on one rank: every rank skips (the all-reduce is queued, not awaited)
+            flag = ok.float()
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MIN)
+            ok = flag > 0
+        self.optimizer.found_inf = (~ok).float()  # fused Adam: no update, no step count when 1
+        self.optimizer.step()
+        self.optimizer.found_inf = None
+        return ok
+
+    def _check_health(self, terms: dict | None) -> None:
+        """Read the bad-step counters (one sync); NumericalFault after max_bad_steps in a row."""
+        rep = self.health.read()
+        self.bad_steps = self._bad_base + rep.total
+        if rep.worst < self.cfg.train.max_bad_steps:
+            return
+        bad = "loss or gradient"
+        if terms is not None and rep.streak > 0:  # the current step is bad: name its first bad term
+            bad = next((k for k, v in terms.items() if not torch.isfinite(v)), "gradient")
+        last = rep.last_good if rep.last_good >= 0 else None
+        raise NumericalFault(f"{rep.worst} consecutive steps with non-finite {bad} "
+                             f"(step {self.step}, last finite step {last}); {self._last_checkpoint()}")
+
     def _apply_step(self, total: torch.Tensor, terms: dict) -> str | None:
-        """Backward + optimiser step; returns the name of the bad term when skipped."""
+        """Backward + optimiser step with host checks; returns the name of the bad term when skipped.
+
+        The path for fp16 (GradScaler) and for optimisers without ``found_inf`` support.
+        """
         bad = None if torch.isfinite(total) else next((k for k, v in terms.items() if not torch.isfinite(v)), "loss")
         if self.world > 1:  # every rank skips together, or DDP's gradient all-reduce would hang
             flag = torch.tensor([0.0 if bad is None else 1.0], device=self.device)
