@@ -16,6 +16,8 @@ CHILD = r"""
 import json, resource, sys, torch
 sys.path.insert(0, {root!r})
 from bench.train_step import build, make_batch
+from featrecon.runtime import keep_freed_memory
+keep_freed_memory()  # as the CLI does
 dev = torch.device({device!r})
 torch.manual_seed(0)
 system = build(dev, overrides=["model.checkpoint_encoder={ckpt}"])

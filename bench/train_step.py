@@ -117,7 +117,32 @@ def variant(name, device, B, H, W, repeats, overrides=()):
     return res
 
 
+def _run_variant_in_child(name, overrides, env_extra, args) -> dict:
+    """One variant in a fresh process (its own allocator state and settings) -> result dict."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    cmd = [sys.executable, "-m", "bench.train_step", "--child", json.dumps([name, overrides]),
+           "--device", args.device, "--batch", str(args.batch), "--width", str(args.width),
+           "--height", str(args.height), "--repeats", str(args.repeats)]
+    env = {**os.environ, **env_extra, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=root)
+    lines = [x for x in proc.stdout.splitlines() if x.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"variant": name, "error": tail[:120]}
+    return json.loads(lines[-1])
+
+
 def main(argv=None) -> dict:
+    import json
+
+    from featrecon.runtime import keep_freed_memory
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--batch", type=int, default=4)
@@ -126,29 +151,36 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--compile", action="store_true", help="also measure torch.compile'd networks")
     ap.add_argument("--amp", default=None, help="also measure autocast in this dtype (bf16|fp16; CUDA)")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # internal: one variant, JSON out
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     B, H, W = args.batch, args.height, args.width
-    # the first row is "before": the session-1 step (foreach Adam, host checks for NaN every step)
-    before = ["train.fused_adam=false"]
-    variants = [("before: foreach Adam, host NaN checks", before),
-                ("default: fused Adam, sync-free step", []),
-                ("default + channels_last", ["train.channels_last=true"])]
+    if args.child:
+        name, overrides = json.loads(args.child)
+        tuned = keep_freed_memory()  # as the CLI does (a no-op under FEATRECON_MALLOC=system)
+        res = variant(name, device, B, H, W, args.repeats, overrides)
+        res["malloc_tuned"] = tuned
+        print(json.dumps(res))
+        return res
+    # each variant runs in its own process. "before" is the step as it was before the speed
+    # work: foreach Adam with a host check for NaN every step, glibc malloc's defaults
+    system = {"FEATRECON_MALLOC": "system"}
+    variants = [("before: foreach Adam, host NaN checks, system malloc", ["train.fused_adam=false"], system),
+                ("fused Adam, sync-free step (system malloc)", [], system),
+                ("default: fused Adam, sync-free, malloc keeps freed memory", [], {}),
+                ("default + channels_last", ["train.channels_last=true"], {})]
     if args.amp:
-        variants.append((f"{args.amp} autocast", [f"train.amp={args.amp}"]))
-        variants.append((f"{args.amp} + channels_last", [f"train.amp={args.amp}", "train.channels_last=true"]))
+        variants.append((f"{args.amp} autocast", [f"train.amp={args.amp}"], {}))
+        variants.append((f"{args.amp} + channels_last", [f"train.amp={args.amp}", "train.channels_last=true"], {}))
     if args.compile:
-        variants.append(("compiled", ["train.compile=true"]))
+        variants.append(("compiled", ["train.compile=true"], {}))
         if args.amp:
-            variants.append((f"compiled + {args.amp}", ["train.compile=true", f"train.amp={args.amp}"]))
-    rows = []
-    for name, kw in variants:  # kw: --set overrides of the trainer config
-        try:
-            rows.append(variant(name, device, B, H, W, args.repeats, kw))
-        except Exception as exc:  # a variant unsupported on this platform
-            rows.append({"variant": name, "error": f"{type(exc).__name__}: {str(exc)[:100]}"})
-    base = rows[0]["images_per_s"]
-    print(f"training step, Temporal + rgb feature, {W}x{H} batch {B} on {device} (best of {args.repeats})")
+            variants.append((f"compiled + {args.amp}", ["train.compile=true", f"train.amp={args.amp}"], {}))
+    rows = [_run_variant_in_child(name, over, env, args) for name, over, env in variants]
+    ok = [r for r in rows if "error" not in r]
+    base = rows[0].get("images_per_s") or (ok[0]["images_per_s"] if ok else float("nan"))
+    print(f"training step, Temporal + rgb feature, {W}x{H} batch {B} on {device} (best of {args.repeats}; "
+          "each variant in its own process)")
     print("| variant | full step s | networks fwd+bwd+Adam s | non-network overhead | images/s | vs before |")
     print("|---|---|---|---|---|---|")
     for r in rows:

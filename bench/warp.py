@@ -95,9 +95,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=10)
     args = ap.parse_args(argv)
+    from featrecon.runtime import keep_freed_memory
+
+    tuned = keep_freed_memory()  # as featrecon's CLI does; FEATRECON_MALLOC=system to compare
     device = torch.device(args.device)
     rows = [bench_one(C, device, args.repeats) for C in (3, 32)]
-    print(f"inverse_warp at B=4, 160x608 on {device} (best of {args.repeats}, ms)")
+    print(f"inverse_warp at B=4, 160x608 on {device} (best of {args.repeats}, ms; "
+          f"malloc keeps freed memory: {'yes' if tuned else 'no'})")
     print("| C | pass | grid_sample floor | ours | kornia | kornia/ours | ours/floor |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:

@@ -244,21 +244,20 @@ def inverse_warp(
     rays = (M[:, :, 1, None, None] * v + M[:, :, 2, None, None]) + M[:, :, 0, None, None] * u  # (B,3,h,w)
     geometry_grad = torch.is_grad_enabled() and any(
         x.requires_grad for x in (depth, T_ref_to_src, K_ref, K_src))
+    # addcmul: one pass; "rays * depth + t" broadcasts depth over 3 channels ~10x slower on the CPU
+    p = torch.addcmul(t, rays, depth)
+    z = p[:, 2:3]
     if geometry_grad:
-        p = rays * depth + t
-        z = p[:, 2:3]
         xy = p[:, :2] / z.clamp_min(eps)
     else:  # same arithmetic, no temporaries
-        p = rays.mul_(depth).add_(t)
-        z = p[:, 2:3]
         xy = p[:, :2]
         xy.div_(z.clamp_min(eps))
     grid = xy.permute(0, 2, 3, 1)  # (B,h,w,2) view, no copy
-    if source.device.type == "cpu":
-        # the CPU bilinear kernel vectorises over channels in channels_last: ~2x faster
-        # at C=32, still faster after paying the conversion (bench/warp.py)
+    if source.device.type == "cpu" and source.shape[1] >= 8:
+        # the CPU bilinear kernel vectorises over channels in channels_last: ~2x faster at
+        # C=32, still faster after paying the conversion; at C=3 the conversion eats the gain
         source = source.contiguous(memory_format=torch.channels_last)
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
     lim = 1 + 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
-    valid = (z > eps) & (xy[:, :1].abs() <= lim) & (xy[:, 1:].abs() <= lim)
+    valid = (torch.maximum(xy[:, :1].abs(), xy[:, 1:].abs()) <= lim) & (z > eps)
     return warped, valid

@@ -107,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     debug = bool(getattr(args, "debug", False))
+    from featrecon.runtime import keep_freed_memory
+
+    keep_freed_memory()  # CPU speed: no page faults for every step's tensors (featrecon/runtime.py)
     saved_argv = sys.argv
     sys.argv = ["featrecon", *argv]  # what run directories record as the command line
     try:

@@ -1,0 +1,42 @@
+"""Process-level settings that make CPU training faster: the C allocator's caching.
+
+PyTorch on the CPU allocates its large tensors with ``malloc``; glibc serves blocks above
+its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh ``mmap`` pages and gives
+freed memory back to the system, so every step's activations page-fault in again (a
+4.7 MB tensor is ~1200 faults). :func:`keep_freed_memory` raises both thresholds with
+``mallopt`` so freed blocks are reused: measured with bench/warp.py on the 2-core machine,
+the C=32 warp forward went from 40 ms to 17 ms. The cost is that the process keeps its
+peak heap (it does not shrink between steps), which a training process reaches every
+step anyway. Set ``FEATRECON_MALLOC=system`` to keep the allocator's defaults.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+M_TRIM_THRESHOLD = -1  # glibc mallopt parameters (malloc.h)
+M_MMAP_THRESHOLD = -3
+_applied: bool | None = None
+
+
+def keep_freed_memory() -> bool:
+    """Tune glibc malloc to reuse freed memory (once per process) -> True when applied.
+
+    A no-op (False) off Linux/glibc or with ``FEATRECON_MALLOC=system``.
+    """
+    global _applied
+    if _applied is not None:
+        return _applied
+    _applied = False
+    if os.environ.get("FEATRECON_MALLOC", "").lower() == "system" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (e.g. musl has no mallopt)
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    _applied = mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1 and mallopt(M_TRIM_THRESHOLD, 2**31 - 1) == 1
+    return _applied
