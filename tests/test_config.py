@@ -85,14 +85,15 @@ def test_stored_configs_of_earlier_versions_still_load():
         checkpoint_config({"config": stored})
 
 
-def test_allocator_tuning_applies_once_and_can_be_switched_off(monkeypatch):
+def test_allocator_tuning_applies_once_and_can_be_switched_off():
     """glibc's mallopt accepts the settings (Linux CI); FEATRECON_MALLOC=system leaves them."""
+    import os
     import subprocess
     import sys
 
     code = "from featrecon.runtime import keep_freed_memory as k; a = k(); print(a, k() == a)"
     on = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    env = {**__import__("os").environ, "FEATRECON_MALLOC": "system"}
+    env = {**os.environ, "FEATRECON_MALLOC": "system"}
     off = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout.split()
     assert off == ["False", "True"]
     if sys.platform.startswith("linux"):
