@@ -100,7 +100,7 @@ class TrainConfig:
     panel_every: int = 500  # PNG panel interval (steps); 0 = off
     val_every: int = 500  # validation interval (steps); 0 = off
     val_batches: int = 4  # batches per validation round
-    max_bad_steps: int = 10  # stop after this many consecutive NaN/Inf steps
+    max_bad_steps: int = 10  # stop after this many consecutive NaN/Inf steps (checked at log/ckpt/val steps)
     grad_clip: float = 0.0  # clip gradient norm (0 = off)
     # fused Adam kernel: faster, and it skips a non-finite step on the device (found_inf), so the
     # step has no host sync; bad steps are counted and max_bad_steps checked at log/ckpt steps
