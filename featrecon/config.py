@@ -105,6 +105,8 @@ class TrainConfig:
     # fused Adam kernel: faster, and it skips a non-finite step on the device (found_inf), so the
     # step has no host sync; bad steps are counted and max_bad_steps checked at log/ckpt steps
     fused_adam: bool = True
+    # subnormal floats as zero on the CPU (they are 10-100x slower; featrecon/runtime.py)
+    flush_denormal: bool = True
 
 
 @dataclass

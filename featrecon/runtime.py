@@ -1,5 +1,13 @@
-"""Process-level settings that make CPU training faster: the C allocator's caching.
+"""Process-level settings that make CPU training faster: denormal floats, allocator caching.
 
+Denormals (:func:`flush_denormals`): x86 CPUs compute with subnormal floats (|x| < 1.2e-38)
+10-100x slower than with normal ones, and small gradients and Adam moments produce them:
+measured on a Full-Depth checkpoint (learnable decoder, 256x80 batch 4, one thread), the
+depth net's forward+backward took 10.7 s with denormals and 0.9 s with them flushed to
+zero. Flushing changes values below 1.2e-38 only. ``train.flush_denormal`` (default true)
+controls it in the trainers; the CLI turns it on for every command.
+
+Allocator:
 PyTorch on the CPU allocates its large tensors with ``malloc``; glibc serves blocks above
 its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh ``mmap`` pages and gives
 freed memory back to the system, so every step's activations page-fault in again (a
@@ -40,3 +48,16 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     _applied = mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1 and mallopt(M_TRIM_THRESHOLD, 2**31 - 1) == 1
     return _applied
+
+
+def flush_denormals(enable: bool = True) -> bool:
+    """Treat subnormal floats as zero on this process's CPU threads -> True when supported."""
+    import torch
+
+    return bool(torch.set_flush_denormal(bool(enable)))
+
+
+def configure_cpu() -> None:
+    """What the CLI applies to every command: flushed denormals, malloc keeping freed memory."""
+    flush_denormals(True)
+    keep_freed_memory()

@@ -98,3 +98,19 @@ def test_allocator_tuning_applies_once_and_can_be_switched_off():
     assert off == ["False", "True"]
     if sys.platform.startswith("linux"):
         assert on == ["True", "True"]
+
+
+def test_flush_denormal_turns_subnormal_floats_into_zero():
+    """x86: with train.flush_denormal (default) a subnormal float reads as 0, without it stays."""
+    import platform
+    import subprocess
+    import sys
+
+    code = ("import torch; from featrecon.config import load_config; from featrecon.runtime import flush_denormals; "
+            "x = torch.tensor([1e-39]); on = flush_denormals(load_config().train.flush_denormal); a = float(x * 1.0); "
+            "flush_denormals(False); print(on, a, float(x * 1.0))")
+    on, flushed, kept = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                       check=True).stdout.split()
+    assert float(kept) == 1e-39 or abs(float(kept) - 1e-39) < 1e-44
+    if platform.machine() in ("x86_64", "AMD64"):
+        assert on == "True" and float(flushed) == 0.0

@@ -107,9 +107,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     debug = bool(getattr(args, "debug", False))
-    from featrecon.runtime import keep_freed_memory
+    from featrecon.runtime import configure_cpu
 
-    keep_freed_memory()  # CPU speed: no page faults for every step's tensors (featrecon/runtime.py)
+    configure_cpu()  # CPU speed: denormals flushed, no page faults per step (featrecon/runtime.py)
     saved_argv = sys.argv
     sys.argv = ["featrecon", *argv]  # what run directories record as the command line
     try:

@@ -51,6 +51,7 @@ from featrecon.config import Config, to_dict
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.io import atomic_write_text
 from featrecon.models.descriptor_net import WeerasekeraDescriptor
+from featrecon.runtime import flush_denormals
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.training.run_info import write_run_info
@@ -130,6 +131,7 @@ class DescriptorTrainer:
             n = len(self.val_ds)
             k = min(int(val_pairs), n)
             self.val_ds = Subset(self.val_ds, sorted({round(i * (n - 1) / max(k - 1, 1)) for i in range(k)}))
+        flush_denormals(cfg.train.flush_denormal)
         torch.manual_seed(cfg.descriptor.seed)
         self.net = WeerasekeraDescriptor().to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.descriptor.lr)

@@ -32,6 +32,7 @@ from featrecon.errors import ConfigError, FeatreconError
 from featrecon.features import FeatureContext, build_feature
 from featrecon.io import atomic_write_text, remove_stale_temps
 from featrecon.plugins import load_plugins
+from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
@@ -91,6 +92,7 @@ class Trainer:
         if cfg.train.deterministic:
             torch.use_deterministic_algorithms(True)
             torch.backends.cudnn.benchmark = False
+        flush_denormals(cfg.train.flush_denormal)
         torch.manual_seed(cfg.train.seed + self.rank)
         random.seed(cfg.train.seed + self.rank)  # numpy / python RNGs too: same seed, same run
         np.random.seed(cfg.train.seed + self.rank)
