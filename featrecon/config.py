@@ -71,7 +71,10 @@ class LossConfig:
 class FeatureConfig:
     name: str = ""  # registered feature plugin for the feature loss; empty = none
     weights: str = ""  # checkpoint / weights file the feature needs
-    detach: bool = False  # trainable features: stop gradients through the feature loss
+    # trainable features (depth_decoder): stop the feature loss's gradients into the feature map.
+    # false lets the net shrink its own features to lower L_fr: measured, Depth Feat. collapsed
+    # to a constant depth within 150 steps (featrecon/training/system.py)
+    detach: bool = True
     options: dict = field(default_factory=dict)  # plugin-specific options
 
 

@@ -2,9 +2,12 @@
 
 images ``(B, 3, H, W)`` RGB in [0, 1] -> ``DepthNet(images)["features"]``, ``(B, 32, H, W)``
 (stride 1), computed by the depth network *under training*
-(:attr:`featrecon.features.FeatureContext.depth_net`). The feature is ``trainable``: the
-feature loss back-propagates into the depth net, unless ``feature.detach=true`` (the
-training system detaches the features then).
+(:attr:`featrecon.features.FeatureContext.depth_net`). The feature is ``trainable`` (it
+changes as the depth net trains). By default (``feature.detach=true``) the training system
+computes it without gradients: the feature
+loss then trains the depth and the pose through the warp only. With ``feature.detach=false``
+it also back-propagates into the feature map, which lets the net shrink its own features
+to lower L_fr (measured: Depth Feat. collapsed to a constant depth in the synthetic ablation).
 
 It needs ``model.decoder=learnable`` (the bilinear decoder has no feature map); the
 registration declares that as ``requires``, so the trainer switches a default config to
@@ -80,5 +83,5 @@ def build(options: dict, context) -> DepthDecoderFeature:
 @hookimpl
 def featrecon_register_features(registry):
     registry.add(NAME, build, channels=32, stride=1, trainable=True, requires={"model.decoder": "learnable"},
-                 description="32-ch feature map of the learnable depth decoder under training (gradients flow "
-                             "into the depth net unless feature.detach=true)")
+                 description="32-ch feature map of the learnable depth decoder under training (detached by "
+                             "default; feature.detach=false lets the feature loss train it too)")

@@ -85,6 +85,11 @@ def test_suite_errors_name_file_and_key(change, key):
 def test_suite_set_overrides_and_cli_error(tmp_path, capsys):
     s = parse_suite(_doc(), SUITES / "x.yaml", ["artifacts.imagenet.path=/w.pt", "seeds=[3]"])
     assert s.artifacts["imagenet"].options["path"] == "/w.pt" and s.seeds == [3]
+    base = parse_suite(_doc(), SUITES / "x.yaml").set
+    s = parse_suite(_doc(), SUITES / "x.yaml", ["set+=loss.out_of_view=live", "set+=train.steps=7"])
+    assert s.set == [*base, "loss.out_of_view=live", "train.steps=7"]  # += appends run overrides, as text
+    with pytest.raises(ConfigError, match=r"\+= needs a list"):
+        parse_suite(_doc(), SUITES / "x.yaml", ["seeds=3", "seeds+=4"])
     rc = main(["ablate", "--suite", str(QUICK), "--out", str(tmp_path), "--set", "rowz.a=1", "--report-only"])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and str(QUICK) in err and "rowz" in err

@@ -231,11 +231,14 @@ def test_depth_decoder_gradients(plugins, synth_kitti, detach):
     fx.register_forward_hook(lambda m, i, o: captured.append(o))
     batch = torch.utils.data.default_collate([KittiOdometry(synth_kitti, ["00"], W, H)[0]])
     total, terms, _ = system(batch)
-    (g,) = torch.autograd.grad(total, captured[0], allow_unused=True)
-    if detach:
-        assert g is None  # the feature loss does not reach the feature map (only the warp's depth)
+    if detach:  # computed without a graph: the feature loss reaches the depth through the warp only
+        assert not captured[0].requires_grad
+        head = next(p for n, p in net.named_parameters() if n.endswith("head.weight"))
+        (g_depth,) = torch.autograd.grad(terms["fr"], head)
+        assert g_depth.abs().sum() > 0
     else:
-        assert g is not None and g.abs().sum() > 0
+        (g,) = torch.autograd.grad(total, captured[0])
+        assert g.abs().sum() > 0
 
 
 def test_depth_decoder_reuses_reference_features(plugins, synth_kitti):

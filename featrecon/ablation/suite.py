@@ -159,10 +159,14 @@ def _set_dotted(doc: dict, text: str, path) -> None:
     if "=" not in text:
         raise _err(path, f"--set {text}", "expected KEY=VALUE")
     key, raw = text.split("=", 1)
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
+    append = key.endswith("+")  # KEY+=VALUE appends VALUE (as text) to the list at KEY
+    if append:
+        key, value = key[:-1], raw
+    else:
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError:
+            value = raw
     parts = key.strip().split(".")
     node = doc
     for i, p in enumerate(parts[:-1]):
@@ -172,6 +176,12 @@ def _set_dotted(doc: dict, text: str, path) -> None:
         if not isinstance(nxt, dict):
             raise _err(path, ".".join(parts[:i + 1]), f"--set {text}: not a mapping")
         node = nxt
+    if append:
+        current = node.get(parts[-1]) or []
+        if not isinstance(current, list):
+            raise _err(path, key.strip(), f"--set {text}: += needs a list, got {current!r}")
+        node[parts[-1]] = [*current, value]
+        return
     node[parts[-1]] = value
 
 

@@ -9,7 +9,8 @@ log to ``DIR/ablation_log.jsonl`` and the report to ``DIR/report.md|csv|json`` a
 ``DIR/abs_rel.png``. Finished runs are skipped, interrupted ones resumed; ``--rows R --seeds K``
 runs one (row, seed) on its own (``DIR/commands.txt`` lists them all). ``--set`` changes
 dotted keys of the SUITE file (e.g. ``--set artifacts.imagenet.path=W.pt``), not of a run
-config. ``--step ID`` (internal) executes one planned step in this process.
+config; ``KEY+=VALUE`` appends to a list, so ``--set set+=loss.out_of_view=live`` adds a run
+config override to every run. ``--step ID`` (internal) executes one planned step in this process.
 """
 from __future__ import annotations
 

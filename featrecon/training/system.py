@@ -75,10 +75,9 @@ class DepthVOSystem(nn.Module):
     # ------------------------------------------------------------------ pieces
     def _features(self, images: torch.Tensor) -> torch.Tensor:
         fx = self.feature
-        if fx.trainable:
-            f = fx(images)
-            return f.detach() if self.detach_features else f
-        with torch.no_grad():
+        if fx.trainable and not self.detach_features:
+            return fx(images)
+        with torch.no_grad():  # frozen, or trainable but detached: no graph to keep
             return fx(images)
 
     def _warp(self, source, depth, T, K_ref, K_src):
