@@ -9,6 +9,12 @@ loss then trains the depth and the pose through the warp only. With ``feature.de
 it also back-propagates into the feature map, which lets the net shrink its own features
 to lower L_fr (measured: Depth Feat. collapsed to a constant depth in the synthetic ablation).
 
+Each pixel's 32-vector is L2-normalised (``feature.normalize=true``, the default): the raw
+decoder activations have no fixed scale, and the L1 feature loss on them failed both ways
+in the synthetic ablation -- with gradients the net shrank its features (constant depth,
+abs rel 0.456 for both seeds), without them the features grew to L_fr ~ 1e9 and the depth
+net died (abs rel 3.63). Unit vectors can neither shrink nor grow.
+
 It needs ``model.decoder=learnable`` (the bilinear decoder has no feature map); the
 registration declares that as ``requires``, so the trainer switches a default config to
 the learnable decoder and refuses an explicit ``model.decoder=bilinear``.
@@ -28,6 +34,7 @@ the reference batch alone, as it does for the depth, rather than those of all th
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from featrecon import hookimpl
@@ -35,7 +42,7 @@ from featrecon.errors import PluginError
 from featrecon.features import FeatureExtractor
 
 NAME = "depth_decoder"
-OPTIONS = ("weights", "detach")
+OPTIONS = ("weights", "detach", "normalize")
 
 
 class DepthDecoderFeature(FeatureExtractor):
@@ -44,28 +51,38 @@ class DepthDecoderFeature(FeatureExtractor):
     stride = 1
     trainable = True
 
-    def __init__(self, depth_net: nn.Module) -> None:
+    def __init__(self, depth_net: nn.Module, normalize: bool = True) -> None:
         super().__init__()
         object.__setattr__(self, "_depth_net", depth_net)  # not a submodule (see the module docstring)
         self.channels = int(depth_net.feature_channels)
+        self.normalize = bool(normalize)
+
+    def _descriptor(self, features: torch.Tensor) -> torch.Tensor:
+        return F.normalize(features, dim=1) if self.normalize else features
 
     @property
     def depth_net(self) -> nn.Module:
         return self._depth_net
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self._depth_net(images)["features"]
+        return self._descriptor(self._depth_net(images)["features"])
 
     def from_depth_output(self, outputs: dict) -> torch.Tensor | None:
         """The reference view's features come with its depth: no second pass over it."""
-        return outputs.get("features")
+        f = outputs.get("features")
+        return None if f is None else self._descriptor(f)
 
 
 def build(options: dict, context) -> DepthDecoderFeature:
     """Factory: needs ``context.depth_net`` with the learnable decoder."""
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
-        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach)")
+        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach, normalize)")
+    normalize = options.get("normalize", True)
+    if isinstance(normalize, str) and normalize.lower() in ("true", "false"):
+        normalize = normalize.lower() == "true"
+    if not isinstance(normalize, bool):
+        raise PluginError(f"feature.normalize={normalize!r}: expected true or false")
     if options.get("weights"):
         raise PluginError(f"feature.weights={options['weights']}: feature {NAME!r} takes no weights file "
                           "(it uses the depth network being trained)")
@@ -77,7 +94,7 @@ def build(options: dict, context) -> DepthDecoderFeature:
         decoder = getattr(net, "decoder_name", type(net).__name__)
         raise PluginError(f"feature {NAME!r} needs model.decoder=learnable; the depth network has decoder "
                           f"{decoder!r}, which returns no feature map")
-    return DepthDecoderFeature(net)
+    return DepthDecoderFeature(net, normalize)
 
 
 @hookimpl

@@ -241,6 +241,19 @@ def test_depth_decoder_gradients(plugins, synth_kitti, detach):
         assert g.abs().sum() > 0
 
 
+def test_depth_decoder_features_are_unit_vectors_unless_asked(plugins):
+    net = DepthNet(encoder="resnet18", decoder="learnable").eval()
+    x = torch.rand(1, 3, H, W)
+    raw = net(x)["features"]
+    unit = _build(plugins, "depth_decoder", depth_net=net)(x)
+    torch.testing.assert_close(unit.norm(dim=1), torch.ones_like(unit[:, 0]), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(unit * raw.norm(dim=1, keepdim=True), raw, rtol=1e-4, atol=1e-6)
+    off = _build(plugins, "depth_decoder", depth_net=net, normalize="false")(x)
+    torch.testing.assert_close(off, raw)
+    with pytest.raises(PluginError, match="feature.normalize"):
+        _build(plugins, "depth_decoder", depth_net=net, normalize="maybe")
+
+
 def test_depth_decoder_reuses_reference_features(plugins, synth_kitti):
     """The reference's features come from the depth forward: same loss as running the extractor
     on all three views (BatchNorm frozen), one depth-net pass fewer over the reference."""
