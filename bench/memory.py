@@ -20,9 +20,9 @@ from featrecon.runtime import keep_freed_memory
 keep_freed_memory()  # as the CLI does
 dev = torch.device({device!r})
 torch.manual_seed(0)
-system = build(dev, overrides=["model.checkpoint_encoder={ckpt}"])
+system = build(dev, channels_last=True, overrides=["model.checkpoint_encoder={ckpt}"])  # as train.channels_last
 system.train()
-batch = make_batch({batch}, 160, 608, dev)
+batch = make_batch({batch}, 160, 608, dev, channels_last=True)
 opt = torch.optim.Adam([p for p in system.parameters() if p.requires_grad], lr=1e-4)
 for _ in range(2):
     total, _, _ = system(batch)

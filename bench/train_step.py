@@ -7,10 +7,12 @@ the depth and VO networks' forward+backward on the same inputs with a trivial lo
 (warps, losses, features, NaN handling); target <= 25 %. The step is the trainer's own
 code (:class:`~featrecon.training.trainer.Trainer` built from the config, its
 ``_apply_step_sync_free`` or checked ``_apply_step``). Variants are measured in the same
-run and reported as images/s with their ratio to the first row, "before": the step as it
-was before the sync-free work (foreach Adam, a host check for NaN/Inf every step); then
-the default (fused Adam, non-finite steps skipped on the device), channels_last, autocast
-(--amp) and torch.compile (--compile).
+run, each in its own process, and reported as images/s with their ratio to the first row,
+"before": the step as it was before this speed work (foreach Adam with a host check for
+NaN/Inf every step, glibc malloc's defaults, NCHW tensors). Each following row adds one
+change: fused Adam with non-finite steps skipped on the device, malloc keeping freed memory
+(featrecon/runtime.py), channels_last (the default now); then autocast (--amp) and
+torch.compile (--compile) on top of the default.
 
     python bench/train_step.py [--device cpu|cuda] [--batch 4] [--repeats 5] [--compile] [--amp bf16]
 """
@@ -164,14 +166,14 @@ def main(argv=None) -> dict:
         return res
     # each variant runs in its own process. "before" is the step as it was before the speed
     # work: foreach Adam with a host check for NaN every step, glibc malloc's defaults
-    system = {"FEATRECON_MALLOC": "system"}
-    variants = [("before: foreach Adam, host NaN checks, system malloc", ["train.fused_adam=false"], system),
-                ("fused Adam, sync-free step (system malloc)", [], system),
-                ("default: fused Adam, sync-free, malloc keeps freed memory", [], {}),
-                ("default + channels_last", ["train.channels_last=true"], {})]
+    system, nchw = {"FEATRECON_MALLOC": "system"}, "train.channels_last=false"
+    variants = [("before: foreach Adam, host NaN checks, system malloc, NCHW",
+                 ["train.fused_adam=false", nchw], system),
+                ("+ fused Adam, sync-free step", [nchw], system),
+                ("+ malloc keeps freed memory", [nchw], {}),
+                ("default: + channels_last", [], {})]
     if args.amp:
-        variants.append((f"{args.amp} autocast", [f"train.amp={args.amp}"], {}))
-        variants.append((f"{args.amp} + channels_last", [f"train.amp={args.amp}", "train.channels_last=true"], {}))
+        variants.append((f"default + {args.amp} autocast", [f"train.amp={args.amp}"], {}))
     if args.compile:
         variants.append(("compiled", ["train.compile=true"], {}))
         if args.amp:

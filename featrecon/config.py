@@ -94,7 +94,7 @@ class TrainConfig:
     seed: int = 0  # RNG seed (data order, init)
     device: str = "cpu"  # cpu | cuda | cuda:N
     amp: str = "none"  # none | bf16 | fp16 (CUDA only)
-    channels_last: bool = False  # memory format for conv nets
+    channels_last: bool = True  # NHWC memory format for the nets and batches (CPU: 1.22-1.40x images/s, bench/train_step.py)
     compile: bool = False  # torch.compile the networks (falls back when unsupported)
     deterministic: bool = False  # bit-identical runs on CPU for the same seed
     init_from: str = ""  # fine-tune: load model weights from this checkpoint

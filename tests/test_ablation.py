@@ -225,7 +225,10 @@ def test_mean_std_and_report_from_hand_made_runs(tmp_path):
     assert f"**{statistics.mean(a1):.3f} ± {statistics.stdev(a1):.3f}**" in md
     assert "*paper (KITTI, Eigen, 50 m)*" in md and "*paper (KITTI, Eigen, 80 m)*" in md
     assert "ImageNet Feat. (`imagenet_feat`): not run: needs ImageNet weights (feature.weights)" in md
-    assert "## Visual odometry" in md
+    assert "## Visual odometry" in md and "Suite overrides" not in md
+    s2 = parse_suite(doc, SUITES / "fx.yaml", ["set+=loss.out_of_view=live"])
+    write_report(s2, out)
+    assert "Suite overrides of this report: `--set set+=loss.out_of_view=live`." in (out / "report.md").read_text()
 
 
 # ------------------------------------------------------------------ quick suite end to end

@@ -26,7 +26,8 @@ W, H = 96, 32
 # tiny runs on the default synthetic data (rendered once into the session's FEATRECON_CACHE)
 CLI_SET = ["data.width=96", "data.height=32", "model.encoder=resnet18", "train.batch_size=1", "data.num_workers=0",
            "train.log_every=1", "train.val_every=0", "train.panel_every=0", "data.synthetic.sequences=2",
-           "data.synthetic.frames=4", "data.synthetic.test_sequences=1", "loss.temporal=false"]
+           "data.synthetic.frames=4", "data.synthetic.test_sequences=1", "loss.temporal=false",
+           "feature.detach=false"]  # the fault feature is trainable: its gradient must reach the step
 
 
 def _sets(items):

@@ -93,7 +93,7 @@ def test_kills_and_signals_never_lose_the_run(tmp_path):
     exactly once and the checkpoint at step N."""
     seed = random.randrange(1 << 30)
     rnd = random.Random(seed)
-    n, run, log = 12, tmp_path / "run", tmp_path / "log.txt"
+    n, run, log = 30, tmp_path / "run", tmp_path / "log.txt"
     ckpt, metrics = run / "latest.pt", run / "metrics.jsonl"
     writing = lambda: any(run.glob(".latest.pt.*.tmp"))  # noqa: E731 - a checkpoint write in progress
     state = {}

@@ -1,4 +1,5 @@
-# Full synthetic ablation (CPU, about an hour with --jobs 2 on 2 cores): does the temporal loss,
+# Full synthetic ablation (CPU, about 25 minutes with --jobs 2 on 2 cores, measured; it took over an
+# hour before denormal floats were flushed): does the temporal loss,
 # and do the feature losses, help on the synthetic data as on KITTI in the paper?
 #   featrecon ablate --suite configs/ablation/synthetic_full.yaml --out runs/ablation_full --jobs 2
 # The real encoder (ResNet50-1by2, random init: no ImageNet weights offline) at 256x80, two seeds.

@@ -136,6 +136,8 @@ def _markdown(suite: Suite, agg: dict, reasons: dict) -> str:
               "finished seeds (sample std, n - 1; no std for one seed); **bold** = best of our rows per column "
               "(lower is better, except a1-a3). The paper's rows are its own KITTI numbers (REFERENCE.md "
               "section 4), for reference only: they are not comparable with another dataset.", ""]
+    if suite.overrides:
+        lines += ["Suite overrides of this report: " + " ".join(f"`--set {o}`" for o in suite.overrides) + ".", ""]
     for cap in suite.eval.caps:
         lines += [f"## Depth, {_CAP_TITLE.get(cap, cap)}", "",
                   "| row | source | n | " + " | ".join(HEADERS) + " |", "|---|---|---|" + "---|" * len(HEADERS)]
