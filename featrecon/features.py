@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 
-from featrecon.errors import PluginError
+from featrecon.errors import ConfigError, PluginError
+
+if TYPE_CHECKING:
+    from featrecon.config import Config
 
 
 class FeatureExtractor(nn.Module):
@@ -67,3 +70,25 @@ def build_feature(registry, name: str, options: dict, context: FeatureContext) -
     if int(fx.channels) <= 0 or int(fx.stride) <= 0:
         raise PluginError(f"feature {name!r}: channels and stride must be positive, got {fx.channels}, {fx.stride}")
     return fx
+
+
+def resolve_feature_requirements(cfg: Config, plugins) -> Config:
+    """Apply the config values a feature plugin declares it needs (``requires`` metadata).
+
+    A value the user set explicitly to something else is a ConfigError; a default is
+    switched (e.g. ``--feature depth_decoder`` selects the learnable decoder).
+    """
+    from featrecon.config import get, set_value
+
+    if not cfg.feature.name:
+        return cfg
+    entry = plugins.features.get(cfg.feature.name)
+    explicit = getattr(cfg, "explicit_keys", set())
+    for key, value in entry.metadata.get("requires", {}).items():
+        if get(cfg, key) == value:
+            continue
+        if key in explicit:
+            raise ConfigError(f"feature {cfg.feature.name!r} needs {key}={value}, but the config sets "
+                              f"{key}={get(cfg, key)} explicitly")
+        set_value(cfg, key, value)
+    return cfg

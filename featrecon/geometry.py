@@ -224,8 +224,7 @@ def inverse_warp(
     item (``M = N K_src R K_ref^-1``, ``N`` = pixel -> normalised coordinates); the pixel
     grid enters by broadcasting (no grid tensor is built), so per pixel only one
     multiply-add, one division and the bilinear sampling remain (on the CPU in channels_last
-    memory format, whose kernel is faster). When no geometric input
-    needs a gradient (evaluation, frozen geometry) the arithmetic runs in place.
+    memory format, whose kernel is faster).
     """
     if K_src is None:
         K_src = K_ref
@@ -242,16 +241,10 @@ def inverse_warp(
     u = torch.arange(w, dtype=dt, device=dev).view(1, 1, 1, w)
     v = torch.arange(h, dtype=dt, device=dev).view(1, 1, h, 1)
     rays = (M[:, :, 1, None, None] * v + M[:, :, 2, None, None]) + M[:, :, 0, None, None] * u  # (B,3,h,w)
-    geometry_grad = torch.is_grad_enabled() and any(
-        x.requires_grad for x in (depth, T_ref_to_src, K_ref, K_src))
     # addcmul: one pass; "rays * depth + t" broadcasts depth over 3 channels ~10x slower on the CPU
     p = torch.addcmul(t, rays, depth)
     z = p[:, 2:3]
-    if geometry_grad:
-        xy = p[:, :2] / z.clamp_min(eps)
-    else:  # same arithmetic, no temporaries
-        xy = p[:, :2]
-        xy.div_(z.clamp_min(eps))
+    xy = p[:, :2] / z.clamp_min(eps)
     grid = xy.permute(0, 2, 3, 1)  # (B,h,w,2) view, no copy
     if source.device.type == "cpu" and source.shape[1] >= 8:
         # the CPU bilinear kernel vectorises over channels in channels_last: ~2x faster at

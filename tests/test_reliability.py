@@ -141,12 +141,12 @@ def test_kills_and_signals_never_lose_the_run(tmp_path):
 
 def test_resume_truncation_drops_later_and_cut_log_lines(tmp_path):
     """A log written by a killed process: records after the checkpoint step and a half-written line go."""
-    from featrecon.training.trainer import _truncate_jsonl
+    from featrecon.training.run_dir import truncate_jsonl
     log = tmp_path / "metrics.jsonl"
     log.write_text("".join(json.dumps({"step": i, "loss": 1.0 / i}) + "\n" for i in range(1, 6)) + '{"step": 6, "lo')
-    _truncate_jsonl(log, 3)
+    truncate_jsonl(log, 3)
     assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 2, 3]
-    _truncate_jsonl(log, 0)  # a fresh start (no checkpoint yet) keeps nothing
+    truncate_jsonl(log, 0)  # a fresh start (no checkpoint yet) keeps nothing
     assert log.read_text() == ""
 
 

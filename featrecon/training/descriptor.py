@@ -54,11 +54,11 @@ from featrecon.models.descriptor_net import WeerasekeraDescriptor
 from featrecon.runtime import flush_denormals
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
+from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon.training.descriptor_loss import (COSTS, descriptor_loss, inverse_depth_hypotheses,
                                                 matching_loss, project_hypotheses, sample_at, sample_pixels)
-from featrecon.training.trainer import _json_safe, prepare_run_dir
 
 __all__ = ["COSTS", "sample_pixels", "inverse_depth_hypotheses", "project_hypotheses", "sample_at",
            "matching_loss", "descriptor_loss", "pair_datasets", "DescriptorTrainer"]
@@ -209,7 +209,7 @@ class DescriptorTrainer:
             self.metrics["val_initial"] = res
         self.metrics["val"] = res
         with open(self.out / "val.jsonl", "a") as f:
-            f.write(json.dumps(_json_safe(res)) + "\n")
+            f.write(json.dumps(json_safe(res)) + "\n")
         if not self.quiet:
             print(f"\n[val step {self.step}] loss {_fmt(res['loss'])} acc {_fmt(res['acc'])}", file=sys.stderr)
 
@@ -260,7 +260,7 @@ class DescriptorTrainer:
                     t_last, s_last = now, self.step
                     rec = {"step": self.step, "loss": float(loss.detach()), **st, "lr": d.lr,
                            "pairs_per_s": rate, "bad_steps": self.bad_steps}
-                    log_f.write(json.dumps(_json_safe(rec)) + "\n")
+                    log_f.write(json.dumps(json_safe(rec)) + "\n")
                     log_f.flush()
                     if bar is not None:
                         bar.set_postfix(loss=f"{rec['loss']:.4g}", acc=_fmt(st[f"acc_l{d.levels[0]}"]),
@@ -287,7 +287,7 @@ class DescriptorTrainer:
                    "interrupted_by": self._stop if interrupted else None, "bad_steps": self.bad_steps,
                    "checkpoint": str(path), "cost": self.cost, "metrics": self.metrics}
         if summary["finished"]:
-            text = json.dumps(_json_safe(summary), indent=2, default=str)
+            text = json.dumps(json_safe(summary), indent=2, default=str)
             atomic_write_text(self.out / "summary.json", text + "\n")
             atomic_write_text(self.out / "summary.md", _summary_md(summary, d.levels))
         return summary

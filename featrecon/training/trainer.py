@@ -29,14 +29,15 @@ from torch.utils.data import DataLoader
 
 from featrecon.config import Config, to_dict
 from featrecon.errors import ConfigError, FeatreconError
-from featrecon.features import FeatureContext, build_feature
-from featrecon.io import atomic_write_text, remove_stale_temps
+from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
+from featrecon.io import atomic_write_text
 from featrecon.plugins import load_plugins
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.training.panels import training_panel, write_png
+from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon.training.step_health import StepHealth
@@ -49,28 +50,6 @@ _RESUME_SECTIONS = ("model", "loss", "feature")
 
 class NumericalFault(FeatreconError):
     """Too many consecutive steps with a non-finite loss or gradient."""
-
-
-def resolve_feature_requirements(cfg: Config, plugins) -> Config:
-    """Apply the config values a feature plugin declares it needs (``requires`` metadata).
-
-    A value the user set explicitly to something else is a ConfigError; a default is
-    switched (e.g. ``--feature depth_decoder`` selects the learnable decoder).
-    """
-    from featrecon.config import get, set_value
-
-    if not cfg.feature.name:
-        return cfg
-    entry = plugins.features.get(cfg.feature.name)
-    explicit = getattr(cfg, "explicit_keys", set())
-    for key, value in entry.metadata.get("requires", {}).items():
-        if get(cfg, key) == value:
-            continue
-        if key in explicit:
-            raise ConfigError(f"feature {cfg.feature.name!r} needs {key}={value}, but the config sets "
-                              f"{key}={get(cfg, key)} explicitly")
-        set_value(cfg, key, value)
-    return cfg
 
 
 def _to_device(batch: dict, device: torch.device) -> dict:
@@ -316,7 +295,7 @@ class Trainer:
                     rec = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
                            "lr": self.optimizer.param_groups[0]["lr"], "samples_per_s": rate,
                            "bad_steps": self.bad_steps}
-                    rec = _json_safe(rec)  # a skipped step logs its non-finite terms as null
+                    rec = json_safe(rec)  # a skipped step logs its non-finite terms as null
                     if log_f is not None:
                         log_f.write(json.dumps(rec) + "\n")
                         log_f.flush()
@@ -351,21 +330,24 @@ class Trainer:
             atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
         return summary
 
+    def _advance(self) -> None:
+        """One step done (applied or skipped): the step count and the sampler position move on."""
+        self.step += 1
+        self.samples += self.cfg.train.batch_size * self.world
+
     def _step_sync_free(self, total, terms, buffers, saved_buffers) -> None:
         ok = self._apply_step_sync_free(total)
         with torch.no_grad():  # a skipped step leaves the BatchNorm statistics as they were
             for b, old in zip(buffers, saved_buffers):
                 b.copy_(torch.where(ok, b, old))
-        self.step += 1
-        self.samples += self.cfg.train.batch_size * self.world
+        self._advance()
         self.health.update(ok, self.step)
         if self._is_check_step():
             self._check_health(terms)
 
     def _step_checked(self, total, terms, buffers, saved_buffers) -> None:
         bad_term = self._apply_step(total, terms)
-        self.step += 1
-        self.samples += self.cfg.train.batch_size * self.world
+        self._advance()
         if bad_term is None:
             self._streak, self._last_good = 0, self.step
             return
@@ -465,24 +447,13 @@ class Trainer:
             self.scheduler.step(res["loss"])
         if self.is_main:
             with open(self.out / "val.jsonl", "a") as f:
-                f.write(json.dumps(_json_safe(res), default=float) + "\n")
+                f.write(json.dumps(json_safe(res), default=float) + "\n")
             if not self.quiet:
                 d = res.get("depth", {})
                 first = next(iter(d.values()), None) if d else None
                 extra = f" abs_rel {first['abs_rel']:.3f} scale {res.get('scale_ratio', float('nan')):.3f}" \
                     if first and first.get("abs_rel") is not None else ""
                 print(f"\n[val step {self.step}] loss {res['loss']:.4g}{extra}", file=sys.stderr)
-
-
-def _json_safe(obj):
-    """Non-finite floats -> None (strict JSON), recursively through dicts and lists."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
 
 
 def _plain(module):
@@ -493,26 +464,3 @@ def _plain(module):
 def _main_thread() -> bool:
     import threading
     return threading.current_thread() is threading.main_thread()
-
-
-def prepare_run_dir(out: Path, step: int) -> None:
-    """Before a (re)started run writes: remove temp files a killed process left, and drop
-    log records past ``step`` (the checkpoint the run continues from)."""
-    for name in (LATEST, "metrics.jsonl", "val.jsonl", "config.yaml", "run.json", "summary.json"):
-        remove_stale_temps(out / name)
-    for name in ("metrics.jsonl", "val.jsonl"):
-        _truncate_jsonl(out / name, step)
-
-
-def _truncate_jsonl(path: Path, step: int) -> None:
-    """Drop records logged after ``step`` (they belong to the part of the run that is redone)."""
-    if not path.exists():
-        return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line).get("step", 0) <= step:
-                keep.append(line)
-        except ValueError:
-            continue  # a line cut by a kill
-    atomic_write_text(path, "".join(k + "\n" for k in keep))
