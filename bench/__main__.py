@@ -1,6 +1,7 @@
 """``python -m bench [--device cpu|cuda] [--quick]``: every benchmark of the project, one summary table.
 
-Runs bench/warp.py, bench/loader.py, bench/train_step.py, bench/memory.py and bench/eval_vo.py in this
+Runs bench/warp.py, bench/loader.py, bench/train_step.py, bench/memory.py, bench/eval_vo.py and
+bench/render.py in this
 process, each measuring its own ratios within one run, then prints one table of the
 headline ratios and writes ``bench_results.json`` (or ``--json PATH``).
 """
@@ -21,7 +22,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="bench_results.json")
     args = ap.parse_args(argv)
     reps = "2" if args.quick else "5"
-    from bench import eval_vo, loader, memory, train_step, warp
+    from bench import eval_vo, loader, memory, render, train_step, warp
 
     results, rows = {}, []
     t0 = time.time()
@@ -49,6 +50,11 @@ def main(argv=None) -> int:
     print("\n== eval_vo", flush=True)
     results["eval_vo"] = eval_vo.main(2 if args.quick else 3)
     rows.append(("kitti_odometry_errors 4541 frames: loop / vectorised", results["eval_vo"]["speedup"], ">= 20"))
+    if args.device == "cpu":
+        print("\n== render", flush=True)
+        results.update(render.main(["--frames", "100" if args.quick else "200"]))
+        rows.append((f"synthetic render {results['render']['frames']} stereo frames 256x80, 2 workers: s / 60 s",
+                     results["render"]["seconds_2_workers"] / 60.0, "< 1 (well under)"))
     print(f"\n== summary ({args.device}, {time.time() - t0:.0f} s)")
     print("| measurement | ratio | target |")
     print("|---|---|---|")

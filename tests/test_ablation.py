@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 from featrecon.ablation.planner import plan, run_dir
 from featrecon.ablation.report import mean_std, write_report

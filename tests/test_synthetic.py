@@ -1,6 +1,5 @@
 """Synthetic renderer: determinism, KITTI layout, calibration, depth files, and agreement with the warper."""
 import json
-import time
 
 import numpy as np
 import pytest
@@ -106,9 +105,17 @@ def test_depth_png_round_trip_and_storable(tmp_path):
     assert np.abs(img - fr["left"]).max() <= 0.5 / 255 + 1e-6
 
 
+AGREE_W, AGREE_H = 608, 160  # the paper's training resolution
+
+
 def test_stereo_warp_agrees_with_renderer_through_files(tmp_path):
-    """THE KEY TEST, stereo: right image warped into the left with the left GT depth, from files."""
-    out = render_dataset(tmp_path, sequences=1, frames=12, width=256, height=80, seed=0, config=CLEAN)
+    """THE KEY TEST, stereo: right image warped into the left with the left GT depth, from files.
+
+    Target (issue 3): warped error < 10 % of the unwarped error on the pixels that have a
+    correspondence (inside the right image, depth > 0, not occluded there). All pixels
+    inside the image, occluded ones included, are bounded too (about 5 % are occluded).
+    """
+    out = render_dataset(tmp_path, sequences=1, frames=9, width=AGREE_W, height=AGREE_H, seed=0, config=CLEAN)
     d = out / "sequences" / "00"
     calib = read_calib(d / "calib.txt")
     P2, P3 = calib_matrix(calib, "P2", (3, 4)), calib_matrix(calib, "P3", (3, 4))
@@ -118,21 +125,27 @@ def test_stereo_warp_agrees_with_renderer_through_files(tmp_path):
     T_wrong = T.copy()
     T_wrong[0, 3] = -0.9 * b
     rs, masked, wrong = [], [], []
-    for i in (2, 6, 10):
+    for i in (0, 4, 8):
         left, right = read_rgb(d / "image_2" / f"{i:06d}.png"), read_rgb(d / "image_3" / f"{i:06d}.png")
         dl, dr = read_depth_png(d / "depth_2" / f"{i:06d}.png"), read_depth_png(d / "depth_3" / f"{i:06d}.png")
         r, rm = warp_errors(left, right, dl, K, T, dr)
         rs.append(r), masked.append(rm), wrong.append(warp_errors(left, right, dl, K, T_wrong)[0])
-    print(f"stereo warp/unwarped error: {np.mean(rs):.3f} (occlusions removed {np.mean(masked):.3f}); "
-          f"10% wrong baseline: {np.mean(wrong):.3f}")
+    print(f"stereo warp/unwarped error: {np.mean(masked):.3f} on corresponding pixels, {np.mean(rs):.3f} on all "
+          f"in view; 10% wrong baseline: {np.mean(wrong):.3f}")
     assert np.mean(masked) < 0.10
-    assert np.mean(rs) < 0.20  # occluded pixels (about 4 %) are counted here
-    assert np.mean(wrong) > 1.5 * np.mean(rs)
+    assert np.mean(rs) < 0.13
+    assert np.mean(wrong) > 2 * np.mean(rs)
 
 
 def test_temporal_warp_agrees_with_renderer():
-    """THE KEY TEST, temporal: left t warped into left t+1 with depth of t+1 and inv(T_w_t) @ T_w_t+1."""
-    seq = build_sequence(0, 0, 12, 256, 80, CLEAN)
+    """THE KEY TEST, temporal: left t warped into left t+1 (the paper's live -> reference) with the
+    depth of t+1 and T = inv(T_w_t) @ T_w_t+1.
+
+    Same target as stereo on corresponding pixels. All pixels in view are bounded more
+    loosely: driving forward disoccludes more, and the live view (t) sees every surface
+    from further away, i.e. with less detail than the reference has.
+    """
+    seq = build_sequence(0, 0, 12, AGREE_W, AGREE_H, CLEAN)
     rs, masked, wrong = [], [], []
     for i in (2, 6, 9):
         a, b = render_frame(seq, i), render_frame(seq, i + 1)
@@ -142,11 +155,77 @@ def test_temporal_warp_agrees_with_renderer():
         T_wrong[:3, 3] *= 0.8  # 20 % too short a step
         rs.append(r), masked.append(rm), wrong.append(warp_errors(b["left"], a["left"], b["depth_left"], a["K"],
                                                                    T_wrong)[0])
-    print(f"temporal warp/unwarped error: {np.mean(rs):.3f} (occlusions removed {np.mean(masked):.3f}); "
-          f"20% short step: {np.mean(wrong):.3f}")
-    assert np.mean(masked) < 0.25
-    assert np.mean(rs) < 0.35
-    assert np.mean(wrong) > 1.3 * np.mean(rs)
+    print(f"temporal warp/unwarped error: {np.mean(masked):.3f} on corresponding pixels, {np.mean(rs):.3f} on all "
+          f"in view; 20% short step: {np.mean(wrong):.3f}")
+    assert np.mean(masked) < 0.10
+    assert np.mean(rs) < 0.20
+    assert np.mean(wrong) > 1.5 * np.mean(rs)
+
+
+def test_footprint_steps_are_the_hits_of_the_neighbouring_rays():
+    """Ray differentials: the footprint axes of a ground hit are exactly the moves of the hit point
+    to the hits of the rays one pixel to the right and one pixel down (the ground is a plane)."""
+    from featrecon.data.synthetic_render import _MAX_STRETCH, _surface_steps
+    # K: fx = fy = 300, cx = 160, cy = 50; camera 1.65 m above the ground (y down), level
+    o = np.array([0.3, -1.65, 2.0])
+    uv = np.array([[10.0, 70], [160, 99], [300, 62]])  # 12 rows below the horizon (v = 50) at most
+
+    def ground(u, v):  # hit of the ray through pixel (u, v) with the plane y = 0
+        d = np.stack([(u - 160) / 300.0, (v - 50) / 300.0, np.ones_like(u)], -1)
+        return o + (1.65 / d[:, 1:2]) * d
+
+    P = ground(uv[:, 0], uv[:, 1])
+    d = np.stack([(uv[:, 0] - 160) / 300, (uv[:, 1] - 50) / 300, np.ones(3)], -1)
+    n = np.tile([0.0, 1.0, 0.0], (3, 1))
+    ju, jv = _surface_steps(o, P, n, d, np.tile([1 / 300, 0, 0], (3, 1)), np.tile([0, 1 / 300, 0], (3, 1)))
+    np.testing.assert_allclose(ju, ground(uv[:, 0] + 1, uv[:, 1]) - P, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(jv, ground(uv[:, 0], uv[:, 1] + 1) - P, rtol=1e-9, atol=1e-12)
+    assert np.all(np.linalg.norm(jv, axis=1) > np.linalg.norm(ju, axis=1))  # stretched along the view
+    # 2 rows below the horizon the next row's hit is 1.65 * 300 * (1/2 - 1/3) = 82.5 m further: capped
+    P = ground(np.array([100.0]), np.array([52.0]))
+    d = (P - o) / (P - o)[:, 2:]
+    _, jv = _surface_steps(o, P, n[:1], d, np.array([[1 / 300, 0, 0]]), np.array([[0, 1 / 300, 0]]))
+    assert np.linalg.norm(jv) == pytest.approx(_MAX_STRETCH * (1 / 300) * (P - o)[0, 2], rel=1e-9)  # 30x frontal
+
+
+def test_anisotropic_texture_filter_keeps_detail_across_the_major_axis():
+    """A footprint 4 texels long in u and 1 texel wide in v averages a u-stripe pattern away but keeps
+    v-stripes 4 texels apart (an isotropic filter of the major axis blurs both); a linear ramp
+    comes back exactly whatever the footprint."""
+    from featrecon.data.synthetic_textures import MAX_TAPS, Texture
+    assert MAX_TAPS >= 2
+    n = 64
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float64)
+    u_stripes = Texture.from_image(np.repeat((xx % 2)[..., None], 3, -1), 1.0)
+    v_stripes = Texture.from_image(np.repeat((yy % 4 < 2)[..., None].astype(float), 3, -1), 1.0)
+    u = np.full(16, 20.0)
+    v = np.linspace(8.0, 12.0, 16)
+    ju, jv = np.tile([4.0, 0.0], (16, 1)), np.tile([0.0, 1.0], (16, 1))
+    np.testing.assert_allclose(u_stripes.sample(u, v, ju, jv), 0.5, atol=1e-6)
+    across = v_stripes.sample(u, v, ju, jv)[:, 0]
+    assert across.max() - across.min() > 0.9
+    iso = v_stripes.sample(u, v, ju, np.tile([0.0, 4.0], (16, 1)))[:, 0]
+    assert iso.max() - iso.min() < 0.1
+    ramp = Texture.from_image(np.repeat(((xx + 0.5) / n)[..., None], 3, -1), 1.0)
+    x = np.linspace(12.0, 40.0, 16)
+    np.testing.assert_allclose(ramp.sample(x, v, ju, jv)[:, 0], x / n, atol=1e-6)
+
+
+def test_lens_blur_kernel_has_its_sigma_and_borders_see_beyond_the_image():
+    from featrecon.data.synthetic_render import gaussian_kernel
+    k = gaussian_kernel(0.8)
+    x = np.arange(len(k)) - len(k) // 2
+    assert k.sum() == pytest.approx(1.0) and np.sqrt((k * x ** 2).sum()) == pytest.approx(0.8, rel=0.01)
+    assert gaussian_kernel(0.0).tolist() == [1.0]
+    # a view rendered with the blur equals the centre of a wider blurred view: no padding at the border
+    seq = build_sequence(1, 0, 2, 64, 24, CLEAN)
+    from featrecon.data.synthetic_render import render_view
+    T = seq.T_scene_left[1]
+    img, _ = render_view(seq.scene, T, seq.K, 64, 24, 2, 0.0, 0.8)
+    K2 = seq.K.copy()
+    K2[:2, 2] += 4
+    wide, _ = render_view(seq.scene, T, K2, 72, 32, 2, 0.0, 0.8)
+    np.testing.assert_allclose(img, wide[4:-4, 4:-4], atol=1e-5)
 
 
 def test_nuisances_match_their_definitions():
@@ -211,13 +290,3 @@ def test_cli_synth_and_bad_arguments(tmp_path, capsys):
     assert "frames >= 2" in capsys.readouterr().err
     with pytest.raises(ConfigError):
         render_dataset(tmp_path / "q", format="tum")
-
-
-def test_speed_print():
-    seq = build_sequence(0, 0, 10, 256, 80)
-    t0 = time.perf_counter()
-    for i in range(5):
-        render_frame(seq, i)
-    dt = (time.perf_counter() - t0) / 5
-    print(f"render_frame 256x80 stereo: {dt * 1000:.0f} ms per frame ({1 / dt:.1f} frames/s, one process)")
-    assert dt > 0

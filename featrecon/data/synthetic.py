@@ -52,7 +52,7 @@ __all__ = [
     "render_dataset", "ensure_synthetic_dataset", "FORMATS", "RENDER_VERSION",
 ]
 
-RENDER_VERSION = 1  # bump when the rendered pixels change: invalidates ensure_synthetic_dataset caches
+RENDER_VERSION = 2  # bump when the rendered pixels change: invalidates ensure_synthetic_dataset caches
 FORMATS = ("kitti_odometry", "posed_rgbd")
 _KITTI = dict(fx=721.5377, fy=721.5377, cx=609.5593, cy=172.854, w=1242.0, h=375.0)
 
@@ -169,7 +169,8 @@ def render_frame(seq: SynthSequence, i: int) -> dict:
     out = {"K": seq.K.copy(), "T_world_left": seq.poses[i], "T_left_to_right": seq.T_left_to_right}
     T_left = seq.T_scene_left[i]
     for cam, T in (("left", T_left), ("right", T_left @ np.linalg.inv(seq.T_left_to_right))):
-        rgb, depth = render_view(seq.scene, T, seq.K, seq.width, seq.height, cfg.supersample, cfg.mip_bias)
+        rgb, depth = render_view(seq.scene, T, seq.K, seq.width, seq.height, cfg.supersample, cfg.mip_bias,
+                                 cfg.psf_sigma)
         rng = np.random.default_rng(np.random.SeedSequence([seq.seed, seq.index, 3, i, cam == "right"]))
         out[cam] = apply_nuisances(rgb, seq.log_gain[i, int(cam == "right")], rng, cfg)
         out[f"depth_{cam}"] = depth

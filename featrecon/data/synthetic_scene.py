@@ -48,6 +48,7 @@ class SynthConfig:
     frame_rate: float = 10.0  # Hz; times.txt steps by 1 / frame_rate
     supersample: int = 2  # s x s colour samples per pixel (box filter); depth at pixel centres
     mip_bias: float = 0.0  # texture mip-level bias (+1 = twice as blurry)
+    psf_sigma: float = 0.8  # lens/demosaicing blur: Gaussian std in pixels (0 = box-filtered pixels only)
 
     @property
     def use_exposure(self) -> bool:

@@ -1,7 +1,7 @@
 """Procedural, tileable surface textures for the synthetic scenes, and small shading helpers.
 
 Textures are albedo images in surface coordinates (metres x texels_per_m), mip-mapped
-and sampled trilinearly with the footprint of one image sample, so a surface looks the
+and sampled with the (anisotropic) footprint of one image sample, so a surface looks the
 same from every view up to resolution. Noise is FFT-filtered white noise (tileable).
 """
 from __future__ import annotations
@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Texture", "make_textures", "hash01", "box_coverage"]
+
+MAX_TAPS = 2  # anisotropic filtering: most trilinear taps along a footprint's major axis
 
 
 def hash01(*keys) -> np.ndarray:
@@ -61,16 +63,42 @@ class Texture:
         offs = np.cumsum([0] + [lv.shape[0] ** 2 for lv in levels[:-1]]).astype(np.int64)
         return cls(n, float(texels_per_m), np.concatenate([lv.reshape(-1, 3) for lv in levels]), offs)
 
-    def sample(self, u: np.ndarray, v: np.ndarray, footprint: np.ndarray, bias: float = 0.0) -> np.ndarray:
-        """Trilinear (mip-mapped) sample at surface coords (u, v) metres, footprint metres -> (N, 3)."""
+    def sample(self, u: np.ndarray, v: np.ndarray, ju: np.ndarray, jv: np.ndarray, bias: float = 0.0) -> np.ndarray:
+        """Anisotropic trilinear sample at surface coords (u, v) (N,) metres -> (N, 3).
+
+        The footprint is the parallelogram spanned by ju and jv (N, 2), metres in (u, v)
+        (a sample's step along image u and v, see ``_surface_steps``). As GPUs do it:
+        up to ``MAX_TAPS`` trilinear taps spread along the major axis, each at the mip level
+        of the minor width (area / major length), so the texture is neither aliased along
+        the view direction nor blurred across it at grazing angles.
+        """
+        a, b = ju * self.texels_per_m, jv * self.texels_per_m
+        la, lb = np.hypot(a[:, 0], a[:, 1]), np.hypot(b[:, 0], b[:, 1])
+        major = np.where((la >= lb)[:, None], a, b)
+        lmaj = np.maximum(la, lb)
+        minor = np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) / np.maximum(lmaj, 1e-12)
+        minor = np.maximum(minor, lmaj / MAX_TAPS)
+        taps = np.clip(np.ceil(lmaj / np.maximum(minor, 1e-12) - 1e-6), 1, MAX_TAPS).astype(np.int64)
         top = len(self.offsets) - 1
-        lev = np.clip(np.log2(np.maximum(footprint * self.texels_per_m, 1e-6)) + bias, 0.0, top)
-        l0 = np.minimum(lev.astype(np.int64), top)
-        w = (lev - l0).astype(np.float32)[:, None]
+        lev = np.clip(np.log2(np.maximum(minor, 1e-6)) + bias, 0.0, top)
         x, y = u * self.texels_per_m, v * self.texels_per_m
-        c0 = self._bilinear(x, y, l0)
-        l1 = np.minimum(l0 + 1, top)
-        return c0 + w * (self._bilinear(x, y, l1) - c0)
+        out = np.zeros((len(u), 3), np.float32)
+        for k in range(int(taps.max(initial=1))):
+            sel = np.flatnonzero(taps > k)
+            off = ((k + 0.5) / taps[sel] - 0.5)[:, None] * major[sel]
+            out[sel] += self._trilinear(x[sel] + off[:, 0], y[sel] + off[:, 1], lev[sel])
+        return out / taps[:, None].astype(np.float32)
+
+    def _trilinear(self, x, y, lev):
+        top = len(self.offsets) - 1
+        l0 = np.minimum(lev.astype(np.int64), top)
+        w = (lev - l0).astype(np.float32)
+        c = self._bilinear(x, y, l0)
+        mix = np.flatnonzero((w > 0) & (l0 < top))  # magnified (level 0) and coarsest samples need one level
+        if mix.size:
+            c1 = self._bilinear(x[mix], y[mix], l0[mix] + 1)
+            c[mix] += w[mix, None] * (c1 - c[mix])
+        return c
 
     def _bilinear(self, x, y, lev):
         n = self.size >> lev
@@ -94,13 +122,13 @@ def make_textures(rng) -> dict:
     """Material name -> Texture; colours are albedo, multiplied by a per-object tint."""
     t = {}
     n = 256
-    g = 0.30 + 0.035 * _noise_tile(rng, n, 1.8) + 0.025 * rng.standard_normal((n, n))
+    g = 0.30 + 0.045 * _noise_tile(rng, n, 2.0) + 0.008 * rng.standard_normal((n, n))
     g -= 0.04 * (_noise_tile(rng, n, 3.0) > 1.2)  # patches
     t["asphalt"] = Texture.from_image(np.clip(g, 0, 1)[..., None] * np.array([1.0, 1.0, 1.04]), 32.0)
     yy, xx = np.mgrid[0:n, 0:n]
     tile = hash01(xx // 32, yy // 32, 7)
     grout = ((xx % 32) < 2) | ((yy % 32) < 2)
-    p = 0.52 + 0.08 * (tile - 0.5) + 0.03 * _noise_tile(rng, n, 1.0)
+    p = 0.52 + 0.08 * (tile - 0.5) + 0.03 * _noise_tile(rng, n, 2.0)
     p = np.where(grout, 0.32, p)
     t["pavers"] = Texture.from_image(np.clip(p, 0, 1)[..., None] * np.array([1.0, 0.97, 0.92]), 64.0)
     row = yy // 8
@@ -108,18 +136,18 @@ def make_textures(rng) -> dict:
     brick = hash01(col, row, 11)
     mortar = ((yy % 8) < 1) | (((xx + 16 * (row % 2)) % 32) < 2)
     base = np.stack([0.55 + 0.15 * brick, 0.28 + 0.08 * brick, 0.20 + 0.05 * brick], -1)
-    base *= (1 + 0.05 * _noise_tile(rng, n, 1.5))[..., None]
+    base *= (1 + 0.05 * _noise_tile(rng, n, 2.0))[..., None]
     t["brick"] = Texture.from_image(np.where(mortar[..., None], 0.70, base), 128.0)
-    pl = 0.85 + 0.05 * _noise_tile(rng, n, 2.2) + 0.02 * rng.standard_normal((n, n))
+    pl = 0.85 + 0.055 * _noise_tile(rng, n, 2.2) + 0.006 * rng.standard_normal((n, n))
     t["plaster"] = Texture.from_image(np.repeat(np.clip(pl, 0, 1)[..., None], 3, -1), 32.0)
     seam = ((xx % 64) < 1) | ((yy % 64) < 1)
     panel = hash01(xx // 64, yy // 64, 3)
-    c = 0.75 + 0.06 * (panel - 0.5) + 0.05 * _noise_tile(rng, n, 1.6)
+    c = 0.75 + 0.06 * (panel - 0.5) + 0.05 * _noise_tile(rng, n, 2.0)
     t["concrete"] = Texture.from_image(np.repeat(np.where(seam, 0.45, c)[..., None], 3, -1), 32.0)
     paint = 0.92 + 0.04 * _noise_tile(rng, n, 2.5)
     t["paint"] = Texture.from_image(np.repeat(paint[..., None], 3, -1), 64.0)
     plank = hash01(yy // 16, 5)
-    wood = (0.8 + 0.15 * (plank - 0.5) + 0.06 * np.sin(xx * 0.35 + 3 * plank) + 0.04 * _noise_tile(rng, n, 1.2))
+    wood = (0.8 + 0.15 * (plank - 0.5) + 0.06 * np.sin(xx * 0.35 + 3 * plank) + 0.04 * _noise_tile(rng, n, 2.0))
     wood = np.where((yy % 16) < 1, 0.4, wood)
     t["wood"] = Texture.from_image(np.clip(wood, 0, 1)[..., None] * np.array([1.0, 0.8, 0.55]), 64.0)
     cl = _noise_tile(rng, n, 2.6)
