@@ -12,7 +12,8 @@ import numpy as np
 
 __all__ = ["Texture", "make_textures", "hash01", "box_coverage"]
 
-MAX_TAPS = 2  # anisotropic filtering: most trilinear taps along a footprint's major axis
+MAX_TAPS = 2  # anisotropic filtering: most trilinear taps along a footprint's major axis (4 or 8 warp
+# no better in the renderer/warper agreement test and render about 1.7x slower)
 
 
 def hash01(*keys) -> np.ndarray:
@@ -119,7 +120,11 @@ class Texture:
 
 
 def make_textures(rng) -> dict:
-    """Material name -> Texture; colours are albedo, multiplied by a per-object tint."""
+    """Material name -> Texture; colours are albedo, multiplied by a per-object tint.
+
+    Noise layers have the 1/f^2 power spectrum of natural images and little white noise:
+    texel-scale energy is exactly what a warp from a farther view cannot reproduce.
+    """
     t = {}
     n = 256
     g = 0.30 + 0.045 * _noise_tile(rng, n, 2.0) + 0.008 * rng.standard_normal((n, n))
