@@ -6,12 +6,14 @@ At B=4, 160x608, C=3 on this CPU, forward only, no autograd, best of N (ms):
 * ``eager``: :func:`featrecon.geometry.inverse_warp` as shipped (geometry + grid_sample + mask);
 * ``inductor geometry``: the same geometry through ``torch.compile`` (one fused, vectorised
   C++ kernel), then grid_sample;
-* ``C++ geometry``: a hand-written C++ loop (``-O3 -march=native``) that writes the grid and
-  the mask into preallocated tensors, then grid_sample; its own time is printed too;
+* ``C++ geometry``: a hand-written, SIMD-annotated C++ loop (``-O3 -march=native``) that
+  writes the grid and the mask into preallocated tensors, then grid_sample; its own time is
+  printed too;
 * ``C++ fused``: geometry and bilinear sampling in one scalar C++ loop (no grid in memory).
 
 The C++ variants are built with ``torch.utils.cpp_extension.load_inline`` (needs a C++
-compiler and ninja; about 30 s the first time). Run: ``python bench/warp_kernels.py``.
+compiler and ninja; about 30 s the first time). Run: ``python bench/warp_kernels.py``
+(kept out of ``python -m bench``: it is an experiment, not a target).
 """
 from __future__ import annotations
 
@@ -39,12 +41,15 @@ void geometry_out(torch::Tensor depth, torch::Tensor M, torch::Tensor t, torch::
       const int64_t b = r / h; const float y = static_cast<float>(r % h);
       const float* m = Mp + b * 9; const float* tt = tp + b * 3;
       const float a0 = m[1] * y + m[2], a1 = m[4] * y + m[5], a2 = m[7] * y + m[8];
-      const float* dr = D + r * w; float* gr = G + r * w * 2; uint8_t* vr = V + r * w;
+      const float m0 = m[0], m3 = m[3], m6 = m[6], t0 = tt[0], t1 = tt[1], t2 = tt[2];
+      const float* __restrict dr = D + r * w; float* __restrict gr = G + r * w * 2;
+      uint8_t* __restrict vr = V + r * w;
+      #pragma omp simd
       for (int64_t x = 0; x < w; ++x) {
         const float X = static_cast<float>(x), z = dr[x];
-        const float pz = (m[6] * X + a2) * z + tt[2];
+        const float pz = (m6 * X + a2) * z + t2;
         const float zc = std::fmax(pz, fe);
-        const float gx = ((m[0] * X + a0) * z + tt[0]) / zc, gy = ((m[3] * X + a1) * z + tt[1]) / zc;
+        const float gx = ((m0 * X + a0) * z + t0) / zc, gy = ((m3 * X + a1) * z + t1) / zc;
         gr[2 * x] = gx; gr[2 * x + 1] = gy;
         vr[x] = static_cast<uint8_t>((pz > fe) & (std::fabs(gx) <= fl) & (std::fabs(gy) <= fl));
       }
@@ -129,16 +134,20 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
     args = ap.parse_args(argv)
+    import sys
+    from pathlib import Path
+
     from torch.utils.cpp_extension import load_inline
 
-    from bench.warp import _inputs
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script: bench/ itself
+    from warp import _inputs
     from featrecon.geometry import inverse_warp
     from featrecon.runtime import keep_freed_memory
 
     keep_freed_memory()
     t0 = time.time()
     ext = load_inline("featrecon_warp_kernels_experiment", _CPP, functions=["geometry_out", "fused"],
-                      extra_cflags=["-O3", "-march=native"], verbose=False)
+                      extra_cflags=["-O3", "-march=native", "-fopenmp-simd"], verbose=False)
     print(f"C++ kernels built/loaded in {time.time() - t0:.0f} s")
     src, depth, T, K = _inputs(3, torch.device("cpu"))
     B, _, h, w = depth.shape
