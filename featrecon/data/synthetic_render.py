@@ -327,7 +327,7 @@ def _boxes(sc, P, d, t, k, J, bias):
     for j in J:
         jx, jz = j[:, 0] * ex[:, 0] + j[:, 2] * ex[:, 1], j[:, 0] * ez[:, 0] + j[:, 2] * ez[:, 1]
         uv.append(np.stack([np.where(face == 0, jz, jx), np.where(face == 2, jz, -j[:, 1])], -1))
-    wu, wv = _width(uv[0][:, 0], uv[1][:, 0]), _width(-J[0][:, 1], J[1][:, 1])
+    wu, wv = _width(uv[0][:, 0], uv[1][:, 0]), _width(J[0][:, 1], J[1][:, 1])  # v = -y
     names = sorted(set(sc.b_mat))
     mats = np.array([names.index(m) for m in sc.b_mat])[k]
     col = sc.b_tint[k].astype(np.float32) * _by_material(sc.textures, names, mats, fu, fv, uv, bias)
