@@ -226,6 +226,12 @@ def test_lens_blur_kernel_has_its_sigma_and_borders_see_beyond_the_image():
     K2[:2, 2] += 4
     wide, _ = render_view(seq.scene, T, K2, 72, 32, 2, 0.0, 0.8)
     np.testing.assert_allclose(img, wide[4:-4, 4:-4], atol=1e-5)
+    # and it is the sharp render convolved with the kernel (np.convolve along rows, then columns)
+    sharp, _ = render_view(seq.scene, T, K2, 72, 32, 2, 0.0, 0.0)
+    conv = np.apply_along_axis(lambda a: np.convolve(a, k, "same"), 1, sharp.astype(np.float64))
+    conv = np.apply_along_axis(lambda a: np.convolve(a, k, "same"), 0, conv)
+    np.testing.assert_allclose(img, conv[4:-4, 4:-4], atol=1e-5)
+    assert np.abs(img - sharp[4:-4, 4:-4]).max() > 0.05  # the blur did something
 
 
 def test_nuisances_match_their_definitions():
