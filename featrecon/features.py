@@ -55,6 +55,17 @@ class FeatureContext:
     config: Any = None
 
 
+def flag_option(options: dict, key: str, default: bool, feature: str) -> bool:
+    """A boolean ``feature.KEY`` option for a factory: a bool, or the text true/false/1/0/yes/no
+    (``--set feature.KEY=...`` may deliver either); anything else is a PluginError."""
+    v = options.get(key, default)
+    if isinstance(v, str) and v.lower() in ("true", "false", "1", "0", "yes", "no"):
+        return v.lower() in ("true", "1", "yes")
+    if isinstance(v, bool):
+        return v
+    raise PluginError(f"feature.{key}: expected true or false for feature {feature!r}, got {v!r}")
+
+
 def build_feature(registry, name: str, options: dict, context: FeatureContext) -> FeatureExtractor:
     """Build feature ``name`` from a registry and check that it honours the contract."""
     entry = registry.get(name)

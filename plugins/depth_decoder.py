@@ -39,7 +39,7 @@ from torch import nn
 
 from featrecon import hookimpl
 from featrecon.errors import PluginError
-from featrecon.features import FeatureExtractor
+from featrecon.features import FeatureExtractor, flag_option
 
 NAME = "depth_decoder"
 OPTIONS = ("weights", "detach", "normalize")
@@ -78,11 +78,7 @@ def build(options: dict, context) -> DepthDecoderFeature:
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
         raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach, normalize)")
-    normalize = options.get("normalize", True)
-    if isinstance(normalize, str) and normalize.lower() in ("true", "false"):
-        normalize = normalize.lower() == "true"
-    if not isinstance(normalize, bool):
-        raise PluginError(f"feature.normalize={normalize!r}: expected true or false")
+    normalize = flag_option(options, "normalize", True, NAME)
     if options.get("weights"):
         raise PluginError(f"feature.weights={options['weights']}: feature {NAME!r} takes no weights file "
                           "(it uses the depth network being trained)")

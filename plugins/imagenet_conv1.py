@@ -37,7 +37,7 @@ from torch import nn
 
 from featrecon import hookimpl
 from featrecon.errors import PluginError
-from featrecon.features import FeatureExtractor
+from featrecon.features import FeatureExtractor, flag_option
 from featrecon.models.depth_net import ImageNormalizer
 
 NAME = "imagenet_conv1"
@@ -80,15 +80,6 @@ class ImageNetConv1(FeatureExtractor):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         f = self.relu(self.bn1(self.conv1(self.normalize(images))))
         return upsample_centres_x2(f, images.shape[-2:]) if self.upsample else f
-
-
-def _flag(options: dict, key: str) -> bool:
-    v = options.get(key, False)
-    if isinstance(v, str) and v.lower() in ("true", "false", "1", "0", "yes", "no"):
-        return v.lower() in ("true", "1", "yes")
-    if isinstance(v, bool):
-        return v
-    raise PluginError(f"feature.{key}: expected true or false for feature {NAME!r}, got {v!r}")
 
 
 def _conv1_state(obj, path: str) -> dict:
@@ -154,7 +145,7 @@ def build(options: dict, context) -> ImageNetConv1:  # noqa: ARG001 - context un
     arch = str(options.get("arch", "resnet50_1by2"))
     if arch not in ARCHS:
         raise PluginError(f"feature.arch: must be one of {', '.join(ARCHS)} for feature {NAME!r}, got {arch!r}")
-    model = ImageNetConv1(arch, upsample=_flag(options, "upsample"))
+    model = ImageNetConv1(arch, upsample=flag_option(options, "upsample", False, NAME))
     load_conv1(model, str(options.get("weights") or ""))
     model.eval()
     model.requires_grad_(False)
