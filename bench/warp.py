@@ -17,7 +17,7 @@ import time
 import torch
 import torch.nn.functional as F
 
-from featrecon.geometry import inverse_warp, se3_exp
+from featrecon.geometry import inverse_warp, sampling_grid, se3_exp
 
 
 def _time(fn, repeats: int, device) -> float:
@@ -50,13 +50,7 @@ def bench_one(C: int, device, repeats: int) -> dict:
     src, depth, T, K = _inputs(C, device)
     # the floor: grid_sample on the exact grid our warp uses
     with torch.no_grad():
-        B, _, h, w = depth.shape
-        from featrecon.geometry import pixel_grid
-        N = torch.tensor([[2.0 / (w - 1), 0, -1], [0, 2.0 / (h - 1), -1], [0, 0, 1]], device=device)
-        M = N @ K @ T[:, :3, :3] @ torch.linalg.inv(K)
-        p = torch.baddbmm(N @ K @ T[:, :3, 3:], M, pixel_grid(h, w, device=device).expand(B, 3, h * w)
-                          * depth.reshape(B, 1, -1))
-        grid = (p[:, :2] / p[:, 2:].clamp_min(1e-6)).transpose(1, 2).reshape(B, h, w, 2).contiguous()
+        grid = sampling_grid(depth, T, K)[0].contiguous()
 
     def floor():
         return F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)

@@ -4,8 +4,8 @@ At B=4, 160x608, C=3 on this CPU, forward only, no autograd, best of N (ms):
 
 * ``floor``: ``F.grid_sample`` on a ready-made grid (what bench/warp.py compares with);
 * ``eager``: :func:`featrecon.geometry.inverse_warp` as shipped (geometry + grid_sample + mask);
-* ``inductor geometry``: the same geometry through ``torch.compile`` (one fused, vectorised
-  C++ kernel), then grid_sample;
+* ``inductor geometry``: :func:`featrecon.geometry.sampling_grid` through ``torch.compile``
+  (one fused, vectorised C++ kernel), then grid_sample;
 * ``C++ geometry``: a hand-written, SIMD-annotated C++ loop (``-O3 -march=native``) that
   writes the grid and the mask into preallocated tensors, then grid_sample; its own time is
   printed too;
@@ -117,19 +117,6 @@ def _best(fn, repeats: int) -> float:
     return best * 1e3
 
 
-def _geometry(depth, M, t, eps: float = 1e-6):
-    """inverse_warp's geometry (normalised M, t): -> grid (B,h,w,2) view, valid (B,1,h,w)."""
-    B, _, h, w = depth.shape
-    u = torch.arange(w, dtype=depth.dtype).view(1, 1, 1, w)
-    v = torch.arange(h, dtype=depth.dtype).view(1, 1, h, 1)
-    rays = (M[:, :, 1, None, None] * v + M[:, :, 2, None, None]) + M[:, :, 0, None, None] * u
-    p = torch.addcmul(t[..., None, None], rays, depth)
-    z = p[:, 2:3]
-    xy = p[:, :2] / z.clamp_min(eps)
-    valid = (xy.abs().amax(1, keepdim=True) <= 1 + 1e-5).logical_and_(z > eps)
-    return xy.permute(0, 2, 3, 1), valid
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
@@ -141,7 +128,7 @@ def main(argv=None) -> dict:
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script: bench/ itself
     from warp import _inputs
-    from featrecon.geometry import inverse_warp
+    from featrecon.geometry import inverse_warp, sampling_grid
     from featrecon.runtime import keep_freed_memory
 
     keep_freed_memory()
@@ -155,18 +142,18 @@ def main(argv=None) -> dict:
     Kinv = torch.linalg.inv(K)
     M, t = N @ K @ T[:, :3, :3] @ Kinv, (N @ K @ T[:, :3, 3:])[..., 0].contiguous()
     Mpix, tpix = (K @ T[:, :3, :3] @ Kinv).contiguous(), (K @ T[:, :3, 3:])[..., 0].contiguous()
-    compiled = torch.compile(_geometry, dynamic=False)
+    compiled = torch.compile(sampling_grid, dynamic=False)
     grid_buf, valid_buf = torch.empty(B, h, w, 2), torch.empty(B, 1, h, w, dtype=torch.bool)
     res = {}
     with torch.no_grad():
         ref, ref_valid = inverse_warp(src, depth, T, K)
-        grid = _geometry(depth, M, t)[0].contiguous()
+        grid = sampling_grid(depth, T, K)[0].contiguous()
         ext.geometry_out(depth, M.contiguous(), t, grid_buf, valid_buf, 1e-6, 1 + 1e-5)
         fused_out, fused_valid = ext.fused(src, depth, Mpix, tpix, 1e-6)
         agree = ref_valid & fused_valid
         checks = {"C++ geometry grid": (grid_buf - grid).abs().max().item(),
                   "C++ fused output (valid pixels)": ((fused_out - ref).abs() * agree).max().item(),
-                  "inductor grid": (compiled(depth, M, t)[0] - grid).abs().max().item()}
+                  "inductor grid": (compiled(depth, T, K)[0] - grid).abs().max().item()}
         for name, diff in checks.items():
             print(f"max |{name} - eager| = {diff:.2e}")
 
@@ -177,7 +164,7 @@ def main(argv=None) -> dict:
         timed = {
             "floor: grid_sample on a ready grid": lambda: F.grid_sample(src, grid, align_corners=True),
             "eager inverse_warp (shipped)": lambda: inverse_warp(src, depth, T, K),
-            "inductor geometry + grid_sample": lambda: F.grid_sample(src, compiled(depth, M, t)[0],
+            "inductor geometry + grid_sample": lambda: F.grid_sample(src, compiled(depth, T, K)[0],
                                                                      align_corners=True),
             "C++ geometry + grid_sample": cpp_geometry,
             "  of which C++ geometry alone": lambda: ext.geometry_out(depth, M, t, grid_buf, valid_buf, 1e-6,

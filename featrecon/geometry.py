@@ -31,6 +31,7 @@ __all__ = [
     "pixel_grid",
     "backproject",
     "project",
+    "sampling_grid",
     "inverse_warp",
 ]
 
@@ -198,6 +199,57 @@ def project(points: torch.Tensor, K: torch.Tensor, eps: float = 1e-6):
     return pix.reshape(B, 2, H, W), z.reshape(B, 1, H, W)
 
 
+def sampling_grid(
+    depth: torch.Tensor,
+    T_ref_to_src: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor | None = None,
+    src_size: tuple[int, int] | None = None,
+    eps: float = 1e-6,
+):
+    """Where each reference pixel lands in the source image, as ``F.grid_sample`` wants it.
+
+    Args:
+        depth: (B, 1, h, w) z-depth of the reference view (metres).
+        T_ref_to_src: (B, 4, 4) maps reference-camera points into the source camera.
+        K_ref: (B, 3, 3) reference intrinsics at (h, w).
+        K_src: (B, 3, 3) source intrinsics; defaults to ``K_ref``.
+        src_size: source image (hs, ws); defaults to (h, w).
+
+    Returns:
+        ``(grid (B, h, w, 2), valid (B, 1, h, w) bool)``: grid = source pixel coordinates
+        normalised for ``align_corners=True`` (-1 / +1 = first / last pixel centre), a
+        permuted view of a (B, 2, h, w) tensor; ``valid`` as in :func:`inverse_warp`.
+
+    Cost: the whole geometry is folded into one 3x3 matrix and a translation per batch
+    item (``M = N K_src R K_ref^-1``, ``N`` = pixel -> normalised coordinates); the pixel
+    grid enters by broadcasting (no pixel-grid tensor is built), so per pixel only one
+    multiply-add, one division and the validity test remain.
+    """
+    if K_src is None:
+        K_src = K_ref
+    h, w = depth.shape[-2:]
+    hs, ws = (h, w) if src_size is None else src_size
+    dt, dev = depth.dtype, depth.device
+    T = T_ref_to_src.to(dt)
+    N = torch.tensor(
+        [[2.0 / max(ws - 1, 1), 0.0, -1.0], [0.0, 2.0 / max(hs - 1, 1), -1.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev,
+    )
+    NK = N @ K_src.to(dt)
+    M = NK @ T[:, :3, :3] @ torch.linalg.inv(K_ref.to(dt))  # (B,3,3)
+    t = (NK @ T[:, :3, 3:])[..., None]  # (B,3,1,1)
+    u = torch.arange(w, dtype=dt, device=dev).view(1, 1, 1, w)
+    v = torch.arange(h, dtype=dt, device=dev).view(1, 1, h, 1)
+    rays = (M[:, :, 1, None, None] * v + M[:, :, 2, None, None]) + M[:, :, 0, None, None] * u  # (B,3,h,w)
+    # addcmul: one pass; "rays * depth + t" broadcasts depth over 3 channels ~10x slower on the CPU
+    p = torch.addcmul(t, rays, depth)
+    z = p[:, 2:3]
+    xy = p[:, :2] / z.clamp_min(eps)
+    lim = 1 + 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
+    valid = (xy.abs().amax(1, keepdim=True) <= lim).logical_and_(z > eps)  # ~0.2 ms less than max of two views
+    return xy.permute(0, 2, 3, 1), valid
+
+
 def inverse_warp(
     source: torch.Tensor,
     depth: torch.Tensor,
@@ -220,37 +272,13 @@ def inverse_warp(
         pixels whose 3-D point has positive depth in the source camera and projects
         inside the source image (between the first and last pixel centres).
 
-    Cost: the whole geometry is folded into one 3x3 matrix and a translation per batch
-    item (``M = N K_src R K_ref^-1``, ``N`` = pixel -> normalised coordinates); the pixel
-    grid enters by broadcasting (no grid tensor is built), so per pixel only one
-    multiply-add, one division and the bilinear sampling remain (on the CPU in channels_last
-    memory format, whose kernel is faster).
+    The grid comes from :func:`sampling_grid`; the bilinear sampling runs on the CPU in
+    channels_last memory format from 8 channels up, whose kernel is faster.
     """
-    if K_src is None:
-        K_src = K_ref
-    B, _, hs, ws = source.shape
-    h, w = depth.shape[-2:]
-    dt, dev = depth.dtype, depth.device
-    T = T_ref_to_src.to(dt)
-    N = torch.tensor(
-        [[2.0 / max(ws - 1, 1), 0.0, -1.0], [0.0, 2.0 / max(hs - 1, 1), -1.0], [0.0, 0.0, 1.0]], dtype=dt, device=dev,
-    )
-    NK = N @ K_src.to(dt)
-    M = NK @ T[:, :3, :3] @ torch.linalg.inv(K_ref.to(dt))  # (B,3,3)
-    t = (NK @ T[:, :3, 3:])[..., None]  # (B,3,1,1)
-    u = torch.arange(w, dtype=dt, device=dev).view(1, 1, 1, w)
-    v = torch.arange(h, dtype=dt, device=dev).view(1, 1, h, 1)
-    rays = (M[:, :, 1, None, None] * v + M[:, :, 2, None, None]) + M[:, :, 0, None, None] * u  # (B,3,h,w)
-    # addcmul: one pass; "rays * depth + t" broadcasts depth over 3 channels ~10x slower on the CPU
-    p = torch.addcmul(t, rays, depth)
-    z = p[:, 2:3]
-    xy = p[:, :2] / z.clamp_min(eps)
-    grid = xy.permute(0, 2, 3, 1)  # (B,h,w,2) view, no copy
+    grid, valid = sampling_grid(depth, T_ref_to_src, K_ref, K_src, source.shape[-2:], eps)
     if source.device.type == "cpu" and source.shape[1] >= 8:
         # the CPU bilinear kernel vectorises over channels in channels_last: ~2x faster at
         # C=32, still faster after paying the conversion; at C=3 the conversion eats the gain
         source = source.contiguous(memory_format=torch.channels_last)
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
-    lim = 1 + 1e-5  # normalised units: absorbs rounding at the first/last pixel centre
-    valid = (xy.abs().amax(1, keepdim=True) <= lim).logical_and_(z > eps)  # ~0.2 ms less than max of two views
     return warped, valid
