@@ -18,20 +18,18 @@ import numpy as np
 import torch
 
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
-from featrecon.geometry import backproject, inverse_warp
+from featrecon.geometry import inverse_warp, visible_in_source
 
 
-def warp(ref, src, depth, K, T, src_depth):
+def warp(src, depth, K, T, src_depth):
     """-> warped (H, W, 3), in-view mask, corresponding mask (in view and not occluded in the source)."""
     chw = lambda a: torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))[None].double()  # noqa: E731
     Kt, Tt = torch.tensor(K)[None], torch.tensor(T)[None]
     d = torch.from_numpy(depth.astype(np.float64))[None, None]
     warped, valid = inverse_warp(chw(src), d, Tt, Kt)
     in_view = valid[0, 0].numpy() & (depth > 0)
-    X = backproject(d, torch.linalg.inv(Kt)).reshape(1, 3, -1)
-    z_pred = (Tt[:, :3, :3] @ X + Tt[:, :3, 3:])[0, 2].reshape(depth.shape).numpy()
-    z_src, _ = inverse_warp(torch.from_numpy(src_depth.astype(np.float64))[None, None], d, Tt, Kt)
-    corr = in_view & (np.abs(z_src[0, 0].numpy() - z_pred) < 0.02 * z_pred)
+    src_d = torch.from_numpy(src_depth.astype(np.float64))[None, None]
+    corr = in_view & visible_in_source(d, src_d, Tt, Kt)[0, 0].numpy()
     return warped[0].numpy().transpose(1, 2, 0), in_view, corr
 
 
@@ -52,7 +50,7 @@ def main(argv=None) -> None:
             pairs = {"stereo": (b["right"], b["T_left_to_right"], b["depth_right"]),
                      "temporal": (a["left"], np.linalg.inv(a["T_world_left"]) @ b["T_world_left"], a["depth_left"])}
             for name, (src, T, src_depth) in pairs.items():
-                w, in_view, corr = warp(b["left"], src, b["depth_left"], b["K"], T, src_depth)
+                w, in_view, corr = warp(src, b["depth_left"], b["K"], T, src_depth)
                 err, base = np.abs(w - b["left"]).mean(-1), np.abs(src - b["left"]).mean(-1)
                 ratios[name][0].append(err[corr].mean() / base[corr].mean())
                 ratios[name][1].append(err[in_view].mean() / base[in_view].mean())

@@ -33,6 +33,7 @@ __all__ = [
     "project",
     "sampling_grid",
     "inverse_warp",
+    "visible_in_source",
 ]
 
 _SMALL = 1e-4  # below this rotation angle (rad) Taylor series are used
@@ -282,3 +283,28 @@ def inverse_warp(
         source = source.contiguous(memory_format=torch.channels_last)
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
     return warped, valid
+
+
+def visible_in_source(
+    depth: torch.Tensor,
+    src_depth: torch.Tensor,
+    T_ref_to_src: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor | None = None,
+    rtol: float = 0.02,
+) -> torch.Tensor:
+    """Reference pixels that have a correspondence in the source view: (B, 1, h, w) bool.
+
+    True where the pixel is ``valid`` for :func:`inverse_warp` and its 3-D point is the
+    surface the source camera sees there, i.e. the source's z-depth ``src_depth``
+    (B, 1, hs, ws), sampled bilinearly at the projection, agrees with the point's z in the
+    source camera within ``rtol``; False for occluded (and out-of-view) pixels.
+    """
+    if K_src is None:
+        K_src = K_ref
+    z_src, valid = inverse_warp(src_depth, depth, T_ref_to_src, K_ref, K_src)
+    B, _, h, w = depth.shape
+    T = T_ref_to_src.to(depth.dtype)
+    X = backproject(depth, torch.linalg.inv(K_ref.to(depth.dtype))).reshape(B, 3, -1)
+    z = (T[:, 2:3, :3] @ X + T[:, 2:3, 3:]).reshape(B, 1, h, w)  # the point's z in the source camera
+    return valid & ((z_src - z).abs() < rtol * z)

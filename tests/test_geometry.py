@@ -6,7 +6,7 @@ import torch
 from kornia.geometry.depth import warp_frame_depth
 
 from featrecon.geometry import (backproject, invert_pose, inverse_warp, pose_vec_to_mat, project,
-                                scale_intrinsics, se3_exp, se3_log, so3_exp, so3_log)
+                                scale_intrinsics, se3_exp, se3_log, so3_exp, so3_log, visible_in_source)
 
 
 def kitti_K(h=40, w=120, dtype=torch.float64, batch=1):
@@ -186,3 +186,22 @@ def test_inplace_no_grad_path_equals_autograd_path(rng):
     b, vb = inverse_warp(src, depth.clone().requires_grad_(), T, K)
     assert torch.equal(va, vb)
     assert torch.allclose(a, b.detach(), atol=1e-6)
+
+
+def test_visible_in_source_marks_an_occluder_and_the_image_border():
+    """Plane at 10 m seen by a camera shifted 0.5 m along x (f = 50 px: 2.5 px disparity); where
+    the source instead sees something at 6 m the reference point is occluded."""
+    h, w = 12, 40
+    K = torch.tensor([[[50.0, 0, 19.5], [0, 50.0, 5.5], [0, 0, 1]]], dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64)[None]
+    T[0, 0, 3] = -0.5
+    depth = torch.full((1, 1, h, w), 10.0, dtype=torch.float64)
+    src_depth = depth.clone()
+    src_depth[..., 20:30] = 6.0  # an occluder in the source's columns 20-29
+    vis = visible_in_source(depth, src_depth, T, K)[0, 0]
+    u_src = torch.arange(w, dtype=torch.float64) - 2.5  # where reference column u lands
+    inside = (u_src >= 0) & (u_src <= w - 1)
+    clear = (u_src < 19) | (u_src > 30)  # bilinear support entirely off the occluder
+    assert bool(vis[:, inside & clear].all())
+    assert not bool(vis[:, (u_src >= 20) & (u_src <= 29)].any())
+    assert not bool(vis[:, ~inside].any())

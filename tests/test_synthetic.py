@@ -12,7 +12,7 @@ from featrecon.data.kitti_files import calib_matrix, read_calib, read_poses, rea
 from featrecon.data.synthetic import (SynthConfig, apply_nuisances, build_sequence, ensure_synthetic_dataset,
                                       render_dataset, render_frame)
 from featrecon.errors import ConfigError
-from featrecon.geometry import backproject, inverse_warp
+from featrecon.geometry import inverse_warp, visible_in_source
 
 CLEAN = SynthConfig(clean=True)
 
@@ -25,7 +25,7 @@ def warp_errors(ref, src, depth, K, T, src_depth=None):
     """(warped error / unwarped error) over valid & depth > 0 pixels; also with occluded pixels removed.
 
     Occluded: the source's own depth at the projected point disagrees by > 2 % with the
-    reprojected depth of the reference point (needs ``src_depth``).
+    reprojected depth of the reference point (needs ``src_depth``; geometry.visible_in_source).
     """
     Kt, Tt = torch.tensor(K, dtype=torch.float64)[None], torch.tensor(T, dtype=torch.float64)[None]
     d = torch.from_numpy(np.asarray(depth, np.float64))[None, None]
@@ -36,10 +36,8 @@ def warp_errors(ref, src, depth, K, T, src_depth=None):
     ratio = err[m].mean() / base[m].mean()
     if src_depth is None:
         return ratio, None
-    X = backproject(d, torch.linalg.inv(Kt)).reshape(1, 3, -1)
-    z_pred = (Tt[:, :3, :3] @ X + Tt[:, :3, 3:])[0, 2].reshape(depth.shape).numpy()
-    z_src, _ = inverse_warp(torch.from_numpy(np.asarray(src_depth, np.float64))[None, None], d, Tt, Kt)
-    visible = m & (np.abs(z_src[0, 0].numpy() - z_pred) < 0.02 * z_pred)
+    visible = m & visible_in_source(d, torch.from_numpy(np.asarray(src_depth, np.float64))[None, None], Tt,
+                                    Kt)[0, 0].numpy()
     return ratio, err[visible].mean() / base[visible].mean()
 
 
