@@ -163,7 +163,7 @@ def test_temporal_warp_agrees_with_renderer():
 def test_footprint_steps_are_the_hits_of_the_neighbouring_rays():
     """Ray differentials: the footprint axes of a ground hit are exactly the moves of the hit point
     to the hits of the rays one pixel to the right and one pixel down (the ground is a plane)."""
-    from featrecon.data.synthetic_render import _MAX_STRETCH, _surface_steps
+    from featrecon.data.synthetic_shading import _MAX_STRETCH, _surface_steps
     # K: fx = fy = 300, cx = 160, cy = 50; camera 1.65 m above the ground (y down), level
     o = np.array([0.3, -1.65, 2.0])
     uv = np.array([[10.0, 70], [160, 99], [300, 62]])  # 12 rows below the horizon (v = 50) at most

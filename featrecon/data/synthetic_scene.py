@@ -21,7 +21,9 @@ import numpy as np
 
 from featrecon.data.synthetic_textures import make_textures
 
-__all__ = ["SynthConfig", "RoadPath", "Scene", "build_scene"]
+__all__ = ["SynthConfig", "RoadPath", "Scene", "build_scene", "NONE", "GROUND", "CYL", "WALL", "BOX"]
+
+NONE, GROUND, CYL, WALL, BOX = 0, 1, 2, 3, 4  # primitive kinds of a ray hit (see synthetic_render.cast_rays)
 
 
 @dataclass(frozen=True)
@@ -204,6 +206,11 @@ class Scene:
         self.b_half = np.vstack([self.b_half, half]); self.b_y = np.vstack([self.b_y, y])  # noqa: E702
         self.b_mat.append(mat); self.b_tint = np.vstack([self.b_tint, tint])  # noqa: E702
         self.b_glass = np.append(self.b_glass, glass)
+
+    def box_frames(self):
+        """Local axes of the boxes in the xz-plane: ex (right) and ez (forward), each (M, 2)."""
+        cy, sy = np.cos(self.b_yaw), np.sin(self.b_yaw)
+        return np.stack([cy, -sy], -1), np.stack([sy, cy], -1)
 
 
 _WALL_MATS = ("brick", "plaster", "plaster", "concrete")
