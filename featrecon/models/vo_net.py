@@ -14,7 +14,13 @@ FC 512 -> ReLU -> FC 512 -> ReLU -> FC 6. To accept any resolution the last conv
 is adaptive-average-pooled to ``pool_size`` before the FCs. The default ``(3, 10)`` is
 exactly the conv map size at 160x608, where the pooling is the identity and the net is
 the Caffe one (flatten + FC); at other sizes the map is resampled onto that grid.
-The last FC is zero-initialised (weights and bias): the initial pose is exactly identity.
+The last FC (``temporal_pose_0``) is zero-initialised (weights and bias): the initial pose is
+exactly identity. As in the released code it trains at ``lr_mult`` 0.1 (weights) / 0.2 (bias,
+no weight decay), declared with :func:`~featrecon.models.lr_mult.declare_lr_mult`: at the full
+rate Adam's first step moves every pose component by about ``lr`` x (sum of 512 ReLU
+activations), 0.1-0.2 rad where the true inter-frame rotation is below 0.02 rad.
+The other layers start as ``init`` says: ``"caffe"`` (default, the released code's ``xavier``
+filler: uniform in +-sqrt(3 / fan_in), biases 0) or ``"kaiming"`` (uniform in +-sqrt(6 / fan_in)).
 
 ``output_scale`` multiplies the raw FC output: a float, a pair ``(rot, trans)`` or 6
 numbers. ``1.0`` (default) is the paper/Caffe model (no scaling); e.g. ``(0.01, 0.1)``
@@ -22,12 +28,15 @@ damps early updates when training from scratch with a large learning rate.
 """
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from featrecon.geometry import pose_vec_to_mat
 from featrecon.models.depth_net import ImageNormalizer
+from featrecon.models.lr_mult import declare_lr_mult
 
 __all__ = ["VONet"]
 
@@ -54,12 +63,18 @@ class VONet(nn.Module):
             ``"rt"`` ([R | v]); see :func:`featrecon.geometry.pose_vec_to_mat`.
         output_scale: multiplier on the raw 6-vector (1.0 = paper).
         pool_size: (h, w) grid the last conv map is average-pooled to before the FCs.
+        init: ``"caffe"`` (xavier, released code) or ``"kaiming"``.
     """
 
-    def __init__(self, pose_convention: str = "se3", output_scale=1.0, pool_size=(3, 10)) -> None:
+    POSE_LR_MULT = (0.1, 0.2)  # temporal_pose_0: weights, bias
+
+    def __init__(self, pose_convention: str = "se3", output_scale=1.0, pool_size=(3, 10),
+                 init: str = "caffe") -> None:
         super().__init__()
         if pose_convention not in ("se3", "caffe", "rt"):
             raise ValueError(f"pose_convention must be 'se3', 'caffe' or 'rt', got {pose_convention!r}")
+        if init not in ("caffe", "kaiming"):
+            raise ValueError(f"init must be 'caffe' or 'kaiming', got {init!r}")
         self.pose_convention = pose_convention
         self.normalize = ImageNormalizer()
         layers, c_in = [], 6
@@ -73,10 +88,15 @@ class VONet(nn.Module):
         self.fc3 = nn.Linear(512, 6)
         for m in self.modules():
             if isinstance(m, (nn.Conv2d, nn.Linear)):
-                nn.init.kaiming_uniform_(m.weight, nonlinearity="relu")
+                if init == "caffe":  # Caffe's xavier filler: variance 1 / fan_in
+                    fan_in = m.weight[0].numel()
+                    nn.init.uniform_(m.weight, -math.sqrt(3.0 / fan_in), math.sqrt(3.0 / fan_in))
+                else:
+                    nn.init.kaiming_uniform_(m.weight, nonlinearity="relu")
                 nn.init.zeros_(m.bias)
         nn.init.zeros_(self.fc3.weight)
         nn.init.zeros_(self.fc3.bias)
+        declare_lr_mult(self.fc3, weight=self.POSE_LR_MULT[0], bias=(self.POSE_LR_MULT[1], 0.0))
         self.register_buffer("output_scale", _scale_vector(output_scale), persistent=False)
 
     def forward(self, live: torch.Tensor, ref: torch.Tensor) -> dict:
