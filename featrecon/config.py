@@ -51,6 +51,18 @@ class ModelConfig:
     encoder_weights: str = ""  # local torch state dict for the encoder (no downloads)
     pose_convention: str = "se3"  # se3 (exp map, paper) | caffe ([R | R v]) | rt ([R | v])
     vo_output_scale: float = 1.0  # multiplies the VO net's raw 6-vector (1.0 = paper)
+    # bilinear decoder upsampling: deconv (released code: fixed x2 bilinear deconvolutions, each followed
+    # by a fixed x2 gain) | resize (exact-size bilinear resizes, no gain: featrecon's earlier decoder)
+    bilinear_upsample: str = "deconv"
+    # bilinear decoder output, the code's ReLU in the forward pass: relu_st (gradient passed straight
+    # through where it clips: a map at 0 is not dead) | relu (the code's gradient; 0 is absorbing)
+    bilinear_activation: str = "relu_st"
+    vo_init: str = "caffe"  # VO conv/FC init: caffe (xavier, uniform +-sqrt(3/fan_in), released code) | kaiming
+    # learnable decoder output: sigmoid (inverse depth in [1/max_depth, 1/min_depth], always a gradient)
+    # | relu (paper; an all-negative head is dead for good). The bilinear decoder is the released ReLU one.
+    depth_activation: str = "sigmoid"
+    min_depth: float = 0.1  # sigmoid head: nearest depth (m)
+    max_depth: float = 100.0  # sigmoid head: farthest depth (m)
     checkpoint_encoder: bool = False  # gradient checkpointing of encoder stages
 
 
@@ -62,9 +74,12 @@ class LossConfig:
     reduction: str = "sum"  # sum (released code: sum over C*H*W / batch) | mean (per pixel)
     smoothness: str = "paper"  # paper (|dD| exp(-|dI|)) | caffe (central diff, exp(-0.33 sum|dI|))
     # reference pixels that project outside the live view (see featrecon/losses.py):
-    # zeros (paper, code: compared with the sampler's zeros) | ignore (masked out; a pose that
-    # leaves the frame then costs 0) | live (compared with the live view's pixel at the same place)
-    out_of_view: str = "zeros"
+    # mean (released code: the tap samples the mean colour, fill_rgb; features: their mean) |
+    # zeros (black / zero features) | ignore (masked out; a pose that leaves the frame then costs 0) |
+    # live (compared with the live view's pixel at the same place)
+    out_of_view: str = "mean"
+    # out_of_view=mean: RGB in [0, 1] of the fill, the released code's BGR mean (104, 117, 123) / 255
+    fill_rgb: list[float] = field(default_factory=lambda: [123 / 255, 117 / 255, 104 / 255])
 
 
 @dataclass
@@ -86,6 +101,10 @@ class TrainConfig:
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam betas
     eps: float = 1e-8  # Adam epsilon
     weight_decay: float = 0.0  # L2 weight decay (released code: 1e-4)
+    # per-layer learning-rate multipliers the networks declare (released code: VO pose layer 0.1 / 0.2,
+    # decoder skip scales 0.01) and the bias rule below; false = every parameter at train.lr
+    lr_mult: bool = True
+    bias_lr_mult: float = 2.0  # conv/FC biases: lr x this and no weight decay (released code: 2)
     schedule: str = "plateau"  # plateau | step | none
     lr_step: int = 80000  # step schedule: multiply lr by lr_gamma every lr_step iterations
     lr_gamma: float = 0.1  # step/plateau decay factor
@@ -155,7 +174,11 @@ _CHOICES = {
     "model.pose_convention": ("se3", "caffe", "rt"),
     "loss.reduction": ("sum", "mean"),
     "loss.smoothness": ("paper", "caffe"),
-    "loss.out_of_view": ("zeros", "ignore", "live"),
+    "loss.out_of_view": ("mean", "zeros", "ignore", "live"),
+    "model.vo_init": ("caffe", "kaiming"),
+    "model.bilinear_upsample": ("deconv", "resize"),
+    "model.bilinear_activation": ("relu_st", "relu"),
+    "model.depth_activation": ("sigmoid", "relu"),
     "train.schedule": ("plateau", "step", "none"),
     "train.amp": ("none", "bf16", "fp16"),
     "eval.crop": ("garg", "none"),
@@ -165,7 +188,8 @@ _POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train
              "descriptor.batch_size", "descriptor.lr", "descriptor.width", "descriptor.height",
              "descriptor.hypotheses", "descriptor.pixels", "descriptor.temperature",
              "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
-             "train.max_bad_steps", "train.val_batches")
+             "train.max_bad_steps", "train.val_batches", "model.min_depth", "model.max_depth",
+             "train.bias_lr_mult")
 _NON_NEGATIVE = ("train.steps", "descriptor.steps", "data.num_workers", "train.weight_decay",
                  "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
                  "eval.grid_frames")
@@ -186,6 +210,11 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"loss.weights: expected 3 non-negative numbers [l_ir, l_fr, l_ds], got {cfg.loss.weights}")
     if len(cfg.train.betas) != 2 or not all(0 <= b < 1 for b in cfg.train.betas):
         raise ConfigError(f"train.betas: expected two numbers in [0, 1), got {cfg.train.betas}")
+    if not cfg.model.min_depth < cfg.model.max_depth:
+        raise ConfigError(f"model.min_depth: must be below model.max_depth ({cfg.model.max_depth}), "
+                          f"got {cfg.model.min_depth}")
+    if len(cfg.loss.fill_rgb) != 3 or not all(0 <= c <= 1 for c in cfg.loss.fill_rgb):
+        raise ConfigError(f"loss.fill_rgb: expected 3 numbers in [0, 1] (RGB), got {cfg.loss.fill_rgb}")
     if not (cfg.loss.stereo or cfg.loss.temporal):
         raise ConfigError("loss.stereo and loss.temporal are both false: nothing to reconstruct")
     if cfg.data.synthetic.test_sequences >= cfg.data.synthetic.sequences:

@@ -258,6 +258,7 @@ def inverse_warp(
     K_ref: torch.Tensor,
     K_src: torch.Tensor | None = None,
     eps: float = 1e-6,
+    fill: torch.Tensor | None = None,
 ):
     """Synthesise the reference view by sampling ``source`` (spatial-transformer warping).
 
@@ -267,6 +268,10 @@ def inverse_warp(
         T_ref_to_src: (B, 4, 4) maps reference-camera points into the source camera.
         K_ref: (B, 3, 3) reference intrinsics at (h, w).
         K_src: (B, 3, 3) source intrinsics at (hs, ws); defaults to ``K_ref``.
+        fill: what a bilinear tap outside the source samples, broadcastable to (B, C, 1, 1);
+            None = 0. Computed as ``sample(source - fill) + fill``: exactly the released
+            code's warping of mean-subtracted images (with ``fill`` = the mean), border
+            pixels blending the fill with the image as the bilinear weights say.
 
     Returns:
         ``(warped (B, C, h, w), valid (B, 1, h, w) bool)``; ``valid`` marks reference
@@ -281,7 +286,12 @@ def inverse_warp(
         # the CPU bilinear kernel vectorises over channels in channels_last: ~2x faster at
         # C=32, still faster after paying the conversion; at C=3 the conversion eats the gain
         source = source.contiguous(memory_format=torch.channels_last)
+    if fill is not None:
+        fill = torch.as_tensor(fill, dtype=source.dtype, device=source.device)
+        source = source - fill
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
+    if fill is not None:
+        warped = warped + fill
     return warped, valid
 
 

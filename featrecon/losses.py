@@ -14,9 +14,15 @@ Reductions (``reduction=``):
 Out-of-view pixels (``loss.out_of_view``, applied by :func:`fill_out_of_view`): a reference
 pixel that projects outside the live view has nothing to be compared with.
 
-* ``"zeros"`` (default; the paper and the released code): it is compared with the zeros
-  the bilinear sampler returns there. Every pixel counts, but the error pulls depth at the
-  image margins (stereo: the left margin) towards values that keep the tap inside the view.
+* ``"mean"`` (default; the released code): the tap samples the mean colour
+  (``loss.fill_rgb``, Caffe's BGR mean 104, 117, 123), because Caffe warps mean-subtracted
+  images with zero padding; features sample their own per-channel mean over the live map
+  (zero after centring). Every pixel counts, and an out-of-view pixel costs about its
+  distance from the mean colour, so margins are not pulled towards dark far-away values.
+  :class:`~featrecon.training.system.DepthVOSystem` passes the fill to :func:`inverse_warp`.
+* ``"zeros"``: it is compared with the zeros the bilinear sampler returns there (black in
+  [0, 1] RGB). The error pulls depth at the image margins (stereo: the left margin)
+  towards values that keep the tap inside the view.
 * ``"ignore"``: it is masked out. This has a degenerate optimum: a pose that moves the whole
   live view out of frame leaves no valid pixel and a loss of 0, below the true pose's
   (``tests/test_losses.py`` shows it on rendered frames); a Full-NYUv2 run measured exactly
@@ -32,10 +38,11 @@ from dataclasses import dataclass
 import torch
 
 __all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "Objective", "REDUCTIONS",
-           "OUT_OF_VIEW"]
+           "OUT_OF_VIEW", "CAFFE_MEAN_RGB"]
 
 REDUCTIONS = ("sum", "mean")
-OUT_OF_VIEW = ("zeros", "ignore", "live")
+OUT_OF_VIEW = ("mean", "zeros", "ignore", "live")
+CAFFE_MEAN_RGB = (123 / 255, 117 / 255, 104 / 255)  # the released code's BGR mean (104, 117, 123), as RGB in [0, 1]
 
 
 def fill_out_of_view(warped: torch.Tensor, valid: torch.Tensor, live: torch.Tensor, mode: str):
@@ -44,8 +51,8 @@ def fill_out_of_view(warped: torch.Tensor, valid: torch.Tensor, live: torch.Tens
     warped, live: (B, C, H, W) -- the synthesised view and the unwarped live view (images or
     features); valid: (B, 1, H, W) bool, True where the tap lies inside the live view.
     """
-    if mode == "zeros":
-        return warped, None  # the sampler already returned zeros outside
+    if mode in ("zeros", "mean"):
+        return warped, None  # the sampler already returned zeros / the fill outside
     if mode == "ignore":
         return warped, valid
     if mode == "live":

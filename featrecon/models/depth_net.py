@@ -2,7 +2,8 @@
 
 ``DepthNet(images)`` with images ``(B, 3, H, W)`` RGB in [0, 1] returns a dict:
 
-* ``"inv_depth"``: ``(B, 1, H, W)``, >= 0, inverse depth (1/m) at full input resolution;
+* ``"inv_depth"``: ``(B, 1, H, W)``, >= 0, inverse depth (1/m) at full input resolution
+  (bilinear decoder: ReLU output, may be 0; learnable decoder: see ``activation``);
 * ``"depth"``: ``1 / (inv_depth + 1e-4)`` in metres (camera z), ``(B, 1, H, W)``;
 * ``"features"``: ``(B, feature_channels, H, W)`` decoder features, learnable decoder only.
 
@@ -15,11 +16,14 @@ bilinear deconvolution).
 """
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from featrecon.models.encoders import build_encoder
+from featrecon.models.lr_mult import declare_lr_mult
 
 __all__ = ["DepthNet", "BilinearDecoder", "LearnableDecoder", "ImageNormalizer", "INV_DEPTH_EPS"]
 
@@ -46,22 +50,81 @@ def _up(x: torch.Tensor, size) -> torch.Tensor:
     return F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=False)
 
 
+def bilinear_kernel(k: int = 4) -> torch.Tensor:
+    """Caffe's ``bilinear`` filler for a ``k x k`` kernel (FCN upsampling): ``(k, k)``.
+
+    For ``k = 4`` the 1-D taps are ``[0.25, 0.75, 0.75, 0.25]``; the 2-D kernel is their outer product.
+    """
+    f = (k + 1) // 2
+    c = (2 * f - 1 - f % 2) / (2.0 * f)
+    taps = 1 - (torch.arange(k, dtype=torch.float64) / f - c).abs()
+    return torch.outer(taps, taps).float()
+
+
+def caffe_upsample2x(x: torch.Tensor, size, kernel: torch.Tensor) -> torch.Tensor:
+    """The released decoder's fixed ``Deconvolution`` (kernel 4, stride 2, pad 1, bilinear): (B, 1, h, w) ->
+    (B, 1, 2h, 2w), cropped at the top-left corner to ``size`` (Caffe's FCN ``Crop``, offset 0).
+
+    Caffe pads the *input* with zeros, so the outermost output rows/columns get only their
+    inner taps: a constant input ``c`` gives ``0.75 c`` on the border and ``0.5625 c`` in the
+    corners, ``c`` inside. Where ``2h < size`` (an input size no Caffe net could take) the
+    map is resized bilinearly instead.
+    """
+    h, w = int(size[0]), int(size[1])
+    if 2 * x.shape[-2] < h or 2 * x.shape[-1] < w:
+        return _up(x, size)
+    weight = kernel.to(x.dtype).to(x.device).view(1, 1, 4, 4)
+    y = F.conv_transpose2d(x, weight, stride=2, padding=1)
+    return y[..., :h, :w]
+
+
 class BilinearDecoder(nn.Module):
-    """The released FCN decoder: one-channel scores, fixed bilinear x2 steps, skip scores.
+    """The released FCN decoder (``score_fr`` ... ``upscore_all`` in the Caffe prototxt).
 
     ``forward(blobs, size)`` with the 5 encoder blobs (strides 2..32) -> inverse depth
-    ``(B, 1, *size)``: ``relu(0.01 * up(score))``. The top 1x1 conv (C_32 -> 1) starts at
-    zero weights and bias 0.01; each skip (strides 16, 8, 4, 2) is a learnable per-channel
-    scale (init 0.01, 1e-4, 1e-5, 1e-6) then a zero-initialised 1x1 conv to one channel.
-    At initialisation the output is 1e-4 everywhere (positive, so the ReLU passes gradients).
-    The zero-initialised convs mean the *encoder* gets no gradient on the very first step;
-    it does from the second step on (as in the Caffe model).
+    ``(B, 1, *size)``. Layer by layer, as in the released code:
+
+    * ``score_fr``: 1x1 conv C_32 -> 1, zero weights (Caffe's default filler), bias 0.01;
+    * four steps (strides 16, 8, 4, 2): a fixed bilinear x2 deconvolution
+      (:func:`caffe_upsample2x`), a fixed scale of 2 (``scale2x_pool5`` ... ``scale2x_pool2``),
+      plus the skip score: a learnable per-channel scale of the encoder blob (``scale_pool4``
+      ... ``scale_pool1``, init 0.01, 1e-4, 1e-5, 1e-6, ``lr_mult 0.01``) then a zero-initialised
+      1x1 conv to one channel;
+    * ``upscore_all``: a last fixed x2 deconvolution to the input size, then a fixed x0.01 and ReLU.
+
+    ``activation``: the output is the released code's ReLU in the forward pass either way.
+    ``"relu_st"`` (default) passes the gradient straight through where the ReLU clips, so a map
+    at 0 still learns; ``"relu"`` is the code's ReLU, whose zero gradient below 0 is absorbing.
+    Why it matters without ImageNet weights: with a random-init encoder, the ``score_fr`` input
+    sums to about 1000 per pixel (1024 non-negative channels) and at initialisation every weight's
+    gradient has the same sign, so Adam's lr-sized steps move inverse depth by about
+    ``lr * 1000 * 2^4 * 0.01 = 0.16`` per step, the whole range of plausible values; with the
+    plain ReLU one swing below 0 ended a run at step 3 (``tests/test_trainer.py``'s pair).
+
+    ``upsample="resize"`` is featrecon's earlier decoder (exact-size bilinear resizes, no x2
+    gains, initial inverse depth 1e-4 = 5000 m); checkpoints from before keep it.
+
+    At initialisation the skips give 0 and the score doubles at each of the four steps:
+    inverse depth ``0.01 * 2^4 * 0.01 = 0.0016`` inside the image (depth 1/0.0017 = 588 m),
+    less towards the borders (zero-padded deconvolutions): ``0.01 * (2 * 0.5625)^4 * 0.5625 *
+    0.01 = 9.01e-5`` in the corners (:func:`caffe_upsample2x`). The zero-initialised convs mean the
+    *encoder* gets no gradient on the very first step; it does from the second step on.
     """
 
-    SKIP_SCALE_INIT = (0.01, 1e-4, 1e-5, 1e-6)  # for strides 16, 8, 4, 2
+    SKIP_SCALE_INIT = (0.01, 1e-4, 1e-5, 1e-6)  # scale_pool4 .. scale_pool1 (strides 16, 8, 4, 2)
+    SKIP_SCALE_LR_MULT = 0.01
+    STEP_GAIN = 2.0  # scale2x_pool5 .. scale2x_pool2
+    OUTPUT_SCALE = 0.01  # the "inv_depth" Scale layer
 
-    def __init__(self, channels: list[int]) -> None:
+    ACTIVATIONS = ("relu_st", "relu")
+
+    def __init__(self, channels: list[int], upsample: str = "deconv", activation: str = "relu_st") -> None:
         super().__init__()
+        if upsample not in ("deconv", "resize"):
+            raise ValueError(f"upsample must be 'deconv' or 'resize', got {upsample!r}")
+        if activation not in self.ACTIVATIONS:
+            raise ValueError(f"activation must be one of {self.ACTIVATIONS}, got {activation!r}")
+        self.upsample, self.activation = upsample, activation
         self.top = nn.Conv2d(channels[4], 1, kernel_size=1)
         nn.init.zeros_(self.top.weight)
         nn.init.constant_(self.top.bias, 0.01)
@@ -69,17 +132,25 @@ class BilinearDecoder(nn.Module):
         self.skip_scales = nn.ParameterList(
             [nn.Parameter(torch.full((1, c, 1, 1), s)) for c, s in zip(skip_ch, self.SKIP_SCALE_INIT)]
         )
+        declare_lr_mult(self.skip_scales, all=self.SKIP_SCALE_LR_MULT)
         self.skip_convs = nn.ModuleList([nn.Conv2d(c, 1, kernel_size=1) for c in skip_ch])
         for conv in self.skip_convs:
             nn.init.zeros_(conv.weight)
             nn.init.zeros_(conv.bias)
+        self.register_buffer("kernel", bilinear_kernel(4), persistent=False)
 
     def forward(self, blobs: list[torch.Tensor], size) -> dict:
+        if self.upsample == "deconv":
+            up, gain = (lambda x, s: caffe_upsample2x(x, s, self.kernel)), self.STEP_GAIN
+        else:
+            up, gain = _up, 1.0
         score = self.top(blobs[4])
         for i, blob in enumerate(reversed(blobs[:4])):
-            score = _up(score, blob.shape[-2:]) + self.skip_convs[i](blob * self.skip_scales[i])
-        inv = F.relu(0.01 * _up(score, size))
-        return {"inv_depth": inv}
+            score = gain * up(score, blob.shape[-2:]) + self.skip_convs[i](blob * self.skip_scales[i])
+        x = self.OUTPUT_SCALE * up(score, size)
+        if self.activation == "relu":
+            return {"inv_depth": F.relu(x)}
+        return {"inv_depth": x + (F.relu(x) - x).detach()}  # relu forward, identity backward
 
 
 class _UpBlock(nn.Module):
@@ -102,24 +173,54 @@ class LearnableDecoder(nn.Module):
 
     Five up-blocks (strides 16, 8, 4, 2 with encoder skips, then 1 without) with widths
     ``widths`` ending in ``feature_channels`` at full resolution; the head is a 3x3 conv
-    to one channel + ReLU. ``forward(blobs, size)`` -> ``{"inv_depth": (B,1,*size),
-    "features": (B, feature_channels, *size)}``. Like the bilinear decoder, the head's
-    output is scaled by 0.01 before the ReLU: Adam moves every weight by about ``lr`` per
-    step whatever the gradient size, and without the scaling the head's pre-activation
-    crossed zero everywhere within a few steps (a dead ReLU: measured in the synthetic
-    ablation). It starts with small weights (std 1e-3) and bias 10, so inverse depth starts
-    at 0.1 (depth ~10 m) with the ReLU active everywhere.
+    to one channel. ``forward(blobs, size)`` -> ``{"inv_depth": (B,1,*size),
+    "features": (B, feature_channels, *size)}``.
+
+    ``activation`` turns the head's pre-activation ``x`` into inverse depth:
+
+    * ``"sigmoid"`` (default): ``1/max_depth + (1/min_depth - 1/max_depth) * sigmoid(x)``,
+      bounded and with a gradient for every ``x``, as later self-supervised methods do.
+      A ReLU head can die for good: once every pre-activation is negative, inverse depth is
+      0 everywhere and no loss term has a gradient (measured: one of two seeds of Baseline2
+      and of Depth Feat. in the synthetic ablation).
+    * ``"relu"`` (the paper's text): ``relu(0.01 * x)``; the 0.01 keeps Adam's
+      lr-sized steps from moving the pre-activation across zero everywhere at once.
+
+    The head starts with small weights (std 1e-3) and the bias that gives inverse depth
+    0.1 (depth ~10 m) everywhere, for either activation.
     """
 
-    def __init__(self, channels: list[int], feature_channels: int = 32, widths=(256, 128, 64, 32)) -> None:
+    ACTIVATIONS = ("sigmoid", "relu")
+
+    def __init__(self, channels: list[int], feature_channels: int = 32, widths=(256, 128, 64, 32),
+                 activation: str = "sigmoid", min_depth: float = 0.1, max_depth: float = 100.0) -> None:
         super().__init__()
+        if activation not in self.ACTIVATIONS:
+            raise ValueError(f"activation must be one of {self.ACTIVATIONS}, got {activation!r}")
+        if not 0 < min_depth < max_depth:
+            raise ValueError(f"need 0 < min_depth < max_depth, got {min_depth}, {max_depth}")
+        self.activation = activation
+        self.min_inv, self.max_inv = 1.0 / float(max_depth), 1.0 / float(min_depth)
         w = list(widths) + [feature_channels]
         skips = [channels[3], channels[2], channels[1], channels[0], 0]
         ins = [channels[4]] + w[:-1]
         self.blocks = nn.ModuleList([_UpBlock(i, s, o) for i, s, o in zip(ins, skips, w)])
         self.head = nn.Conv2d(feature_channels, 1, 3, padding=1)
         nn.init.normal_(self.head.weight, std=1e-3)
-        nn.init.constant_(self.head.bias, 10.0)
+        nn.init.constant_(self.head.bias, self.pre_activation_for(0.1))
+
+    def pre_activation_for(self, inv_depth: float) -> float:
+        """The head pre-activation that gives ``inv_depth`` (1/m)."""
+        if self.activation == "relu":
+            return inv_depth / 0.01
+        p = (inv_depth - self.min_inv) / (self.max_inv - self.min_inv)
+        p = min(max(p, 1e-6), 1 - 1e-6)
+        return math.log(p / (1 - p))
+
+    def head_to_inv_depth(self, x: torch.Tensor) -> torch.Tensor:
+        if self.activation == "relu":
+            return F.relu(0.01 * x)
+        return self.min_inv + (self.max_inv - self.min_inv) * torch.sigmoid(x)
 
     def forward(self, blobs: list[torch.Tensor], size) -> dict:
         x = blobs[4]
@@ -127,7 +228,7 @@ class LearnableDecoder(nn.Module):
         skips = list(reversed(blobs[:4])) + [None]
         for block, tgt, skip in zip(self.blocks, targets, skips):
             x = block(x, tgt, skip)
-        return {"inv_depth": F.relu(0.01 * self.head(x)), "features": x}
+        return {"inv_depth": self.head_to_inv_depth(self.head(x)), "features": x}
 
 
 class DepthNet(nn.Module):
@@ -140,6 +241,9 @@ class DepthNet(nn.Module):
             (:func:`featrecon.models.encoders.build_encoder`).
         feature_channels: channels of the learnable decoder's last feature map.
         checkpoint_encoder: run encoder stages under gradient checkpointing.
+        activation, min_depth, max_depth: the learnable decoder's output (:class:`LearnableDecoder`).
+        bilinear_upsample, bilinear_activation: the bilinear decoder's upsampling and output
+            (:class:`BilinearDecoder`).
     """
 
     def __init__(
@@ -149,16 +253,22 @@ class DepthNet(nn.Module):
         encoder_weights: str = "",
         feature_channels: int = 32,
         checkpoint_encoder: bool = False,
+        activation: str = "sigmoid",
+        min_depth: float = 0.1,
+        max_depth: float = 100.0,
+        bilinear_upsample: str = "deconv",
+        bilinear_activation: str = "relu_st",
     ) -> None:
         super().__init__()
         self.normalize = ImageNormalizer()
         self.encoder = build_encoder(encoder, encoder_weights)
         self.encoder.use_checkpoint = bool(checkpoint_encoder)
         if decoder == "bilinear":
-            self.decoder: nn.Module = BilinearDecoder(self.encoder.channels)
+            self.decoder: nn.Module = BilinearDecoder(self.encoder.channels, bilinear_upsample, bilinear_activation)
             self.feature_channels = 0
         elif decoder == "learnable":
-            self.decoder = LearnableDecoder(self.encoder.channels, feature_channels)
+            self.decoder = LearnableDecoder(self.encoder.channels, feature_channels, activation=activation,
+                                            min_depth=min_depth, max_depth=max_depth)
             self.feature_channels = int(feature_channels)
         else:
             raise ValueError(f"decoder must be 'bilinear' or 'learnable', got {decoder!r}")

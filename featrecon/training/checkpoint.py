@@ -75,7 +75,14 @@ def _migrate_config(stored: dict) -> dict:
     """Stored configs of earlier versions -> the current keys (checkpoints stay loadable).
 
     * ``loss.mask`` (bool) became ``loss.out_of_view``: true -> ``ignore``, false -> ``zeros``.
+    * configs without ``model.bilinear_upsample`` / ``model.depth_activation`` were trained with the
+      earlier decoders: exact-size bilinear resizes without the released code's x2 gains
+      (``resize``) and a ReLU head on the learnable decoder (``relu``).
     """
+    model = stored.get("model")
+    if isinstance(model, dict) and "bilinear_upsample" not in model:
+        stored = {**stored, "model": {**model, "bilinear_upsample": "resize", "bilinear_activation": "relu",
+                                      "depth_activation": model.get("depth_activation", "relu")}}
     loss = stored.get("loss")
     if isinstance(loss, dict) and "mask" in loss and "out_of_view" not in loss:
         stored = {**stored, "loss": {k: v for k, v in loss.items() if k != "mask"}}

@@ -34,10 +34,12 @@ from featrecon.models import DepthNet, VONet
 
 def build_networks(cfg: Config) -> tuple[DepthNet, VONet | None]:
     """The depth net and (when the temporal loss is on) the VO net described by ``cfg.model``."""
-    depth_net = DepthNet(encoder=cfg.model.encoder, decoder=cfg.model.decoder,
-                         encoder_weights=cfg.model.encoder_weights,
-                         checkpoint_encoder=cfg.model.checkpoint_encoder)
-    vo_net = VONet(pose_convention=cfg.model.pose_convention, output_scale=cfg.model.vo_output_scale) \
+    m = cfg.model
+    depth_net = DepthNet(encoder=m.encoder, decoder=m.decoder, encoder_weights=m.encoder_weights,
+                         checkpoint_encoder=m.checkpoint_encoder, activation=m.depth_activation,
+                         min_depth=m.min_depth, max_depth=m.max_depth,
+                         bilinear_upsample=m.bilinear_upsample, bilinear_activation=m.bilinear_activation)
+    vo_net = VONet(pose_convention=m.pose_convention, output_scale=m.vo_output_scale, init=m.vo_init) \
         if cfg.loss.temporal else None
     return depth_net, vo_net
 
@@ -61,6 +63,7 @@ class DepthVOSystem(nn.Module):
         self.temporal = cfg.loss.temporal
         self.out_of_view = cfg.loss.out_of_view
         self.detach_features = cfg.feature.detach
+        self.register_buffer("fill_rgb", torch.tensor(cfg.loss.fill_rgb, dtype=torch.float32), persistent=False)
         self.objective = Objective(tuple(cfg.loss.weights), cfg.loss.reduction, cfg.loss.smoothness)
         if feature is not None and not feature.trainable:
             feature.eval()
@@ -80,10 +83,22 @@ class DepthVOSystem(nn.Module):
         with torch.no_grad():  # frozen, or trainable but detached: no graph to keep
             return fx(images)
 
-    def _warp(self, source, depth, T, K_ref, K_src):
+    def _warp(self, source, depth, T, K_ref, K_src, fill=None):
         # geometry always in float32, also under autocast
         with torch.autocast(device_type=source.device.type, enabled=False):
-            return inverse_warp(source.float(), depth.float(), T.float(), K_ref.float(), K_src.float())
+            return inverse_warp(source.float(), depth.float(), T.float(), K_ref.float(), K_src.float(), fill=fill)
+
+    def _image_fill(self, live: torch.Tensor):
+        """What an out-of-view tap of an image samples: (1, 3, 1, 1) fill colour, or None (zeros)."""
+        if self.out_of_view != "mean":
+            return None
+        return self.fill_rgb.to(device=live.device).view(1, 3, 1, 1)
+
+    def _feature_fill(self, f_src: torch.Tensor):
+        """Features: their per-image, per-channel mean over the live map (B, C, 1, 1), or None."""
+        if self.out_of_view != "mean":
+            return None
+        return f_src.detach().mean((2, 3), keepdim=True)
 
     def forward(self, batch: dict):
         ref = batch["ref"]
@@ -101,7 +116,7 @@ class DepthVOSystem(nn.Module):
         terms: dict[str, torch.Tensor] = {}
         ir = 0.0
         for name, live, T, K_live in views:
-            warped, valid = self._warp(live, depth, T, K, K_live)
+            warped, valid = self._warp(live, depth, T, K, K_live, self._image_fill(live))
             synth, mask = fill_out_of_view(warped, valid, live.float(), self.out_of_view)
             term = self.objective.image_term(ref.float(), synth, mask)
             terms[f"ir_{name}"] = term
@@ -128,7 +143,8 @@ class DepthVOSystem(nn.Module):
             K_f = scale_intrinsics(K.float(), sx, sy)
             fr = 0.0
             for (name, _, T, K_live), f_src in zip(views, f_live):
-                warped_f, valid_f = self._warp(f_src, depth_f, T, K_f, scale_intrinsics(K_live.float(), sx, sy))
+                warped_f, valid_f = self._warp(f_src, depth_f, T, K_f, scale_intrinsics(K_live.float(), sx, sy),
+                                               self._feature_fill(f_src))
                 synth_f, mask_f = fill_out_of_view(warped_f, valid_f, f_src, self.out_of_view)
                 term = self.objective.feature_term(f_ref, synth_f, mask_f)
                 terms[f"fr_{name}"] = term

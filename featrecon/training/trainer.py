@@ -28,18 +28,20 @@ import torch
 from torch.utils.data import DataLoader
 
 from featrecon.config import Config, to_dict
-from featrecon.errors import ConfigError, FeatreconError
+from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
 from featrecon.io import atomic_write_text
 from featrecon.plugins import load_plugins
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
+from featrecon.models.lr_mult import param_groups
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.training.panels import training_panel, write_png
 from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 from featrecon.training.sampler import ResumableBatchSampler
+from featrecon.training.health import CollapseMonitor, training_health
 from featrecon.training.step_health import StepHealth
 from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
 from featrecon.training.validation import validate
@@ -106,9 +108,10 @@ class Trainer:
         if cfg.train.compile:
             self._compile()
         self.model = dist_utils.wrap_ddp(self.system, self.device) if self.world > 1 else self.system
-        params = [p for p in self.system.parameters() if p.requires_grad]
-        self.params = params
-        self.optimizer = self._adam(params)
+        t = cfg.train
+        groups = param_groups(self.system, t.lr, t.weight_decay, t.bias_lr_mult, use_multipliers=t.lr_mult)
+        self.params = [p for g in groups for p in g["params"]]
+        self.optimizer = self._adam(groups)
         if cfg.train.schedule == "step":
             self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, cfg.train.lr_step, cfg.train.lr_gamma)
         elif cfg.train.schedule == "plateau":
@@ -125,7 +128,11 @@ class Trainer:
             self._load_resume(self._resume_from)
 
     def _adam(self, params) -> torch.optim.Adam:
-        """Adam with the fused kernel when ``train.fused_adam`` and this torch/device support it."""
+        """Adam with the fused kernel when ``train.fused_adam`` and this torch/device support it.
+
+        ``params``: parameter groups from :func:`~featrecon.models.lr_mult.param_groups` (each
+        with its own ``lr`` and ``weight_decay``: the networks' declared multipliers).
+        """
         t = self.cfg.train
         kw = dict(lr=t.lr, betas=tuple(t.betas), eps=t.eps, weight_decay=t.weight_decay)
         self.fused = False
@@ -138,6 +145,11 @@ class Trainer:
                 print(f"warning: fused Adam unavailable ({exc}); using the foreach implementation, which checks "
                       "every step for non-finite values with a host sync", file=sys.stderr)
         return torch.optim.Adam(params, **kw)
+
+    def _base_lr(self) -> float:
+        """train.lr as the scheduler has moved it: a group's rate over its multiplier."""
+        g = next((g for g in self.optimizer.param_groups if g.get("lr_mult", 1.0) > 0), self.optimizer.param_groups[0])
+        return g["lr"] / g.get("lr_mult", 1.0)
 
     def _compile(self) -> None:
         try:
@@ -165,7 +177,11 @@ class Trainer:
             load_state(self.system.vo_net, ckpt["models"]["vo_net"], "VO network", path)
         if "feature" in ckpt["models"] and self.system.feature is not None:
             load_state(self.system.feature, ckpt["models"]["feature"], "feature", path)
-        self.optimizer.load_state_dict(ckpt["optimizer"])
+        try:
+            self.optimizer.load_state_dict(ckpt["optimizer"])
+        except ValueError as exc:  # e.g. a checkpoint from before the per-layer multipliers
+            raise CheckpointError(f"{path}: cannot resume: its optimiser state does not fit this run's parameter "
+                                  f"groups ({exc}); start a new run with --set train.init_from={path}") from None
         for group in self.optimizer.param_groups:  # this run's Adam flavour, whatever the checkpoint's was
             group["fused"] = True if self.fused else None
             group["foreach"] = None
@@ -269,6 +285,7 @@ class Trainer:
         log_f = open(self.out / "metrics.jsonl", "a") if self.is_main else None
         self._streak, self._last_good = 0, None  # checked path: consecutive bad steps, last good step
         self.health = StepHealth(self.device)
+        self.collapse = CollapseMonitor()
         self._bad_base = self.bad_steps  # bad steps before this run segment (resume)
         t_last, step_last = time.perf_counter(), self.step
         self.system.train()
@@ -293,8 +310,11 @@ class Trainer:
                     rate = (self.step - step_last) * gbs / max(now - t_last, 1e-9)
                     t_last, step_last = now, self.step
                     rec = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
-                           "lr": self.optimizer.param_groups[0]["lr"], "samples_per_s": rate,
-                           "bad_steps": self.bad_steps}
+                           "lr": self._base_lr(), "samples_per_s": rate, "bad_steps": self.bad_steps}
+                    rec.update(training_health(batch, out, _plain(self.system.depth_net)))
+                    warning = self.collapse.update(self.step, rec)
+                    if warning and self.is_main:
+                        (bar.write if bar is not None else print)(warning, file=sys.stderr)
                     rec = json_safe(rec)  # a skipped step logs its non-finite terms as null
                     if log_f is not None:
                         log_f.write(json.dumps(rec) + "\n")
@@ -325,7 +345,7 @@ class Trainer:
         path = self.save()
         summary = {"step": self.step, "steps": cfg.steps, "finished": self.step >= cfg.steps and not interrupted,
                    "interrupted_by": self._stop_signal if interrupted else None, "bad_steps": self.bad_steps,
-                   "checkpoint": str(path), "metrics": self.metrics}
+                   "checkpoint": str(path), "metrics": self.metrics, "collapsed": self.collapse.verdict}
         if self.is_main and summary["finished"]:
             atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
         return summary
