@@ -11,7 +11,7 @@ def test_defaults_follow_the_paper():
     assert cfg.loss.weights == [1.0, 0.1, 10.0]
     assert (cfg.data.width, cfg.data.height) == (608, 160)
     assert cfg.train.lr == 1e-3 and cfg.train.betas == [0.9, 0.999] and cfg.train.eps == 1e-8
-    assert cfg.loss.out_of_view == "zeros"  # no mask (paper, released code)
+    assert cfg.loss.out_of_view == "mean"  # no mask; taps outside sample the mean colour (released code)
 
 
 def test_yaml_delta_base_and_overrides(tmp_path):

@@ -104,7 +104,7 @@ def test_eval_depth_cli(setup, capsys):
     assert res["cap80"]["a1"] == pytest.approx(np.mean(a1s), abs=1e-9)
     csv = [ln.split(",") for ln in (out / "per_image.csv").read_text().splitlines()]
     row = next(r for r in csv[1:] if r[2] == "15" and r[3] == "cap80")  # one image: frame 15
-    assert float(row[4]) == pytest.approx(abs_rels[14], rel=1e-9)
+    assert float(row[4]) == pytest.approx(abs_rels[14], rel=1e-7)  # float32 evaluation vs float64 here
 
     # the saved prediction of frame 1 is the depth net's output on that frame
     from featrecon.data.kitti_odometry import KittiOdometry

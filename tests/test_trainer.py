@@ -56,9 +56,12 @@ class OnePair(torch.utils.data.Dataset):
 
 
 def test_baseline_overfits_one_stereo_pair(tmp_path):
-    """Gradient-flow check: in 200 steps on one pair the photometric loss closes most of the gap
-    between the untrained net's and the rendered depth's (every pixel counts: the left margin
-    that sees outside the right view stays in both)."""
+    """Gradient-flow check: in 200 steps on one pair the photometric loss closes at least half of the
+    gap between the untrained net's and the rendered depth's (every pixel counts: the left margin
+    that sees outside the right view stays in both), and the depth output never dies. The released
+    decoder's x2 gains make Adam's steps move inverse depth by ~0.16 with a random-init encoder
+    (featrecon/models/depth_net.py), so on this 128x40 pair it settles noisily (about 55 % of the
+    gap at 200 steps; the earlier gain-free decoder closed over 80 %)."""
     cfg = load_config(None, TINY + ["train.steps=200", "train.batch_size=1", "loss.temporal=false",
                                     "model.encoder=resnet50_1by2", "train.schedule=none"])
     pair = OnePair()
@@ -67,7 +70,20 @@ def test_baseline_overfits_one_stereo_pair(tmp_path):
     first, last, floor = log[0]["ir"], min(r["ir"] for r in log[-20:]), pair.true_depth_loss()
     assert len(log) == 200 and log[-1]["step"] == 200
     assert floor < 0.6 * first, (first, floor)
-    assert first - last > 0.8 * (first - floor), (first, last, floor)
+    assert first - last > 0.5 * (first - floor), (first, last, floor)
+    assert all(r["health/live_grad_frac"] > 0 for r in log)
+
+
+def test_the_codes_relu_is_absorbing_on_the_same_pair(tmp_path):
+    """model.bilinear_activation=relu (the released code's gradient): the same pair kills the depth
+    output within a few steps, for good, and the trainer says so in one line."""
+    cfg = load_config(None, TINY + ["train.steps=20", "train.batch_size=1", "loss.temporal=false",
+                                    "model.encoder=resnet50_1by2", "train.schedule=none",
+                                    "model.bilinear_activation=relu"])
+    summary = Trainer(cfg, tmp_path, datasets=(OnePair(), None), quiet=True).run()
+    log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert log[-1]["health/live_grad_frac"] == 0.0 and log[-1]["ir"] == log[-5]["ir"]
+    assert summary["collapsed"] is not None and "dead" in summary["collapsed"]["reason"]
 
 
 def test_resume_continues_exactly(tmp_path, tiny_synthetic_root):

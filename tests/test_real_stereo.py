@@ -1,0 +1,71 @@
+"""End to end on a real photographed stereo pair: the Baseline row learns metric depth.
+
+The pair is Middlebury 2014 "Motorcycle" as scikit-image ships it (741x500, its documented
+calibration, ground-truth disparity), written as a KITTI-odometry sequence with a
+``calib.txt`` and a ``depth_2`` ground-truth PNG, and trained through ``featrecon train``
+exactly as a user would with their own pair.
+"""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import torch
+
+from featrecon.cli import main
+from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.stereo_pair import MOTORCYCLE_CALIB, skimage_motorcycle, write_stereo_pair_sequence
+from featrecon.training.system import load_trained
+
+W, H = 256, 176
+STEPS = 80
+
+
+def _abs_rel(ckpt, root):
+    _, net, _ = load_trained(ckpt)
+    sample = KittiOdometry(root, ["00"], W, H)[0]
+    with torch.no_grad():
+        depth = net(sample["ref"][None])["depth"][0, 0].numpy()
+    gt = sample["depth_gt"][0].numpy()
+    pred = cv2.resize(depth, gt.shape[::-1], interpolation=cv2.INTER_LINEAR)
+    m = gt > 0
+    return float(np.mean(np.abs(pred[m] - gt[m]) / gt[m])), float(np.median(pred[m]) / np.median(gt[m]))
+
+
+def test_the_pair_and_its_calibration_agree():
+    """Independent check of the written calibration: the ground-truth depth reprojects each left pixel
+    onto the right pixel that the ground-truth disparity names."""
+    left, right, depth, c = skimage_motorcycle()
+    assert left.shape == right.shape == (500, 741, 3) and c == MOTORCYCLE_CALIB
+    valid = depth > 0
+    assert valid.mean() > 0.9 and 1.0 < np.median(depth[valid]) < 5.0  # an indoor scene, metres
+    y, x = 250, 400
+    disparity = c["fx"] * c["baseline"] / depth[y, x] - c["doffs"]
+    xr = x - disparity  # x_right = fx (X - b) / Z + cx_right
+    X = (x - c["cx"]) * depth[y, x] / c["fx"]
+    assert np.isclose(c["fx"] * (X - c["baseline"]) / depth[y, x] + c["cx"] + c["doffs"], xr)
+
+
+def test_baseline_row_learns_metric_depth_on_a_real_pair(tmp_path, capsys):
+    left, right, depth, c = skimage_motorcycle()
+    root = write_stereo_pair_sequence(tmp_path / "pair", left, right, c["fx"], c["cx"], c["cy"], c["baseline"],
+                                      cx_right=c["cx"] + c["doffs"], depth=depth)
+    out = tmp_path / "run"
+    rc = main(["train", "--config", "configs/rows/baseline.yaml", "--out", str(out),
+               "--set", "data.dataset=kitti_odometry", "--set", f"data.root={root}", "--set", "data.train_sequences=[00]",
+               "--set", f"data.width={W}", "--set", f"data.height={H}", "--set", "data.num_workers=0",
+               "--set", "train.batch_size=1", "--set", f"train.steps={STEPS}", "--set", "train.log_every=5",
+               "--set", "train.val_every=0", "--set", "train.panel_every=0", "--set", "train.schedule=none"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "collapsed" not in err
+    log = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert log[-1]["step"] == STEPS
+    first, last = log[0]["ir"], np.mean([r["ir"] for r in log[-4:]])
+    assert last < 0.75 * first, (first, last)  # the photometric loss falls
+    assert all(r["health/live_grad_frac"] > 0.5 for r in log) and log[-1]["ds"] > 0  # the depth map lives
+    abs_rel, scale = _abs_rel(out / "latest.pt", root)
+    print(f"real pair: ir {first:.0f} -> {last:.0f}, abs rel {abs_rel:.3f}, median ratio {scale:.2f}")
+    # untrained: 588 m everywhere (abs rel ~200); trained: metric, from the known baseline alone
+    assert abs_rel < 0.45 and 0.7 < scale < 1.4, (abs_rel, scale)
