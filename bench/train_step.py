@@ -4,7 +4,9 @@ At 608x160, batch 4 on this machine (CPU by default): the Temporal objective wit
 ``rgb`` feature loss (stereo + temporal warps, image and feature L1, smoothness) versus
 the depth and VO networks' forward+backward on the same inputs with a trivial loss.
 ``overhead = full / networks - 1`` is the cost of everything that is not the networks
-(warps, losses, features, NaN handling); target <= 25 %. The step is the trainer's own
+(warps, losses, features, NaN handling, and the training-health numbers of
+:mod:`featrecon.training.health`, computed here at every step although the trainer reads
+them at log steps only); target <= 25 %. The step is the trainer's own
 code (:class:`~featrecon.training.trainer.Trainer` built from the config, its
 ``_apply_step_sync_free`` or checked ``_apply_step``). Variants are measured in the same
 run, each in its own process, and reported as images/s with their ratio to the first row,
@@ -26,6 +28,7 @@ import torch
 from featrecon.config import load_config
 from featrecon.features import FeatureContext, build_feature
 from featrecon.plugins import load_plugins
+from featrecon.training.health import training_health
 from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
 
 
@@ -82,7 +85,7 @@ def trainer_for(device, overrides=()):
     return Trainer(cfg, tempfile.mkdtemp(prefix="featrecon_bench_"), datasets=(None, None), quiet=True)
 
 
-def variant(name, device, B, H, W, repeats, overrides=()):
+def variant(name, device, B, H, W, repeats, overrides=(), health=True):
     """Time the trainer's own step (forward, backward, NaN handling, Adam) and the networks alone."""
     tr = trainer_for(device, overrides)
     system, cl = tr.system, tr.cfg.train.channels_last
@@ -92,11 +95,13 @@ def variant(name, device, B, H, W, repeats, overrides=()):
 
     def full():
         with autocast_context(device, amp):
-            total, terms, _ = tr.model(batch)
+            total, terms, out = tr.model(batch)
         if tr.sync_free:
             tr._apply_step_sync_free(total)
         else:
             tr._apply_step(total, terms)
+        if health:  # the trainer reads these at log steps only; here at every step (an upper bound)
+            training_health(batch, out, system.depth_net)
 
     def nets_only():
         with autocast_context(device, amp):

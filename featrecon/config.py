@@ -51,9 +51,10 @@ class ModelConfig:
     encoder_weights: str = ""  # local torch state dict for the encoder (no downloads)
     pose_convention: str = "se3"  # se3 (exp map, paper) | caffe ([R | R v]) | rt ([R | v])
     vo_output_scale: float = 1.0  # multiplies the VO net's raw 6-vector (1.0 = paper)
-    # bilinear decoder upsampling: deconv (released code: fixed x2 bilinear deconvolutions, each followed
-    # by a fixed x2 gain) | resize (exact-size bilinear resizes, no gain: featrecon's earlier decoder)
-    bilinear_upsample: str = "deconv"
+    # bilinear decoder x2 steps: interpolate (paper: bilinear interpolation, border replicated) | deconv
+    # (released code: Caffe's zero-padded bilinear deconvolution; darkens every level's border)
+    bilinear_upsample: str = "interpolate"
+    bilinear_gain: float = 2.0  # bilinear decoder: fixed scale after each of the four x2 steps (code: 2)
     # bilinear decoder output, the code's ReLU in the forward pass: relu_st (gradient passed straight
     # through where it clips: a map at 0 is not dead) | relu (the code's gradient; 0 is absorbing)
     bilinear_activation: str = "relu_st"
@@ -176,7 +177,7 @@ _CHOICES = {
     "loss.smoothness": ("paper", "caffe"),
     "loss.out_of_view": ("mean", "zeros", "ignore", "live"),
     "model.vo_init": ("caffe", "kaiming"),
-    "model.bilinear_upsample": ("deconv", "resize"),
+    "model.bilinear_upsample": ("interpolate", "deconv"),
     "model.bilinear_activation": ("relu_st", "relu"),
     "model.depth_activation": ("sigmoid", "relu"),
     "train.schedule": ("plateau", "step", "none"),
@@ -189,7 +190,7 @@ _POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train
              "descriptor.hypotheses", "descriptor.pixels", "descriptor.temperature",
              "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
              "train.max_bad_steps", "train.val_batches", "model.min_depth", "model.max_depth",
-             "train.bias_lr_mult")
+             "train.bias_lr_mult", "model.bilinear_gain")
 _NON_NEGATIVE = ("train.steps", "descriptor.steps", "data.num_workers", "train.weight_decay",
                  "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
                  "eval.grid_frames")

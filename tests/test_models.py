@@ -92,11 +92,10 @@ def test_depth_net_shapes(decoder, hw):
         assert not net.has_features and "features" not in out
 
 
-def test_resize_bilinear_decoder_initial_output_is_analytic():
-    # featrecon's earlier decoder: top score 0.01 (bias), zero skips, exact-size resizes without
-    # gains -> inv = relu(0.01 * 0.01) = 1e-4, depth = 1/(2e-4). The released decoder's initial
-    # output: tests/test_training_dynamics.py
-    out = DepthNet(decoder="bilinear", bilinear_upsample="resize")(torch.rand(1, 3, 64, 96))
+def test_gainless_bilinear_decoder_initial_output_is_analytic():
+    # featrecon's earlier decoder: top score 0.01 (bias), zero skips, no x2 gains -> inv = relu(0.01 *
+    # 0.01) = 1e-4, depth = 1/(2e-4). The released decoder's: tests/test_training_dynamics.py
+    out = DepthNet(decoder="bilinear", bilinear_gain=1.0)(torch.rand(1, 3, 64, 96))
     assert torch.allclose(out["inv_depth"], torch.full_like(out["inv_depth"], 1e-4))
     assert torch.allclose(out["depth"], torch.full_like(out["depth"], 5000.0))
 

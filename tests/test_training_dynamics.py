@@ -140,22 +140,28 @@ def test_bilinear_kernel_is_caffes_filler():
 
 def test_bilinear_decoder_initial_depth_matches_the_prototxt():
     """score_fr bias 0.01, x2 per scale2x_pool5..2, skips 0 (zero-initialised score_pool convs),
-    x0.01 (inv_depth Scale): inverse depth 0.01 * 2^4 * 0.01 = 0.0016 inside; the zero-padded
-    deconvolutions give 0.75 per level on an edge and 0.5625 in a corner."""
+    x0.01 (inv_depth Scale): inverse depth 0.01 * 2^4 * 0.01 = 0.0016 (588 m). With the code's
+    zero-padded deconvolutions (upsample=deconv) each level keeps 0.75 of an edge and 0.5625 of a
+    corner; bilinear interpolation (the default) replicates the border: 0.0016 everywhere."""
+    x = torch.rand(1, 3, 160, 608)
+    centre = 0.01 * 2 ** 4 * 0.01
     net = DepthNet().eval()
     with torch.no_grad():
-        out = net(torch.rand(1, 3, 160, 608))
-    inv, depth = out["inv_depth"][0, 0], out["depth"][0, 0]
-    assert inv.shape == (160, 608)
-    centre = 0.01 * 2 ** 4 * 0.01
+        out = net(x)
+    assert out["inv_depth"].shape == (1, 1, 160, 608)
+    assert out["inv_depth"].allclose(torch.tensor(centre))
+    assert out["depth"].allclose(torch.tensor(1 / (centre + 1e-4)))  # 588.2 m
+    code = DepthNet(bilinear_upsample="deconv").eval()
+    code.load_state_dict(net.state_dict())
+    with torch.no_grad():
+        inv = code(x)["inv_depth"][0, 0]
     assert inv[31:129, 31:577].allclose(torch.tensor(centre))  # rows/cols reached by no border
-    assert float(depth[80, 304]) == pytest.approx(1 / (centre + 1e-4), rel=1e-5)  # 588.2 m
     assert float(inv[0, 0]) == pytest.approx(0.01 * (2 * 0.5625) ** 4 * 0.5625 * 0.01, rel=1e-5)
     assert float(inv[0, 304]) == pytest.approx(0.01 * (2 * 0.75) ** 4 * 0.75 * 0.01, rel=1e-5)
-    old = DepthNet(bilinear_upsample="resize").eval()  # featrecon's earlier decoder: 1e-4 everywhere
+    old = DepthNet(bilinear_gain=1.0).eval()  # featrecon's earlier decoder: 1e-4 everywhere
     old.load_state_dict(net.state_dict())
     with torch.no_grad():
-        assert old(torch.rand(1, 3, 160, 608))["inv_depth"].allclose(torch.tensor(1e-4))
+        assert old(x)["inv_depth"].allclose(torch.tensor(1e-4))
 
 
 def test_old_checkpoint_configs_keep_their_decoder():
@@ -165,7 +171,8 @@ def test_old_checkpoint_configs_keep_their_decoder():
     stored = to_dict(Config())
     del stored["model"]["bilinear_upsample"], stored["model"]["depth_activation"]
     migrated = _migrate_config(stored)["model"]
-    assert migrated["bilinear_upsample"] == "resize" and migrated["depth_activation"] == "relu"
+    assert migrated["bilinear_upsample"] == "interpolate" and migrated["bilinear_gain"] == 1.0
+    assert migrated["bilinear_activation"] == "relu" and migrated["depth_activation"] == "relu"
 
 
 # ------------------------------------------------------------------ absorbing states

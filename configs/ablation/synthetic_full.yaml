@@ -1,18 +1,27 @@
-# Full synthetic ablation (CPU, about 25 minutes with --jobs 2 on 2 cores, measured; it took over an
-# hour before denormal floats were flushed): does the temporal loss,
-# and do the feature losses, help on the synthetic data as on KITTI in the paper?
+# Full synthetic ablation (CPU, 2 cores, --jobs 2): does the temporal loss, and do the feature
+# losses, help on the synthetic data as on KITTI in the paper?
 #   featrecon ablate --suite configs/ablation/synthetic_full.yaml --out runs/ablation_full --jobs 2
-# The real encoder (ResNet50-1by2, random init: no ImageNet weights offline) at 256x80, two seeds.
+# The real encoder (ResNet50-1by2, random init: no ImageNet weights offline) at 256x80, three seeds.
+# As in the released code's train.sh (--weights), every row but the two baselines fine-tunes from
+# its suite's trained baseline of the same seed: bilinear rows from Baseline, learnable rows from
+# Baseline2, each for 150 more iterations of its own objective.
+# Out-of-view pixels follow loss.out_of_view=live here, not the code's mean-colour fill (the
+# default): at 150 iterations the fill's pull on the stereo pair's left margin (out-of-view taps cost
+# |I - mean|, more than a far depth whose tap lands inside) decided Baseline's abs rel, measured at
+# 450 iterations 0.57 with the fill against 0.36 with live. Re-run with the code's rule:
+#   --set set+=loss.out_of_view=mean
 # ImageNet Feat. runs only with local weights: --set artifacts.imagenet.path=W.pt
 suite: synthetic_full
 description: >-
   Every row of the paper's ablation on the synthetic renderer's data (6 sequences x 60 frames, 2 held out
-  for testing), 256x80, ResNet50-1by2 from random init, batch 4, 150 iterations per run (Temporal rows
-  fine-tuned/trained as in the paper's protocol where noted), 2 seeds. A small CPU budget: differences
-  smaller than the seed std are noise.
+  for testing), 256x80, ResNet50-1by2 from random init, batch 4. Baseline and Baseline2 train 150
+  iterations; every other row fine-tunes from its baseline (same seed) for 150 iterations, as the
+  released code's train.sh does. Out-of-view pixels compared with the live pixel at the same place
+  (loss.out_of_view=live). 3 seeds. A small CPU budget: differences smaller than the seed
+  spread are noise.
 dataset: synthetic, 256x80
 device: cpu
-seeds: [0, 1]
+seeds: [0, 1, 2]
 set:
   - data.width=256
   - data.height=80
@@ -28,18 +37,18 @@ set:
   - train.ckpt_every=25
   - train.val_every=0
   - train.panel_every=0
+  - loss.out_of_view=live
 rows:
   baseline: {}
-  # the paper fine-tunes Temporal from Baseline (at a lower rate); here +75 iterations at 1e-3
-  temporal: {init_from: baseline, set: [train.steps=75]}
-  imagenet_feat: {weights: imagenet}
-  kitti_feat: {weights: kitti_descriptor}
-  nyuv2_feat: {weights: gt_descriptor}
-  full_nyuv2: {weights: gt_descriptor}
+  temporal: {init_from: baseline}
+  imagenet_feat: {weights: imagenet, init_from: baseline}
+  kitti_feat: {weights: kitti_descriptor, init_from: baseline}
+  nyuv2_feat: {weights: gt_descriptor, init_from: baseline}
+  full_nyuv2: {weights: gt_descriptor, init_from: baseline}
   baseline2: {}
-  temporal2: {}
-  depth_feat: {}
-  full_depth: {}
+  temporal2: {init_from: baseline2}
+  depth_feat: {init_from: baseline2}
+  full_depth: {init_from: baseline2}
 artifacts:
   imagenet:
     kind: file

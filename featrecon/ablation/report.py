@@ -69,14 +69,37 @@ def collect(suite: Suite, out) -> dict:
                 entry["vo"] = {"t_err": sum(t) / len(t) if t else None, "r_err": sum(r_) / len(r_) if r_ else None,
                                "sequences": sorted(seqs), "ate": [r["ate"]["rmse"] for r in seqs.values()
                                                                   if r.get("ate")], "lengths": vo.get("lengths")}
+            entry["collapsed"] = _collapse_reason(summ, entry, suite.eval.caps)
             per[seed] = entry
         res[row] = per
     return res
 
 
+COLLAPSE_ABS_REL = 1.0  # abs rel at or above this (first cap): the depth net predicts nothing useful
+
+
+def _collapse_reason(summ: dict, entry: dict, caps) -> str | None:
+    """Why a finished run counts as collapsed: the trainer's health verdict (summary.json
+    ``collapsed``, featrecon/training/health.py) or abs rel >= 1.0 at the first cap; else None."""
+    verdict = summ.get("collapsed")
+    if verdict:
+        return f"training health: {verdict.get('reason')} (since step {verdict.get('step')})"
+    cap = next((c for c in caps if c in entry["depth"]), None)
+    a = entry["depth"][cap].get("abs_rel") if cap else None
+    if a is not None and (not math.isfinite(a) or a >= COLLAPSE_ABS_REL):
+        return f"abs rel {a:.3f} >= {COLLAPSE_ABS_REL} ({cap})"
+    return None
+
+
 def aggregate(per_seed: dict, caps) -> dict:
-    """One row's per-seed results -> ``{"n", "seeds", cap: {metric: (mean, std, n)}, "vo": {...}}``."""
-    out = {"n": len(per_seed), "seeds": sorted(per_seed)}
+    """One row's per-seed results -> ``{"n", "seeds", "collapsed", cap: {metric: (mean, std, n)}, "vo": {...}}``.
+
+    Collapsed runs (:func:`_collapse_reason`) are kept out of the means and listed under
+    ``collapsed`` (seed -> reason).
+    """
+    collapsed = {seed: e["collapsed"] for seed, e in per_seed.items() if e.get("collapsed")}
+    per_seed = {seed: e for seed, e in per_seed.items() if seed not in collapsed}
+    out = {"n": len(per_seed), "seeds": sorted(per_seed), "collapsed": collapsed}
     for cap in caps:
         out[cap] = {m: mean_std([e["depth"].get(cap, {}).get(m) for e in per_seed.values()]) for m in METRICS}
     vos = [e["vo"] for e in per_seed.values() if e.get("vo")]
@@ -100,6 +123,9 @@ def _reasons(suite: Suite, out, agg: dict) -> dict:
     reasons = {}
     for row in suite.rows:
         if agg[row]["n"]:
+            continue
+        if agg[row]["collapsed"]:
+            reasons[row] = f"every finished run collapsed ({len(agg[row]['collapsed'])}; see Collapsed runs)"
             continue
         ids = [run_id(row, s) for s in suite.seeds]
         why = next((blocked[i] for i in ids if i in blocked), None)
@@ -127,7 +153,28 @@ def _best(agg: dict, cap: str, metric: str):
     return max(vals) if metric in HIGHER_IS_BETTER else min(vals)
 
 
-def _markdown(suite: Suite, agg: dict, reasons: dict) -> str:
+def _per_seed_lines(suite: Suite, per: dict) -> list[str]:
+    """abs rel (first cap) and VO t_err of every run, seed by seed; collapsed runs marked."""
+    cap = suite.eval.caps[0]
+    head = " | ".join(f"seed {s}" for s in suite.seeds)
+    lines = ["## Per seed", "", f"abs rel ({cap}) / VO t_err (%) of every run; *collapsed* runs (kept out of the "
+             "means above) are marked.", "", f"| row | {head} |", "|---|" + "---|" * len(suite.seeds)]
+    for row, spec in suite.rows.items():
+        cells = []
+        for seed in suite.seeds:
+            e = per[row].get(seed)
+            if e is None:
+                cells.append("-")
+                continue
+            a = e["depth"].get(cap, {}).get("abs_rel")
+            t = (e.get("vo") or {}).get("t_err")
+            txt = ("-" if a is None else f"{a:.3f}") + ("" if t is None else f" / {t:.1f} %")
+            cells.append(f"*{txt} collapsed*" if e.get("collapsed") else txt)
+        lines.append(f"| {spec.label} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -> str:
     src = f"ours ({suite.dataset or 'this suite'})"
     lines = [f"# Ablation: {suite.name}", ""]
     if suite.description:
@@ -173,6 +220,12 @@ def _markdown(suite: Suite, agg: dict, reasons: dict) -> str:
                          f"{_fmt(v['r_err'], v['r_err'][0] is not None and v['r_err'][0] == br)} | "
                          f"{_fmt(v['ate'], False)} | {ptxt} |")
         lines.append("")
+    if per is not None:
+        lines += _per_seed_lines(suite, per)
+    collapsed = [(r, seed, why) for r in suite.rows for seed, why in agg[r]["collapsed"].items()]
+    if collapsed:
+        lines += ["## Collapsed runs", "", "Kept out of the means and standard deviations above:", ""]
+        lines += [f"- {suite.rows[r].label} (`{r}`), seed {seed}: {why}" for r, seed, why in collapsed] + [""]
     if reasons:
         lines += ["## Not run", ""] + [f"- {suite.rows[r].label} (`{r}`): not run: {why}" for r, why in reasons.items()]
         lines.append("")
@@ -242,7 +295,7 @@ def write_report(suite: Suite, out, p: Plan | None = None) -> list[str]:  # noqa
     agg = {row: aggregate(per[row], suite.eval.caps) for row in suite.rows}
     reasons = _reasons(suite, out, agg)
     paths = [out / "report.md", out / "report.csv", out / "report.json", out / "abs_rel.png"]
-    atomic_write_text(paths[0], _markdown(suite, agg, reasons))
+    atomic_write_text(paths[0], _markdown(suite, agg, reasons, per))
     atomic_write_text(paths[1], _csv(suite, agg, reasons))
     atomic_write_text(paths[2], json.dumps({"suite": str(suite.path), "name": suite.name, "seeds": suite.seeds,
                                             "per_seed": {r: {str(s): e for s, e in v.items()} for r, v in per.items()},

@@ -85,12 +85,27 @@ class BilinearDecoder(nn.Module):
     ``(B, 1, *size)``. Layer by layer, as in the released code:
 
     * ``score_fr``: 1x1 conv C_32 -> 1, zero weights (Caffe's default filler), bias 0.01;
-    * four steps (strides 16, 8, 4, 2): a fixed bilinear x2 deconvolution
-      (:func:`caffe_upsample2x`), a fixed scale of 2 (``scale2x_pool5`` ... ``scale2x_pool2``),
-      plus the skip score: a learnable per-channel scale of the encoder blob (``scale_pool4``
-      ... ``scale_pool1``, init 0.01, 1e-4, 1e-5, 1e-6, ``lr_mult 0.01``) then a zero-initialised
-      1x1 conv to one channel;
-    * ``upscore_all``: a last fixed x2 deconvolution to the input size, then a fixed x0.01 and ReLU.
+    * four steps (strides 16, 8, 4, 2): a fixed bilinear x2 upsampling, a fixed scale ``gain``
+      = 2 (``scale2x_pool5`` ... ``scale2x_pool2``), plus the skip score: a learnable
+      per-channel scale of the encoder blob (``scale_pool4`` ... ``scale_pool1``, init 0.01,
+      1e-4, 1e-5, 1e-6, ``lr_mult 0.01``) then a zero-initialised 1x1 conv to one channel;
+    * ``upscore_all``: a last fixed x2 upsampling to the input size, then x0.01 and the ReLU.
+
+    At initialisation the skips give 0 and the score doubles at each of the four steps:
+    inverse depth ``0.01 * 2^4 * 0.01 = 0.0016`` (depth 1/0.0017 = 588 m). The zero-initialised
+    convs mean the *encoder* gets no gradient on the very first step; it does from the second on.
+
+    ``upsample`` -- how a x2 step upsamples:
+
+    * ``"interpolate"`` (default; the paper's "bilinear upsampling"): bilinear interpolation to
+      the exact skip size (half-pixel centres, border replicated). At exactly x2 these are the
+      Caffe filler's 0.25 / 0.75 taps; the output starts at 0.0016 everywhere.
+    * ``"deconv"`` (the released code exactly): Caffe's ``Deconvolution`` (k4, s2, p1) with the
+      bilinear filler, :func:`caffe_upsample2x`. It zero-pads, so every level darkens its
+      border: the initial map is 0.0016 inside but ``0.01 * (2 * 0.5625)^4 * 0.5625 * 0.01 =
+      9.0e-5`` in the corners. Measured on the synthetic suite at 256x80 (a 3x8 coarsest map,
+      all border): Baseline abs rel 1.08 at 150 iterations and 1.31 at 450, against 0.69 / 0.36
+      with interpolation (``docs/results/``).
 
     ``activation``: the output is the released code's ReLU in the forward pass either way.
     ``"relu_st"`` (default) passes the gradient straight through where the ReLU clips, so a map
@@ -101,30 +116,26 @@ class BilinearDecoder(nn.Module):
     ``lr * 1000 * 2^4 * 0.01 = 0.16`` per step, the whole range of plausible values; with the
     plain ReLU one swing below 0 ended a run at step 3 (``tests/test_trainer.py``'s pair).
 
-    ``upsample="resize"`` is featrecon's earlier decoder (exact-size bilinear resizes, no x2
-    gains, initial inverse depth 1e-4 = 5000 m); checkpoints from before keep it.
-
-    At initialisation the skips give 0 and the score doubles at each of the four steps:
-    inverse depth ``0.01 * 2^4 * 0.01 = 0.0016`` inside the image (depth 1/0.0017 = 588 m),
-    less towards the borders (zero-padded deconvolutions): ``0.01 * (2 * 0.5625)^4 * 0.5625 *
-    0.01 = 9.01e-5`` in the corners (:func:`caffe_upsample2x`). The zero-initialised convs mean the
-    *encoder* gets no gradient on the very first step; it does from the second step on.
+    featrecon's earlier decoder is ``upsample="interpolate", gain=1`` with the plain ReLU
+    (initial inverse depth 1e-4, 5000 m); checkpoints from before load with it.
     """
 
     SKIP_SCALE_INIT = (0.01, 1e-4, 1e-5, 1e-6)  # scale_pool4 .. scale_pool1 (strides 16, 8, 4, 2)
     SKIP_SCALE_LR_MULT = 0.01
-    STEP_GAIN = 2.0  # scale2x_pool5 .. scale2x_pool2
     OUTPUT_SCALE = 0.01  # the "inv_depth" Scale layer
 
     ACTIVATIONS = ("relu_st", "relu")
 
-    def __init__(self, channels: list[int], upsample: str = "deconv", activation: str = "relu_st") -> None:
+    UPSAMPLING = ("interpolate", "deconv")
+
+    def __init__(self, channels: list[int], upsample: str = "interpolate", activation: str = "relu_st",
+                 gain: float = 2.0) -> None:
         super().__init__()
-        if upsample not in ("deconv", "resize"):
-            raise ValueError(f"upsample must be 'deconv' or 'resize', got {upsample!r}")
+        if upsample not in self.UPSAMPLING:
+            raise ValueError(f"upsample must be one of {self.UPSAMPLING}, got {upsample!r}")
         if activation not in self.ACTIVATIONS:
             raise ValueError(f"activation must be one of {self.ACTIVATIONS}, got {activation!r}")
-        self.upsample, self.activation = upsample, activation
+        self.upsample, self.activation, self.gain = upsample, activation, float(gain)
         self.top = nn.Conv2d(channels[4], 1, kernel_size=1)
         nn.init.zeros_(self.top.weight)
         nn.init.constant_(self.top.bias, 0.01)
@@ -141,12 +152,12 @@ class BilinearDecoder(nn.Module):
 
     def forward(self, blobs: list[torch.Tensor], size) -> dict:
         if self.upsample == "deconv":
-            up, gain = (lambda x, s: caffe_upsample2x(x, s, self.kernel)), self.STEP_GAIN
+            up = lambda x, s: caffe_upsample2x(x, s, self.kernel)  # noqa: E731
         else:
-            up, gain = _up, 1.0
+            up = _up
         score = self.top(blobs[4])
         for i, blob in enumerate(reversed(blobs[:4])):
-            score = gain * up(score, blob.shape[-2:]) + self.skip_convs[i](blob * self.skip_scales[i])
+            score = self.gain * up(score, blob.shape[-2:]) + self.skip_convs[i](blob * self.skip_scales[i])
         x = self.OUTPUT_SCALE * up(score, size)
         if self.activation == "relu":
             return {"inv_depth": F.relu(x)}
@@ -242,8 +253,8 @@ class DepthNet(nn.Module):
         feature_channels: channels of the learnable decoder's last feature map.
         checkpoint_encoder: run encoder stages under gradient checkpointing.
         activation, min_depth, max_depth: the learnable decoder's output (:class:`LearnableDecoder`).
-        bilinear_upsample, bilinear_activation: the bilinear decoder's upsampling and output
-            (:class:`BilinearDecoder`).
+        bilinear_upsample, bilinear_activation, bilinear_gain: the bilinear decoder's upsampling,
+            output and per-step gain (:class:`BilinearDecoder`).
     """
 
     def __init__(
@@ -256,15 +267,17 @@ class DepthNet(nn.Module):
         activation: str = "sigmoid",
         min_depth: float = 0.1,
         max_depth: float = 100.0,
-        bilinear_upsample: str = "deconv",
+        bilinear_upsample: str = "interpolate",
         bilinear_activation: str = "relu_st",
+        bilinear_gain: float = 2.0,
     ) -> None:
         super().__init__()
         self.normalize = ImageNormalizer()
         self.encoder = build_encoder(encoder, encoder_weights)
         self.encoder.use_checkpoint = bool(checkpoint_encoder)
         if decoder == "bilinear":
-            self.decoder: nn.Module = BilinearDecoder(self.encoder.channels, bilinear_upsample, bilinear_activation)
+            self.decoder: nn.Module = BilinearDecoder(self.encoder.channels, bilinear_upsample, bilinear_activation,
+                                                            bilinear_gain)
             self.feature_channels = 0
         elif decoder == "learnable":
             self.decoder = LearnableDecoder(self.encoder.channels, feature_channels, activation=activation,

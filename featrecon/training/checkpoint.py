@@ -76,12 +76,13 @@ def _migrate_config(stored: dict) -> dict:
 
     * ``loss.mask`` (bool) became ``loss.out_of_view``: true -> ``ignore``, false -> ``zeros``.
     * configs without ``model.bilinear_upsample`` / ``model.depth_activation`` were trained with the
-      earlier decoders: exact-size bilinear resizes without the released code's x2 gains
-      (``resize``) and a ReLU head on the learnable decoder (``relu``).
+      earlier decoders: bilinear interpolation without the released code's x2 gains
+      (``bilinear_gain=1``, plain ReLU) and a ReLU head on the learnable decoder (``relu``).
     """
     model = stored.get("model")
     if isinstance(model, dict) and "bilinear_upsample" not in model:
-        stored = {**stored, "model": {**model, "bilinear_upsample": "resize", "bilinear_activation": "relu",
+        stored = {**stored, "model": {**model, "bilinear_upsample": "interpolate", "bilinear_activation": "relu",
+                                      "bilinear_gain": 1.0,
                                       "depth_activation": model.get("depth_activation", "relu")}}
     loss = stored.get("loss")
     if isinstance(loss, dict) and "mask" in loss and "out_of_view" not in loss:

@@ -38,7 +38,8 @@ def build_networks(cfg: Config) -> tuple[DepthNet, VONet | None]:
     depth_net = DepthNet(encoder=m.encoder, decoder=m.decoder, encoder_weights=m.encoder_weights,
                          checkpoint_encoder=m.checkpoint_encoder, activation=m.depth_activation,
                          min_depth=m.min_depth, max_depth=m.max_depth,
-                         bilinear_upsample=m.bilinear_upsample, bilinear_activation=m.bilinear_activation)
+                         bilinear_upsample=m.bilinear_upsample, bilinear_activation=m.bilinear_activation,
+                         bilinear_gain=m.bilinear_gain)
     vo_net = VONet(pose_convention=m.pose_convention, output_scale=m.vo_output_scale, init=m.vo_init) \
         if cfg.loss.temporal else None
     return depth_net, vo_net
