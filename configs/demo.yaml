@@ -1,11 +1,6 @@
 # `make demo`: Temporal + descriptor feature loss ("Full-NYUv2" on synthetic data), CPU sized.
 # The descriptor is trained first on the renderer's ground-truth depth and poses.
 base: rows/full_nyuv2.yaml
-model:
-  # the VO net's raw 6-vector (paper) jumps metres in Adam's first steps and can leave the frame for
-  # good; scaled by 0.01, Full-NYUv2 in the synthetic ablation went from t_err 99 +- 112 % to
-  # 34 +- 9 % with the same depth (abs rel 0.185 vs 0.181), so the demo uses it
-  vo_output_scale: 0.01
 data:
   width: 256
   height: 80

@@ -31,17 +31,17 @@ from featrecon.config import Config, to_dict
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
 from featrecon.io import atomic_write_text
+from featrecon.models.lr_mult import param_groups
 from featrecon.plugins import load_plugins
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
-from featrecon.models.lr_mult import param_groups
 from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
+from featrecon.training.health import CollapseMonitor, training_health
 from featrecon.training.panels import training_panel, write_png
 from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 from featrecon.training.sampler import ResumableBatchSampler
-from featrecon.training.health import CollapseMonitor, training_health
 from featrecon.training.step_health import StepHealth
 from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
 from featrecon.training.validation import validate
@@ -117,7 +117,7 @@ class Trainer:
         elif cfg.train.schedule == "plateau":
             self.scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
                 self.optimizer, factor=cfg.train.lr_gamma, patience=cfg.train.plateau_patience,
-                min_lr=cfg.train.min_lr)
+                min_lr=[cfg.train.min_lr * g["lr_mult"] for g in groups])  # the multipliers' ratios hold
         else:
             self.scheduler = None
         self.scaler = torch.amp.GradScaler("cuda") if (cfg.train.amp == "fp16" and self.device.type == "cuda") \
