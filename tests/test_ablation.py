@@ -230,6 +230,27 @@ def test_mean_std_and_report_from_hand_made_runs(tmp_path):
     assert "Suite overrides of this report: `--set set+=loss.out_of_view=live`." in (out / "report.md").read_text()
 
 
+def test_report_keeps_collapsed_runs_out_of_the_means(tmp_path):
+    doc = {"suite": "fx", "dataset": "fixture", "seeds": [0, 1, 2], "rows": {"baseline": {}}}
+    s = parse_suite(doc, SUITES / "fx.yaml")
+    out = tmp_path / "out"
+    for k, b in enumerate([0.30, 1.50, 0.20]):  # seed 1: abs rel >= 1
+        _fake_run(out, "baseline", k, b)
+    verdict = {"finished": True, "collapsed": {"step": 40, "reason": "depth output dead (inverse depth 0)"}}
+    (run_dir(out, "baseline", 2) / "summary.json").write_text(json.dumps(verdict))  # seed 2: the trainer said so
+    write_report(s, out)
+    rows = list(csv.DictReader(io.StringIO((out / "report.csv").read_text())))
+    got = next(r for r in rows if r["table"] == "cap50" and r["row"] == "baseline" and r["source"] == "ours")
+    assert got["n"] == "1" and float(got["abs_rel"]) == pytest.approx(0.30)
+    md = (out / "report.md").read_text()
+    assert "- Baseline (`baseline`), seed 1: abs rel 1.500 >= 1 (cap50)" in md
+    assert "- Baseline (`baseline`), seed 2: training health: depth output dead (inverse depth 0) (since step 40)" in md
+    assert "| Baseline | 0.300 | *1.500 collapsed* | *0.200 collapsed* |" in md
+    s_off = parse_suite({**doc, "eval": {"collapse_abs_rel": 0}}, SUITES / "fx.yaml")
+    write_report(s_off, out)
+    assert "seed 1: abs rel" not in (out / "report.md").read_text()
+
+
 # ------------------------------------------------------------------ quick suite end to end
 
 

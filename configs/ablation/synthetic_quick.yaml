@@ -60,3 +60,4 @@ eval:
   vo: auto
   vo_lengths: [2, 4]
   vo_step: 1
+  collapse_abs_rel: 0  # one training step per run: every depth map is still the initial one

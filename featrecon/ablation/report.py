@@ -69,25 +69,23 @@ def collect(suite: Suite, out) -> dict:
                 entry["vo"] = {"t_err": sum(t) / len(t) if t else None, "r_err": sum(r_) / len(r_) if r_ else None,
                                "sequences": sorted(seqs), "ate": [r["ate"]["rmse"] for r in seqs.values()
                                                                   if r.get("ate")], "lengths": vo.get("lengths")}
-            entry["collapsed"] = _collapse_reason(summ, entry, suite.eval.caps)
+            entry["collapsed"] = _collapse_reason(summ, entry, suite.eval.caps, suite.eval.collapse_abs_rel)
             per[seed] = entry
         res[row] = per
     return res
 
 
-COLLAPSE_ABS_REL = 1.0  # abs rel at or above this (first cap): the depth net predicts nothing useful
-
-
-def _collapse_reason(summ: dict, entry: dict, caps) -> str | None:
+def _collapse_reason(summ: dict, entry: dict, caps, limit: float = 1.0) -> str | None:
     """Why a finished run counts as collapsed: the trainer's health verdict (summary.json
-    ``collapsed``, featrecon/training/health.py) or abs rel >= 1.0 at the first cap; else None."""
+    ``collapsed``, featrecon/training/health.py) or abs rel >= ``limit`` (the suite's
+    ``eval.collapse_abs_rel``; 0 = off) at the first cap; else None."""
     verdict = summ.get("collapsed")
     if verdict:
         return f"training health: {verdict.get('reason')} (since step {verdict.get('step')})"
     cap = next((c for c in caps if c in entry["depth"]), None)
     a = entry["depth"][cap].get("abs_rel") if cap else None
-    if a is not None and (not math.isfinite(a) or a >= COLLAPSE_ABS_REL):
-        return f"abs rel {a:.3f} >= {COLLAPSE_ABS_REL} ({cap})"
+    if limit > 0 and a is not None and (not math.isfinite(a) or a >= limit):
+        return f"abs rel {a:.3f} >= {limit:g} ({cap})"
     return None
 
 

@@ -35,6 +35,8 @@ evaluation settings. Schema (every key optional unless marked)::
       vo_lengths: []                 # segment lengths in metres (empty: KITTI 100..800)
       vo_step: 10
       vo_sequences: []
+      collapse_abs_rel: 1.0          # a finished run at or above this abs rel (first cap) counts as
+                                     # collapsed: kept out of the means and listed (0 = off)
 
 Paths inside ``artifacts.*.path`` / ``data_root`` / ``eval.split_file`` are relative to
 the current directory; ``config:`` paths are relative to the suite file. ``--set KEY=VALUE``
@@ -74,7 +76,7 @@ ARTIFACT_KINDS = {
 _TOP = ("suite", "description", "dataset", "device", "data_root", "seeds", "set", "rows", "artifacts", "eval")
 _ROW = ("config", "label", "set", "init_from", "weights")
 _EVAL = {"depth": True, "caps": ["cap50", "cap80"], "set": [], "split_file": "", "batch_size": 4, "vo": "auto",
-         "vo_lengths": [], "vo_step": 10, "vo_sequences": []}
+         "vo_lengths": [], "vo_step": 10, "vo_sequences": [], "collapse_abs_rel": 1.0}
 
 
 @dataclass
@@ -105,6 +107,7 @@ class EvalSpec:
     vo_lengths: list[float] = field(default_factory=list)
     vo_step: int = 10
     vo_sequences: list[str] = field(default_factory=list)
+    collapse_abs_rel: float = 1.0
 
 
 @dataclass
@@ -258,7 +261,8 @@ def _eval(path: Path, spec) -> EvalSpec:
                                                                              d["batch_size"], int),
                     vo="auto" if d["vo"] == "auto" else bool(d["vo"]), vo_lengths=[float(x) for x in lengths],
                     vo_step=_typed(path, "eval.vo_step", d["vo_step"], int),
-                    vo_sequences=_strlist(path, "eval.vo_sequences", d["vo_sequences"]))
+                    vo_sequences=_strlist(path, "eval.vo_sequences", d["vo_sequences"]),
+                    collapse_abs_rel=_typed(path, "eval.collapse_abs_rel", d["collapse_abs_rel"], float))
 
 
 def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) -> Suite:
