@@ -223,7 +223,8 @@ def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
         assert np.allclose(np.linalg.inv(left.T_world_cam) @ right.T_world_cam, right_in_left, atol=1e-6)
         assert np.allclose(left.K, s["K"].numpy(), atol=1e-5) and right.depth_path is None
         want = np.where(depth <= 80.0, depth, 0.0)  # predicted depth, capped at --max-depth
-        assert np.abs(read_depth_png(left.depth_path) - want).max() <= 0.5 / 256 + 1e-5
+        # 16-bit PNG rounding (0.5 / 256 m) plus float32 differences between batched and single passes
+        assert (np.abs(read_depth_png(left.depth_path) - want) <= 0.5 / 256 + 1e-5 + 1e-6 * want).all()
     names = {(a.name, b.name) for _, a, b in PosedRGBDPairs(pseudo).items}
     assert {("left_000001", "right_000001"), ("left_000001", "left_000000"), ("left_000000", "left_000001"),
             ("left_000003", "left_000002")} <= names and len(names) == 9

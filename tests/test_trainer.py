@@ -65,13 +65,15 @@ def test_baseline_overfits_one_stereo_pair(tmp_path):
     cfg = load_config(None, TINY + ["train.steps=200", "train.batch_size=1", "loss.temporal=false",
                                     "model.encoder=resnet50_1by2", "train.schedule=none"])
     pair = OnePair()
-    Trainer(cfg, tmp_path, datasets=(pair, None), quiet=True).run()
+    summary = Trainer(cfg, tmp_path, datasets=(pair, None), quiet=True).run()
     log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     first, last, floor = log[0]["ir"], min(r["ir"] for r in log[-20:]), pair.true_depth_loss()
     assert len(log) == 200 and log[-1]["step"] == 200
     assert floor < 0.6 * first, (first, floor)
     assert first - last > 0.5 * (first - floor), (first, last, floor)
-    assert all(r["health/live_grad_frac"] > 0 for r in log)
+    # the output may swing to 0 everywhere for a few steps; its gradient brings it back
+    assert all(r["health/live_grad_frac"] == 1.0 for r in log)
+    assert summary["collapsed"] is None and log[-1]["health/inv_depth_spread"] > 0.01
 
 
 def test_the_codes_relu_is_absorbing_on_the_same_pair(tmp_path):

@@ -272,6 +272,8 @@ def test_collapse_monitor_warns_once_after_a_streak():
     assert msg is not None and "since step 30" in msg and "dead" in msg and "\n" not in msg
     assert mon.update(60, dead) is None  # once
     assert mon.verdict["step"] == 30 and mon.verdict["reason"] in msg and "dead" in mon.verdict["reason"]
+    assert [mon.update(s, ok) for s in (70, 80, 90)] == [None, None, None]
+    assert mon.verdict is None and len(mon.episodes) == 1  # recovered: no collapse at the end, one episode
     mon2 = CollapseMonitor(streak=1)
     assert "temporal view out of frame" in mon2.update(5, gone)
     const = {**ok, "health/inv_depth_spread": 1e-5}

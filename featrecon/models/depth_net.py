@@ -5,7 +5,9 @@
 * ``"inv_depth"``: ``(B, 1, H, W)``, >= 0, inverse depth (1/m) at full input resolution
   (bilinear decoder: ReLU output, may be 0; learnable decoder: see ``activation``);
 * ``"depth"``: ``1 / (inv_depth + 1e-4)`` in metres (camera z), ``(B, 1, H, W)``;
-* ``"features"``: ``(B, feature_channels, H, W)`` decoder features, learnable decoder only.
+* ``"features"``: ``(B, feature_channels, H, W)`` decoder features, learnable decoder only;
+* ``"inv_depth_grad"``: ``(B, 1, H, W)`` bool, bilinear decoder only: where the output passes a
+  gradient back (the plain ReLU: inverse depth > 0; the straight-through ReLU: everywhere).
 
 Images are normalised inside the network with the ImageNet mean/std
 (``(x - [0.485, 0.456, 0.406]) / [0.229, 0.224, 0.225]``, torchvision's convention),
@@ -160,8 +162,9 @@ class BilinearDecoder(nn.Module):
             score = self.gain * up(score, blob.shape[-2:]) + self.skip_convs[i](blob * self.skip_scales[i])
         x = self.OUTPUT_SCALE * up(score, size)
         if self.activation == "relu":
-            return {"inv_depth": F.relu(x)}
-        return {"inv_depth": x + (F.relu(x) - x).detach()}  # relu forward, identity backward
+            return {"inv_depth": F.relu(x), "inv_depth_grad": x.detach() > 0}
+        # relu forward, identity backward: every pixel passes its gradient
+        return {"inv_depth": x + (F.relu(x) - x).detach(), "inv_depth_grad": torch.ones_like(x, dtype=torch.bool)}
 
 
 class _UpBlock(nn.Module):

@@ -6,8 +6,9 @@ plain floats (logged at every log step into ``metrics.jsonl`` under ``health/...
 ==========================  ================================================================
 key                         meaning
 ==========================  ================================================================
-``health/live_grad_frac``   fraction of reference pixels with inverse depth > 0 (a ReLU
-                            output at 0 passes no gradient: 0 = the depth output is dead)
+``health/live_grad_frac``   fraction of reference pixels whose inverse depth passes a gradient
+                            (``out["inv_depth_grad"]`` when the decoder says, else inverse
+                            depth > 0: a ReLU output at 0 passes none; 0 = the output is dead)
 ``health/inv_depth_spread`` std / mean of inverse depth per image, averaged (0 = constant)
 ``health/in_view_<view>``   fraction of reference pixels that project inside each live view
 ``health/vo_rot_deg``       mean rotation angle of the VO output T_ref_to_temporal (degrees)
@@ -50,8 +51,9 @@ def training_health(batch: dict, out: dict, depth_net: torch.nn.Module | None = 
     One host read for all values.
     """
     inv = out["inv_depth"].detach().float()
+    live = out.get("inv_depth_grad")
     vals: dict[str, torch.Tensor] = {
-        "health/live_grad_frac": (inv > 0).float().mean(),
+        "health/live_grad_frac": (inv > 0).float().mean() if live is None else live.float().mean(),
         "health/inv_depth_spread": (inv.flatten(1).std(1) / inv.flatten(1).mean(1).clamp_min(1e-12)).mean(),
     }
     for key in sorted(out):
@@ -91,26 +93,36 @@ class CollapseMonitor:
     """Feed it :func:`training_health` dicts at log steps; ``update`` returns a one-line warning once.
 
     ``streak``: consecutive flagged log steps before a run counts as collapsed (a transient
-    state at initialisation is not a collapse). ``verdict`` keeps the first collapse
-    (``{"step", "reason"}``) for ``summary.json``; it stays set even if the run recovers.
+    state at initialisation is not a collapse). ``verdict`` is the collapse still under way
+    (``{"step", "reason"}``, the step where it began), None once ``streak`` healthy log steps
+    follow it; ``episodes`` lists every collapse seen, recovered or not. The warning is printed
+    for the first episode only.
     """
 
     streak: int = 3
     verdict: dict | None = None
+    episodes: list = field(default_factory=list)
     _count: int = 0
+    _healthy: int = 0
     _first: dict = field(default_factory=dict)
 
     def update(self, step: int, health: dict) -> str | None:
         reasons = _reasons(health)
         if not reasons:
             self._count = 0
+            self._healthy += 1
+            if self.verdict is not None and self._healthy >= self.streak:
+                self.verdict = None  # recovered
             return None
+        self._healthy = 0
         if self._count == 0:
             self._first = {"step": int(step), "reason": "; ".join(reasons)}
         self._count += 1
         if self._count < self.streak or self.verdict is not None:
             return None
         self.verdict = dict(self._first)
+        self.episodes.append(dict(self._first))
+        if len(self.episodes) > 1:
+            return None
         return (f"warning: training looks collapsed since step {self._first['step']}: {self._first['reason']} "
                 f"(featrecon/training/health.py; the run goes on)")
-

@@ -254,8 +254,11 @@ class Trainer:
         if self.world > 1:
             flag = torch.tensor([float(self._stop_signal or 0)], device=self.device)
             torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            # decide on the reduced flag alone: a signal that lands on one rank after its all-reduce
+            # contribution is seen by every rank at the next check, not by that rank now
             if flag.item() > 0 and self._stop_signal is None:
                 self._stop_signal = int(flag.item())
+            return flag.item() > 0
         return self._stop_signal is not None
 
     def run(self) -> dict:
@@ -345,7 +348,8 @@ class Trainer:
         path = self.save()
         summary = {"step": self.step, "steps": cfg.steps, "finished": self.step >= cfg.steps and not interrupted,
                    "interrupted_by": self._stop_signal if interrupted else None, "bad_steps": self.bad_steps,
-                   "checkpoint": str(path), "metrics": self.metrics, "collapsed": self.collapse.verdict}
+                   "checkpoint": str(path), "metrics": self.metrics, "collapsed": self.collapse.verdict,
+                   "collapse_episodes": self.collapse.episodes}
         if self.is_main and summary["finished"]:
             atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
         return summary
