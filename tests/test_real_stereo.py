@@ -11,11 +11,13 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from featrecon.cli import main
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.stereo_pair import MOTORCYCLE_CALIB, skimage_motorcycle, write_stereo_pair_sequence
+from featrecon.geometry import inverse_warp
 from featrecon.training.system import load_trained
 
 W, H = 256, 176
@@ -33,18 +35,31 @@ def _abs_rel(ckpt, root):
     return float(np.mean(np.abs(pred[m] - gt[m]) / gt[m])), float(np.median(pred[m]) / np.median(gt[m]))
 
 
-def test_the_pair_and_its_calibration_agree():
-    """Independent check of the written calibration: the ground-truth depth reprojects each left pixel
-    onto the right pixel that the ground-truth disparity names."""
+def test_the_pair_and_its_calibration_agree(tmp_path):
+    """Independent check of the written calibration, through the real loader: warping the right image
+    with the ground-truth depth and the K, K_stereo, T_ref_to_stereo read back from calib.txt
+    reproduces the left image far better than the unwarped right image does."""
     left, right, depth, c = skimage_motorcycle()
     assert left.shape == right.shape == (500, 741, 3) and c == MOTORCYCLE_CALIB
     valid = depth > 0
     assert valid.mean() > 0.9 and 1.0 < np.median(depth[valid]) < 5.0  # an indoor scene, metres
-    y, x = 250, 400
-    disparity = c["fx"] * c["baseline"] / depth[y, x] - c["doffs"]
-    xr = x - disparity  # x_right = fx (X - b) / Z + cx_right
-    X = (x - c["cx"]) * depth[y, x] / c["fx"]
-    assert np.isclose(c["fx"] * (X - c["baseline"]) / depth[y, x] + c["cx"] + c["doffs"], xr)
+    root = write_stereo_pair_sequence(tmp_path / "pair", left, right, c["fx"], c["cx"], c["cy"], c["baseline"],
+                                      cx_right=c["cx"] + c["doffs"], depth=depth)
+    s = KittiOdometry(root, ["00"], 741, 500)[0]
+    assert float(s["T_ref_to_stereo"][0, 3]) == pytest.approx(-c["baseline"], rel=1e-6)
+    assert float(s["K_stereo"][0, 2] - s["K"][0, 2]) == pytest.approx(c["doffs"], rel=1e-6)
+    gt = s["depth_gt"][None]
+    warped, inside = inverse_warp(s["live_stereo"][None], gt.clamp_min(1e-3), s["T_ref_to_stereo"][None],
+                                  s["K"][None], s["K_stereo"][None])
+    m = (gt > 0) & inside
+    err = lambda a: float((a - s["ref"][None]).abs().mean(1, keepdim=True)[m].mean())  # noqa: E731
+    assert err(warped) < 0.35 * err(s["live_stereo"][None]), (err(warped), err(s["live_stereo"][None]))
+    # the same with the right camera's principal point left at the left one's: the check can fail
+    bad = KittiOdometry(write_stereo_pair_sequence(tmp_path / "bad", left, right, c["fx"], c["cx"], c["cy"],
+                                                   c["baseline"], depth=depth), ["00"], 741, 500)[0]
+    warped_bad, _ = inverse_warp(bad["live_stereo"][None], gt.clamp_min(1e-3), bad["T_ref_to_stereo"][None],
+                                 bad["K"][None], bad["K_stereo"][None])
+    assert err(warped_bad) > 3 * err(warped)
 
 
 def test_baseline_row_learns_metric_depth_on_a_real_pair(tmp_path, capsys):

@@ -212,7 +212,7 @@ def test_a_dead_learnable_head_recovers_only_with_the_sigmoid(activation):
         depths.append(float(out["depth"].detach().median()))
         losses.append(float(loss.detach()))
     if activation == "relu":
-        assert grad == 0.0 and float(out["inv_depth"].max()) == 0.0  # dead: nothing will ever change
+        assert grad == 0.0 and float(out["inv_depth"].detach().max()) == 0.0  # dead: nothing will ever change
         assert losses[-1] == losses[0]
     else:
         assert grad > 0

@@ -105,9 +105,10 @@ class BilinearDecoder(nn.Module):
     * ``"deconv"`` (the released code exactly): Caffe's ``Deconvolution`` (k4, s2, p1) with the
       bilinear filler, :func:`caffe_upsample2x`. It zero-pads, so every level darkens its
       border: the initial map is 0.0016 inside but ``0.01 * (2 * 0.5625)^4 * 0.5625 * 0.01 =
-      9.0e-5`` in the corners. Measured on the synthetic suite at 256x80 (a 3x8 coarsest map,
-      all border): Baseline abs rel 1.08 at 150 iterations and 1.31 at 450, against 0.69 / 0.36
-      with interpolation (``docs/results/``).
+      9.0e-5`` in the corners. Measured with Baseline on the synthetic suite at 256x80 (a 3x8
+      coarsest map, all border), abs rel at 50 m: with the mean-colour fill 1.08 at 150
+      iterations (interpolation: 0.69) and 1.31 at 450; with ``loss.out_of_view=live`` at 450
+      iterations 0.69 (interpolation: 0.36). The README's results section has the table.
 
     ``activation``: the output is the released code's ReLU in the forward pass either way.
     ``"relu_st"`` (default) passes the gradient straight through where the ReLU clips, so a map
