@@ -47,6 +47,13 @@ def test_shipped_suites_parse_with_every_paper_row():
         s = load_suite(SUITES / f"{name}.yaml")
         assert list(s.rows) == list(PAPER_ROWS)
         assert s.rows["temporal"].init_from == "baseline"
+    for name in ("synthetic_full", "kitti_eigen"):  # as the released code's train.sh: from the stereo model
+        s = load_suite(SUITES / f"{name}.yaml")
+        assert {r: v.init_from for r, v in s.rows.items()} == {
+            "baseline": "", "temporal": "baseline", "imagenet_feat": "baseline", "kitti_feat": "baseline",
+            "nyuv2_feat": "baseline", "full_nyuv2": "baseline", "baseline2": "", "temporal2": "baseline2",
+            "depth_feat": "baseline2", "full_depth": "baseline2"}
+    assert load_suite(SUITES / "synthetic_full.yaml").seeds == [0, 1, 2]
     k = load_suite(SUITES / "kitti_eigen.yaml")
     from featrecon.ablation.steps import run_config
     cfgs = {r: run_config(k, "/tmp/unused", r, 0) for r in k.rows}

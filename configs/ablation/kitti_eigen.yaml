@@ -34,14 +34,15 @@ set:
 rows:
   baseline: {}
   temporal: {init_from: baseline, set: [train.lr=1e-4, train.steps=100000, train.batch_size=10]}
-  imagenet_feat: {weights: imagenet, set: [train.batch_size=8]}
-  kitti_feat: {weights: kitti_descriptor, set: [train.batch_size=8]}
-  nyuv2_feat: {weights: gt_descriptor, set: [train.batch_size=8]}
-  full_nyuv2: {weights: gt_descriptor, set: [train.batch_size=8]}
+  # the feature rows start from Baseline as the released code's experiments/depth_feature/train.sh does
+  imagenet_feat: {weights: imagenet, init_from: baseline, set: [train.batch_size=8]}
+  kitti_feat: {weights: kitti_descriptor, init_from: baseline, set: [train.batch_size=8]}
+  nyuv2_feat: {weights: gt_descriptor, init_from: baseline, set: [train.batch_size=8]}
+  full_nyuv2: {weights: gt_descriptor, init_from: baseline, set: [train.batch_size=8]}
   baseline2: {}
   temporal2: {init_from: baseline2, set: [train.lr=1e-4, train.steps=100000, train.batch_size=10]}
-  depth_feat: {set: [train.batch_size=8]}
-  full_depth: {set: [train.batch_size=8]}
+  depth_feat: {init_from: baseline2, set: [train.batch_size=8]}
+  full_depth: {init_from: baseline2, set: [train.batch_size=8]}
 artifacts:
   imagenet:
     kind: file
