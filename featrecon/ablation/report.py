@@ -275,13 +275,18 @@ def _plot(suite: Suite, agg: dict, path: Path) -> None:
     xs = list(range(len(rows)))
     ax.bar(xs, [m if m is not None else 0.0 for m in means], yerr=stds, capsize=4, color="tab:blue", alpha=0.8)
     top = max([m + s for m, s in zip(means, stds) if m is not None] or [1.0])
-    for x, m in zip(xs, means):
+    for x, m, r in zip(xs, means, rows):
+        n_bad = len(agg[r]["collapsed"])
         if m is None:
-            ax.text(x, 0.02 * top, "not run", rotation=90, ha="center", va="bottom", fontsize=8)
+            ax.text(x, 0.02 * top, "all runs collapsed" if n_bad else "not run", rotation=90, ha="center",
+                    va="bottom", fontsize=8)
+        elif n_bad:  # the bar is the mean of the other runs
+            ax.text(x, 0.02 * top, f"{n_bad} collapsed", rotation=90, ha="center", va="bottom", fontsize=8,
+                    color="white")
     ax.set_xticks(xs)
     ax.set_xticklabels([suite.rows[r].label for r in rows], rotation=35, ha="right")
     ax.set_ylabel(f"abs rel ({cap})")
-    ax.set_title(f"{suite.name}: abs rel per row, mean ± std over seeds")
+    ax.set_title(f"{suite.name}: abs rel per row, mean ± std over the seeds that did not collapse")
     ax.grid(True, axis="y", alpha=0.3)
     _save(fig, path)
 
