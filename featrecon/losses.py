@@ -40,11 +40,10 @@ from dataclasses import dataclass
 import torch
 
 __all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "Objective", "REDUCTIONS",
-           "OUT_OF_VIEW", "CAFFE_MEAN_RGB"]
+           "OUT_OF_VIEW"]
 
 REDUCTIONS = ("sum", "mean")
 OUT_OF_VIEW = ("mean", "zeros", "ignore", "live")
-CAFFE_MEAN_RGB = (123 / 255, 117 / 255, 104 / 255)  # the released code's BGR mean (104, 117, 123), as RGB in [0, 1]
 
 
 def fill_out_of_view(warped: torch.Tensor, valid: torch.Tensor, live: torch.Tensor, mode: str):

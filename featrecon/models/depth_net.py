@@ -5,9 +5,10 @@
 * ``"inv_depth"``: ``(B, 1, H, W)``, >= 0, inverse depth (1/m) at full input resolution
   (bilinear decoder: ReLU output, may be 0; learnable decoder: see ``activation``);
 * ``"depth"``: ``1 / (inv_depth + 1e-4)`` in metres (camera z), ``(B, 1, H, W)``;
-* ``"features"``: ``(B, feature_channels, H, W)`` decoder features, learnable decoder only;
-* ``"inv_depth_grad"``: ``(B, 1, H, W)`` bool, bilinear decoder only: where the output passes a
-  gradient back (the plain ReLU: inverse depth > 0; the straight-through ReLU: everywhere).
+* ``"features"``: ``(B, feature_channels, H, W)`` decoder features, learnable decoder only.
+
+``DepthNet.gradient_everywhere`` says whether every output pixel passes a gradient back
+(straight-through ReLU, sigmoid); otherwise (a plain ReLU) exactly the pixels with inverse depth > 0 do.
 
 Images are normalised inside the network with the ImageNet mean/std
 (``(x - [0.485, 0.456, 0.406]) / [0.229, 0.224, 0.225]``, torchvision's convention),
@@ -163,9 +164,8 @@ class BilinearDecoder(nn.Module):
             score = self.gain * up(score, blob.shape[-2:]) + self.skip_convs[i](blob * self.skip_scales[i])
         x = self.OUTPUT_SCALE * up(score, size)
         if self.activation == "relu":
-            return {"inv_depth": F.relu(x), "inv_depth_grad": x.detach() > 0}
-        # relu forward, identity backward: every pixel passes its gradient
-        return {"inv_depth": x + (F.relu(x) - x).detach(), "inv_depth_grad": torch.ones_like(x, dtype=torch.bool)}
+            return {"inv_depth": F.relu(x)}
+        return {"inv_depth": x + (F.relu(x) - x).detach()}  # relu forward, identity backward
 
 
 class _UpBlock(nn.Module):
@@ -290,6 +290,11 @@ class DepthNet(nn.Module):
         else:
             raise ValueError(f"decoder must be 'bilinear' or 'learnable', got {decoder!r}")
         self.encoder_name, self.decoder_name = encoder, decoder
+
+    @property
+    def gradient_everywhere(self) -> bool:
+        """True when every output pixel passes a gradient, also where inverse depth is 0."""
+        return getattr(self.decoder, "activation", "relu") in ("relu_st", "sigmoid")
 
     @property
     def has_features(self) -> bool:

@@ -7,8 +7,8 @@ plain floats (logged at every log step into ``metrics.jsonl`` under ``health/...
 key                         meaning
 ==========================  ================================================================
 ``health/live_grad_frac``   fraction of reference pixels whose inverse depth passes a gradient
-                            (``out["inv_depth_grad"]`` when the decoder says, else inverse
-                            depth > 0: a ReLU output at 0 passes none; 0 = the output is dead)
+                            (1 when ``depth_net.gradient_everywhere``, else inverse depth > 0:
+                            a plain ReLU output at 0 passes none; 0 = the output is dead)
 ``health/inv_depth_spread`` std / mean of inverse depth per image, averaged (0 = constant)
 ``health/in_view_<view>``   fraction of reference pixels that project inside each live view
 ``health/vo_rot_deg``       mean rotation angle of the VO output T_ref_to_temporal (degrees)
@@ -47,13 +47,14 @@ def training_health(batch: dict, out: dict, depth_net: torch.nn.Module | None = 
 
     batch: the training batch (``pose_gt`` (B, 4, 4) optional); out: the system's outputs
     (``inv_depth`` (B, 1, H, W), ``valid_<view>`` (B, 1, H, W) bool, ``T_temporal`` (B, 4, 4)
-    optional); depth_net: read for its parameters' ``.grad`` (skipped when None).
+    optional); depth_net: read for ``gradient_everywhere`` and its parameters' ``.grad`` (skipped
+    when None).
     One host read for all values.
     """
     inv = out["inv_depth"].detach().float()
-    live = out.get("inv_depth_grad")
+    everywhere = bool(getattr(depth_net, "gradient_everywhere", False))
     vals: dict[str, torch.Tensor] = {
-        "health/live_grad_frac": (inv > 0).float().mean() if live is None else live.float().mean(),
+        "health/live_grad_frac": torch.ones((), device=inv.device) if everywhere else (inv > 0).float().mean(),
         "health/inv_depth_spread": (inv.flatten(1).std(1) / inv.flatten(1).mean(1).clamp_min(1e-12)).mean(),
     }
     for key in sorted(out):
