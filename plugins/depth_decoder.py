@@ -25,6 +25,20 @@ parameters under a second name (``feature.*``), duplicate them in the feature's
 ``state_dict`` (saved into checkpoints) and let ``feature.eval()`` flip the depth net's
 mode. This extractor therefore has no parameters and an empty ``state_dict``.
 
+Positional centring (``feature.center=position``, the default). After Baseline2's training
+budget in the synthetic suite the decoder's features are mostly a map of *where* a pixel is,
+not of what it shows: pixel position alone explained 92 % of their variance over 16 training
+images (RGB: 28 %). Compared across views such a feature matches best at zero disparity, so
+L_fr decreased monotonically as depth was scaled from 0.5x to 4x the prediction, and
+fine-tuning with it drifted to far depth (abs rel 1.2 / 1.06 in two of three seeds against
+0.40 for its Baseline2). The descriptor therefore subtracts a running per-pixel mean of
+itself over the batches before (updated after every batch the depth net sees in training
+mode, momentum ``feature.center_momentum``; the first batch is uncentred, and no image
+cancels itself, also at batch size 1): what is left is what differs between images. With the
+centring the same fine-tuning gave abs rel 0.42. ``feature.center=none`` is the plain feature.
+The mean is not saved: outside training (``featrecon match`` on a checkpoint) the descriptor
+is the uncentred unit vector.
+
 The reference view's features are the ones the depth net computed with its depth
 (:meth:`from_depth_output`), so each step runs the depth net on the reference once and
 on the two live views once, not on the reference twice (a quarter less depth-net work).
@@ -42,7 +56,8 @@ from featrecon.errors import PluginError
 from featrecon.features import FeatureExtractor, flag_option
 
 NAME = "depth_decoder"
-OPTIONS = ("weights", "detach", "normalize")
+OPTIONS = ("weights", "detach", "normalize", "center", "center_momentum")
+CENTER = ("position", "none")
 
 
 class DepthDecoderFeature(FeatureExtractor):
@@ -51,14 +66,39 @@ class DepthDecoderFeature(FeatureExtractor):
     stride = 1
     trainable = True
 
-    def __init__(self, depth_net: nn.Module, normalize: bool = True) -> None:
+    def __init__(self, depth_net: nn.Module, normalize: bool = True, center: str = "position",
+                 center_momentum: float = 0.5) -> None:
         super().__init__()
+        if center not in CENTER:
+            raise PluginError(f"feature.center={center}: expected one of {', '.join(CENTER)}")
+        if not 0.0 < center_momentum <= 1.0:
+            raise PluginError(f"feature.center_momentum={center_momentum}: expected a number in (0, 1]")
         object.__setattr__(self, "_depth_net", depth_net)  # not a submodule (see the module docstring)
         self.channels = int(depth_net.feature_channels)
         self.normalize = bool(normalize)
+        self.center = center
+        self.center_momentum = float(center_momentum)
+        # (1, C, H, W) running per-pixel mean of the descriptor; not saved (empty state_dict)
+        self.register_buffer("position_mean", torch.empty(0), persistent=False)
+
+    @torch.no_grad()
+    def _update_position_mean(self, f: torch.Tensor) -> None:
+        batch_mean = f.detach().float().mean(0, keepdim=True)
+        if self.position_mean.shape != batch_mean.shape:  # first batch, or a new resolution
+            self.position_mean = batch_mean
+        else:
+            self.position_mean.lerp_(batch_mean, self.center_momentum)
 
     def _descriptor(self, features: torch.Tensor) -> torch.Tensor:
-        return F.normalize(features, dim=1) if self.normalize else features
+        """(B, C, H, W) decoder features -> (B, C, H, W) descriptor (normalised, centred)."""
+        f = F.normalize(features, dim=1) if self.normalize else features
+        if self.center == "none":
+            return f
+        known = self.position_mean.shape[-2:] == f.shape[-2:]
+        out = f - self.position_mean.to(f.dtype) if known else f  # no mean yet: uncentred
+        if self._depth_net.training:  # the mean of the batches before, so no image cancels itself
+            self._update_position_mean(f)
+        return out
 
     @property
     def depth_net(self) -> nn.Module:
@@ -77,8 +117,13 @@ def build(options: dict, context) -> DepthDecoderFeature:
     """Factory: needs ``context.depth_net`` with the learnable decoder."""
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
-        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach, normalize)")
+        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach, normalize, center, center_momentum)")
     normalize = flag_option(options, "normalize", True, NAME)
+    center = str(options.get("center", "position"))
+    try:
+        momentum = float(options.get("center_momentum", 0.5))
+    except (TypeError, ValueError):
+        raise PluginError(f"feature.center_momentum={options['center_momentum']}: expected a number in (0, 1]") from None
     if options.get("weights"):
         raise PluginError(f"feature.weights={options['weights']}: feature {NAME!r} takes no weights file "
                           "(it uses the depth network being trained)")
@@ -90,7 +135,7 @@ def build(options: dict, context) -> DepthDecoderFeature:
         decoder = getattr(net, "decoder_name", type(net).__name__)
         raise PluginError(f"feature {NAME!r} needs model.decoder=learnable; the depth network has decoder "
                           f"{decoder!r}, which returns no feature map")
-    return DepthDecoderFeature(net, normalize)
+    return DepthDecoderFeature(net, normalize, center, momentum)
 
 
 @hookimpl

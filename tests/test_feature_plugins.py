@@ -379,3 +379,35 @@ def test_census_third_party_distribution(tmp_path):
     cfg = load_checkpoint(out / "latest.pt", kind="depth_vo")["config"]
     assert cfg["feature"]["name"] == "census" and cfg["feature"]["options"] == {"window": 5}
     assert cfg["data"]["dataset"] == "synthetic" and list((tmp_path / "cache").glob("synth_*/sequences/01"))
+
+
+def test_depth_decoder_centring_removes_what_every_image_shares(plugins):
+    """A feature map that is the same for every image (a function of pixel position only)
+    centres to zero; what differs between images is kept, exactly. The mean is that of the
+    batches before: the first batch is uncentred."""
+    net = DepthNet(encoder="resnet18", decoder="learnable").train()
+    fx = _build(plugins, "depth_decoder", depth_net=net, normalize="false", center_momentum="1.0")
+    torch.manual_seed(0)
+    position = torch.randn(1, 32, H, W)
+    appearance = torch.randn(4, 32, H, W)
+    appearance = appearance - appearance.mean(0, keepdim=True)
+    first = position.expand(2, -1, -1, -1)
+    torch.testing.assert_close(fx._descriptor(first), first)  # nothing learnt yet
+    torch.testing.assert_close(fx._descriptor(position + appearance), appearance, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(fx._descriptor(position.expand(3, -1, -1, -1)), torch.zeros(3, 32, H, W))
+    # the running mean moves by the momentum: a batch shifted by 2 moves it by 2 * m
+    fx2 = _build(plugins, "depth_decoder", depth_net=net, normalize="false", center_momentum="0.25")
+    fx2._descriptor(position.expand(2, -1, -1, -1))
+    fx2._descriptor(position.expand(2, -1, -1, -1) + 2.0)
+    torch.testing.assert_close(fx2.position_mean, position + 0.5)
+    assert fx2.state_dict() == {}  # not saved with the run
+    # in eval mode the mean is used, not updated
+    net.eval()
+    torch.testing.assert_close(fx2._descriptor(position + 1.0), torch.full_like(position, 0.5))
+    torch.testing.assert_close(fx2.position_mean, position + 0.5)
+    plain = _build(plugins, "depth_decoder", depth_net=net, normalize="false", center="none")
+    torch.testing.assert_close(plain._descriptor(position), position)
+    with pytest.raises(PluginError, match="feature.center=middle"):
+        _build(plugins, "depth_decoder", depth_net=net, center="middle")
+    with pytest.raises(PluginError, match="feature.center_momentum"):
+        _build(plugins, "depth_decoder", depth_net=net, center_momentum="0")
