@@ -4,7 +4,8 @@
 # The real encoder (ResNet50-1by2, random init: no ImageNet weights offline) at 256x80, three seeds.
 # As in the released code's train.sh (--weights), every row but the two baselines fine-tunes from
 # its suite's trained baseline of the same seed: bilinear rows from Baseline, learnable rows from
-# Baseline2, for 150 more iterations of its own objective (300 for the rows with a VO net).
+# Baseline2, for 150 more iterations of its own objective (300 for the bilinear rows with a VO net,
+# 450 for the learnable ones).
 # Out-of-view pixels follow loss.out_of_view=live here, not the code's mean-colour fill (the
 # default): at 150 iterations the fill's pull on the stereo pair's left margin (out-of-view taps cost
 # |I - mean|, more than a far depth whose tap lands inside) decided Baseline's abs rel, measured at
@@ -16,7 +17,7 @@ description: >-
   Every row of the paper's ablation on the synthetic renderer's data (6 sequences x 60 frames, 2 held out
   for testing), 256x80, ResNet50-1by2 from random init, batch 4. Baseline and Baseline2 train 150
   iterations; every other row fine-tunes from its baseline (same seed) for 150 iterations (300 for
-  the rows that train a VO net from scratch), as the released code's train.sh does. Out-of-view pixels compared with the live pixel at the same place
+  Temporal and Full-NYUv2, 450 for Temporal2 and Full-Depth, which train a VO net from scratch), as the released code's train.sh does. Out-of-view pixels compared with the live pixel at the same place
   (loss.out_of_view=live). 3 seeds. A small CPU budget: differences smaller than the seed
   spread are noise.
 dataset: synthetic, 256x80
@@ -48,9 +49,10 @@ rows:
   nyuv2_feat: {weights: gt_descriptor, init_from: baseline}
   full_nyuv2: {weights: gt_descriptor, init_from: baseline, set: [train.steps=300]}
   baseline2: {}
-  temporal2: {init_from: baseline2, set: [train.steps=300]}
+  # the learnable-decoder VO rows: 450 (measured with 300: Temporal2 t_err 30.6 / 14.0 / 19.6 % per seed)
+  temporal2: {init_from: baseline2, set: [train.steps=450]}
   depth_feat: {init_from: baseline2}
-  full_depth: {init_from: baseline2, set: [train.steps=300]}
+  full_depth: {init_from: baseline2, set: [train.steps=450]}
 artifacts:
   imagenet:
     kind: file
