@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 import pluggy
 
 if TYPE_CHECKING:  # pragma: no cover
-    from featrecon.plugins.registry import DatasetRegistry, FeatureRegistry
+    from featrecon.plugins.registry import CommandRegistry, DatasetRegistry, FeatureRegistry, LossTermRegistry
 
 PROJECT = "featrecon"
 hookspec = pluggy.HookspecMarker(PROJECT)
@@ -36,4 +36,24 @@ class FeatreconSpecs:
         Call ``registry.add(name, factory, description=...)`` where
         ``factory(cfg: DataConfig, split: str, **kwargs) -> torch.utils.data.Dataset``
         returns samples in the batch schema of :mod:`featrecon.data.schema`.
+        """
+
+    @hookspec
+    def featrecon_register_loss_terms(self, registry: "LossTermRegistry") -> None:
+        """Register terms of the training objective.
+
+        Call ``registry.add(name, factory, description=...)`` where
+        ``factory(options: dict, context: TermContext) -> LossTerm`` (:mod:`featrecon.objective`).
+        The objective is the weighted sum of the terms named in ``loss.terms``; a term sees
+        the batch, the networks' outputs and the synthesised views.
+        """
+
+    @hookspec
+    def featrecon_register_commands(self, registry: "CommandRegistry") -> None:
+        """Register ``featrecon <name>`` sub-commands.
+
+        Call ``registry.add(name, factory, help=...)`` where ``factory()`` returns an object or
+        module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``. ``factory`` is
+        only called when the command line is built, so registering stays cheap (import heavy
+        modules inside ``run``). A name that a built-in command already has is an error.
         """

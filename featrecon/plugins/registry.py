@@ -65,3 +65,17 @@ class DatasetRegistry(_Registry):
     """Datasets: ``factory(cfg: DataConfig, split: str, **kwargs) -> Dataset``."""
 
     kind = "dataset"
+
+
+class LossTermRegistry(_Registry):
+    """Loss terms of the objective: ``factory(options: dict, context) -> LossTerm``
+    (see :mod:`featrecon.objective`)."""
+
+    kind = "loss term"
+
+
+class CommandRegistry(_Registry):
+    """``featrecon <name>`` sub-commands: ``factory()`` -> an object (or module) with ``HELP``,
+    ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.cli`)."""
+
+    kind = "command"
