@@ -1,10 +1,17 @@
-"""``featrecon <command>``: one module per command in this package.
+"""``featrecon <command>``: one module per built-in command in this package, plus plugin commands.
 
-Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and
-``run(args) -> int``. Every command also gets ``--set key=value`` (config overrides)
-and ``--debug`` (show tracebacks). User errors (:class:`featrecon.errors.FeatreconError`)
-and OS errors (unwritable output, disk full) print one line ``error: ...`` and exit with
-status 2; a closed stdout pipe (``featrecon plugins | head``) ends the command quietly (1).
+Each built-in command module (listed in :data:`COMMANDS`) defines ``NAME``, ``HELP``,
+``add_arguments(parser)`` and ``run(args) -> int``. After them come the commands that plugins
+register through the ``featrecon_register_commands`` hook (:mod:`featrecon.plugins`): the
+registry holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)``
+and ``run(args) -> int``; the factory is called only here, while the parser is built. A plugin
+command whose name a built-in already has, whose factory raises, or whose object lacks one of
+those attributes is skipped with one line ``warning: plugin command NAME (DISTRIBUTION): reason``
+on stderr; the others still work. Every command, built-in or plugin, also gets
+``--set key=value`` (config overrides) and ``--debug`` (show tracebacks), and the same error
+handling: user errors (:class:`featrecon.errors.FeatreconError`) and OS errors (unwritable
+output, disk full) print one line ``error: ...`` and exit with status 2; a closed stdout pipe
+(``featrecon plugins | head``) ends the command quietly (1).
 """
 from __future__ import annotations
 
@@ -14,6 +21,7 @@ import os
 import sys
 
 from featrecon.errors import FeatreconError
+from featrecon.plugins import load_plugins
 
 # Module names under featrecon.cli, in the order shown by --help.
 COMMANDS = [
@@ -38,6 +46,19 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="show full tracebacks on errors")
 
 
+def builtin_commands() -> list:
+    """The built-in command modules of :data:`COMMANDS` that this build has, in order."""
+    mods = []
+    for mod_name in COMMANDS:
+        try:
+            mods.append(importlib.import_module(f"featrecon.cli.{mod_name}"))
+        except ModuleNotFoundError as exc:
+            if exc.name == f"featrecon.cli.{mod_name}":
+                continue  # command not part of this build
+            raise
+    return mods
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="featrecon",
@@ -45,18 +66,61 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for mod_name in COMMANDS:
-        try:
-            mod = importlib.import_module(f"featrecon.cli.{mod_name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"featrecon.cli.{mod_name}":
-                continue  # command not part of this build
-            raise
+    for mod in builtin_commands():
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
         _add_common(p)
         p.set_defaults(_run=mod.run)
+    _add_plugin_commands(sub)
     return parser
+
+
+_COMMAND_ATTRS = ("HELP", "add_arguments", "run")
+
+
+def resolve_plugin_command(entry, taken) -> tuple[object | None, str | None]:
+    """``(command object, None)`` for a registered command entry, or ``(None, why it is skipped)``.
+
+    ``taken``: the names already in use (the built-in commands). Calls ``entry.factory()``.
+    """
+    if entry.name in taken:
+        return None, "name already used by a built-in command"
+    try:
+        obj = entry.factory()
+    except Exception as exc:  # a broken plugin must not break the other commands
+        return None, f"factory raised {type(exc).__name__}: {' '.join(str(exc).split())}"
+    missing = [a for a in _COMMAND_ATTRS if not hasattr(obj, a)]
+    if missing:
+        return None, f"factory returned {type(obj).__name__} without {', '.join(missing)}"
+    not_callable = [a for a in ("add_arguments", "run") if not callable(getattr(obj, a))]
+    if not_callable:
+        return None, f"factory returned {type(obj).__name__} whose {', '.join(not_callable)} is not callable"
+    return obj, None
+
+
+def _add_plugin_commands(sub) -> None:
+    """Add the commands registered through ``featrecon_register_commands``, skipping bad ones."""
+    taken = set(sub.choices)  # the built-in commands
+    for entry in load_plugins(warn=False).commands.entries():
+        def skip(reason: str) -> None:
+            print(f"warning: plugin command {entry.name} ({entry.source}): {reason}", file=sys.stderr)
+
+        obj, problem = resolve_plugin_command(entry, taken)
+        if problem:
+            skip(problem)
+            continue
+        help_text = str(obj.HELP)
+        p = sub.add_parser(entry.name, help=help_text, description=help_text)
+        try:
+            obj.add_arguments(p)
+            _add_common(p)
+        except Exception as exc:  # e.g. an option clashing with --set/--debug: drop the half-built command
+            sub._name_parser_map.pop(entry.name, None)
+            sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != entry.name]
+            skip(f"add_arguments raised {type(exc).__name__}: {' '.join(str(exc).split())}")
+            continue
+        p.set_defaults(_run=obj.run)
+        taken.add(entry.name)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -1,9 +1,9 @@
-"""``featrecon plugins``: list registered features and datasets with their origin."""
+"""``featrecon plugins``: list registered features, datasets and commands with their origin."""
 from featrecon.features import FeatureContext, FeatureExtractor
 from featrecon.plugins import load_plugins
 
 NAME = "plugins"
-HELP = "list registered feature extractors and datasets, with the distribution that registered them"
+HELP = "list registered feature extractors, datasets and commands, with the distribution that registered them"
 
 
 def add_arguments(p):
@@ -24,6 +24,22 @@ def _describe(entry) -> tuple:
     return md.get("channels", "?"), md.get("stride", "?"), md.get("trainable", "?")
 
 
+def _command_row(entry, builtin: set) -> tuple[tuple, bool]:
+    """((name, distribution, help text or why the command line skips it), skipped)."""
+    from featrecon.cli import resolve_plugin_command
+
+    obj, problem = resolve_plugin_command(entry, builtin)
+    text = f"(skipped: {problem})" if problem else str(entry.metadata.get("help", obj.HELP))
+    return (entry.name, entry.source, " ".join(text.split())), problem is not None
+
+
+def _print_table(rows) -> None:
+    """Columns padded to their widest value; the last column (free text) unpadded."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
+    for r in rows:
+        print("  ".join(v.ljust(w) for v, w in zip(r, widths)) + "  " + r[-1])
+
+
 def run(args) -> int:
     plugins = load_plugins(warn=False)
     rows = [("feature", "channels", "stride", "trainable", "distribution", "description")]
@@ -31,11 +47,21 @@ def run(args) -> int:
         c, s, t = _describe(e)
         rows.append((e.name, str(c), str(s), "yes" if t is True else "no" if t is False else str(t),
                      e.source, e.metadata.get("description", "")))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
-    for r in rows:
-        print("  ".join(v.ljust(w) for v, w in zip(r, widths)) + "  " + r[-1])
+    _print_table(rows)
     print()
     print("datasets: " + (", ".join(f"{e.name} ({e.source})" for e in plugins.datasets.entries()) or "none"))
+    print()
+    commands = plugins.commands.entries()
+    skipped = False
+    if commands:
+        from featrecon.cli import builtin_commands
+
+        builtin = {mod.NAME for mod in builtin_commands()}
+        cmd_rows, flags = zip(*(_command_row(e, builtin) for e in commands))
+        skipped = any(flags)  # the command line skips it (and warns): as worth a non-zero status as a failure
+        _print_table([("command", "distribution", "description"), *cmd_rows])
+    else:
+        print("commands: none")
     for f in plugins.failures:
         print(f"failed: {f}")
-    return 1 if plugins.failures else 0
+    return 1 if plugins.failures or skipped else 0
