@@ -69,7 +69,11 @@ class ModelConfig:
 
 @dataclass
 class LossConfig:
-    weights: list[float] = field(default_factory=lambda: [1.0, 0.1, 10.0])  # [l_ir, l_fr, l_ds]
+    # the objective: loss-term name -> weight (featrecon/objective.py); the paper's L_ir, L_fr, L_ds.
+    # A term registered by a plugin is added by name (loss.terms.NAME=W). Shorthand in files and
+    # --set: loss.weights=[l_ir, l_fr, l_ds] sets the paper's three.
+    terms: dict = field(default_factory=lambda: {"ir": 1.0, "fr": 0.1, "ds": 10.0})
+    options: dict = field(default_factory=dict)  # per-term options: loss.options.NAME.KEY
     stereo: bool = True  # stereo reconstruction (I_R,t+1 -> I_L,t+1)
     temporal: bool = True  # temporal reconstruction (I_L,t -> I_L,t+1, pose from the VO net)
     reduction: str = "sum"  # sum (released code: sum over C*H*W / batch) | mean (per pixel)
@@ -207,8 +211,12 @@ def validate(cfg: Config) -> Config:
     for key in _NON_NEGATIVE:
         if get(cfg, key) < 0:
             raise ConfigError(f"{key}: must be >= 0, got {get(cfg, key)!r}")
-    if len(cfg.loss.weights) != 3 or any(w < 0 for w in cfg.loss.weights):
-        raise ConfigError(f"loss.weights: expected 3 non-negative numbers [l_ir, l_fr, l_ds], got {cfg.loss.weights}")
+    if not cfg.loss.terms:
+        raise ConfigError("loss.terms: empty; expected a mapping of loss-term names to weights, e.g. "
+                          "{ir: 1, fr: 0.1, ds: 10}")
+    for name, w in cfg.loss.terms.items():
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or w < 0:
+            raise ConfigError(f"loss.terms.{name}: must be a non-negative weight, got {w!r}")
     if len(cfg.train.betas) != 2 or not all(0 <= b < 1 for b in cfg.train.betas):
         raise ConfigError(f"train.betas: expected two numbers in [0, 1), got {cfg.train.betas}")
     if not cfg.model.min_depth < cfg.model.max_depth:
@@ -294,6 +302,18 @@ def _merge(obj: Any, delta: dict, prefix: str, where: str, explicit: set, from_t
     fields = _fields(type(obj))
     for k, v in delta.items():
         key = f"{prefix}{k}"
+        if prefix == "loss." and k == "weights":  # shorthand for the paper's three terms
+            _merge(obj, {"terms": _paper_weights(v, where, from_text)}, prefix, where, explicit, from_text)
+            continue
+        if key in _MERGED_DICTS and isinstance(v, dict):  # add or re-weight entries, keep the others
+            merged = dict(getattr(obj, k))
+            for name, value in v.items():
+                value = _coerce_entry(key, name, value, where, from_text)
+                merged[name] = {**merged[name], **value} if isinstance(value, dict) and name in merged else value
+                explicit.add(f"{key}.{name}")
+            setattr(obj, k, merged)
+            explicit.add(key)
+            continue
         if k not in fields:
             raise ConfigError(f"{where}unknown config key {key!r}{_nearest(str(k), fields, prefix)}")
         typ = fields[k]
@@ -302,6 +322,28 @@ def _merge(obj: Any, delta: dict, prefix: str, where: str, explicit: set, from_t
         else:
             setattr(obj, k, _coerce(v, typ, key, where, from_text))
             explicit.add(key)
+
+
+# dict fields whose entries merge (a file or --set adds/changes entries; the defaults' others stay)
+_MERGED_DICTS = ("loss.terms", "loss.options")
+
+
+def _coerce_entry(key: str, name: str, value: Any, where: str, from_text: bool) -> Any:
+    if key == "loss.terms":
+        return _coerce(value, float, f"{key}.{name}", where, True)
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}{key}.{name}: expected a mapping of the term's options, got {value!r}")
+    return dict(value)
+
+
+def _paper_weights(value: Any, where: str, from_text: bool) -> dict:
+    """``loss.weights=[l_ir, l_fr, l_ds]`` -> ``{"ir": l_ir, "fr": l_fr, "ds": l_ds}``."""
+    if from_text and isinstance(value, str):
+        value = value.strip("[]").replace(",", " ").split()
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise ConfigError(f"{where}loss.weights: expected 3 non-negative numbers [l_ir, l_fr, l_ds], got {value!r}")
+    return {name: _coerce(v, float, f"loss.weights[{i}]", where, True) for i, (name, v) in
+            enumerate(zip(("ir", "fr", "ds"), value))}
 
 
 def from_dict(d: dict, where: str = "") -> Config:

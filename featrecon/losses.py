@@ -1,10 +1,11 @@
-"""Losses of Depth-VO-Feat: masked L1 reconstruction, edge-aware smoothness, the objective.
+"""Losses of Depth-VO-Feat: masked L1 reconstruction, edge-aware smoothness, and the paper's
+three loss terms ``ir``, ``fr``, ``ds`` (weighted by ``loss.terms``, default 1, 0.1, 10).
 
 Reductions (``reduction=``):
 
 * ``"sum"`` -- the released Caffe code's normalisation and the paper's "sum over
   pixels": sum over C*H*W of every image, divided by the batch size only. The
-  weights ``[l_ir, l_fr, l_ds] = [1, 0.1, 10]`` were tuned for these sums.
+  weights ``ir: 1, fr: 0.1, ds: 10`` were tuned for these sums.
 * ``"mean"`` -- a per-element mean (over valid pixels and channels). Converting
   weights: a sum term equals ``C * N_valid`` times its mean term, so the mean
   reduction matches the sum objective (up to the overall factor H*W) with weights
@@ -35,12 +36,16 @@ pixel that projects outside the live view has nothing to be compared with.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
+import torch.nn.functional as F
 
-__all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "Objective", "REDUCTIONS",
-           "OUT_OF_VIEW"]
+from featrecon.errors import ConfigError
+from featrecon.geometry import scale_intrinsics
+from featrecon.objective import LossTerm, StepData, TermContext
+from featrecon.plugins.hookspecs import hookimpl
+
+__all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "REDUCTIONS", "OUT_OF_VIEW",
+           "ImageReconstruction", "FeatureReconstruction", "DepthSmoothness"]
 
 REDUCTIONS = ("sum", "mean")
 OUT_OF_VIEW = ("mean", "zeros", "ignore", "live")
@@ -112,30 +117,119 @@ def edge_aware_smoothness(inv_depth: torch.Tensor, image: torch.Tensor, variant:
     return _reduce(ddx * wx, None, reduction) + _reduce(ddy * wy, None, reduction)
 
 
-@dataclass
-class Objective:
-    """``L = l_ir * L_ir + l_fr * L_fr + l_ds * L_ds`` (defaults [1, 0.1, 10]).
+# ------------------------------------------------------------- the paper's terms
+# Registered through featrecon_register_loss_terms like any other term (featrecon.objective).
 
-    ``L_ir`` and ``L_fr`` are sums over the synthesised views (stereo, temporal).
+class ImageReconstruction(LossTerm):
+    """``ir``: L1 between the reference and every synthesised view, summed over the views.
+
+    -> ``{"ir": sum, "ir_<view>": each}``; ``loss.reduction`` as :func:`reconstruction_l1`.
     """
 
-    weights: tuple = (1.0, 0.1, 10.0)
-    reduction: str = "sum"
-    smoothness: str = "paper"
+    def __init__(self, reduction: str = "sum") -> None:
+        super().__init__()
+        self.reduction = reduction
 
-    def image_term(self, target, synthesised, valid=None):
-        return reconstruction_l1(target, synthesised, valid, self.reduction)
+    def forward(self, step: StepData) -> dict:
+        parts = {f"ir_{v.name}": reconstruction_l1(step.ref, v.synth, v.mask, self.reduction) for v in step.views}
+        parts["ir"] = sum(parts.values(), step.ref.new_zeros(()))
+        return parts
 
-    def feature_term(self, target_feat, synthesised_feat, valid=None):
-        return reconstruction_l1(target_feat, synthesised_feat, valid, self.reduction)
 
-    def smoothness_term(self, inv_depth, image):
-        return edge_aware_smoothness(inv_depth, image, self.smoothness, self.reduction)
+class FeatureReconstruction(LossTerm):
+    """``fr``: the same L1 on dense features of the reference and the warped live views.
 
-    def combine(self, terms: dict) -> torch.Tensor:
-        """terms: {"ir": scalar, "fr": scalar (optional), "ds": scalar} -> weighted total."""
-        l_ir, l_fr, l_ds = self.weights
-        total = l_ir * terms["ir"] + l_ds * terms["ds"]
-        if "fr" in terms:
-            total = total + l_fr * terms["fr"]
-        return total
+    The features of the three images come from one call of the extractor on the
+    concatenated batch, and are warped with K scaled to the feature stride (depth resampled
+    when the map is coarser). An extractor whose reference features came with the depth
+    (:meth:`~featrecon.features.FeatureExtractor.from_depth_output`) runs on the live views
+    only. ``feature.detach`` (trainable extractors): computed without a graph, so the term
+    trains depth and pose through the warp only. Out-of-view taps of a feature map follow
+    ``loss.out_of_view``; ``mean`` fills with each live map's per-channel mean.
+    -> ``{"fr": sum, "fr_<view>": each}``.
+    """
+
+    def __init__(self, feature, detach: bool, reduction: str = "sum") -> None:
+        super().__init__()
+        object.__setattr__(self, "_feature", feature)  # the system owns it: not a submodule here
+        self.detach = bool(detach)
+        self.reduction = reduction
+
+    def _features(self, images: torch.Tensor) -> torch.Tensor:
+        fx = self._feature
+        if fx.trainable and not self.detach:
+            return fx(images)
+        with torch.no_grad():  # frozen, or trainable but detached: no graph to keep
+            return fx(images)
+
+    @staticmethod
+    def _fill(f_src: torch.Tensor, out_of_view: str):
+        """Features: their per-image, per-channel mean over the live map (B, C, 1, 1), or None."""
+        return f_src.detach().mean((2, 3), keepdim=True) if out_of_view == "mean" else None
+
+    def forward(self, step: StepData) -> dict:
+        ref, out = step.ref, step.outputs
+        lives = [v.live for v in step.views]
+        f_ref = self._feature.from_depth_output(out)
+        if f_ref is None:
+            f_ref, *f_live = self._features(torch.cat([ref] + lives, 0)).float().split(ref.shape[0], 0)
+        else:  # the depth net's own features: the reference's came with its depth
+            f_ref = (f_ref.detach() if self.detach else f_ref).float()
+            f_live = list(self._features(torch.cat(lives, 0)).float().split(ref.shape[0], 0))
+        h, w = f_ref.shape[-2:]
+        sx, sy = w / ref.shape[-1], h / ref.shape[-2]
+        if (h, w) == tuple(out["inv_depth"].shape[-2:]):
+            depth_f = out["depth"]
+        else:  # depth at the feature map's resolution: resample inverse depth
+            inv_f = F.interpolate(out["inv_depth"].float(), size=(h, w), mode="bilinear", align_corners=False)
+            depth_f = 1.0 / (inv_f + 1e-4)
+        parts = {}
+        for v, f_src in zip(step.views, f_live):
+            warped, valid = step.warp(f_src, depth_f, v.T, scale_intrinsics(v.K_ref, sx, sy),
+                                      scale_intrinsics(v.K_live, sx, sy), self._fill(f_src, step.out_of_view))
+            synth, mask = fill_out_of_view(warped, valid, f_src, step.out_of_view)
+            parts[f"fr_{v.name}"] = reconstruction_l1(f_ref, synth, mask, self.reduction)
+        parts["fr"] = sum(parts.values(), ref.new_zeros(()))
+        return parts
+
+
+class DepthSmoothness(LossTerm):
+    """``ds``: edge-aware smoothness of the reference's inverse depth (:func:`edge_aware_smoothness`,
+    ``loss.smoothness`` variant)."""
+
+    def __init__(self, variant: str = "paper", reduction: str = "sum") -> None:
+        super().__init__()
+        self.variant, self.reduction = variant, reduction
+
+    def forward(self, step: StepData) -> torch.Tensor:
+        return edge_aware_smoothness(step.outputs["inv_depth"].float(), step.ref, self.variant, self.reduction)
+
+
+def _no_options(name: str, options: dict) -> None:
+    if options:
+        raise ConfigError(f"loss.options.{name}.{sorted(options)[0]}: term {name!r} takes no options")
+
+
+def _build_ir(options: dict, context: TermContext) -> ImageReconstruction:
+    _no_options("ir", options)
+    return ImageReconstruction(context.config.loss.reduction)
+
+
+def _build_fr(options: dict, context: TermContext) -> FeatureReconstruction | None:
+    _no_options("fr", options)
+    if context.feature is None:
+        return None  # no feature in this run: no feature term
+    return FeatureReconstruction(context.feature, context.config.feature.detach, context.config.loss.reduction)
+
+
+def _build_ds(options: dict, context: TermContext) -> DepthSmoothness:
+    _no_options("ds", options)
+    return DepthSmoothness(context.config.loss.smoothness, context.config.loss.reduction)
+
+
+@hookimpl
+def featrecon_register_loss_terms(registry) -> None:
+    registry.add("ir", _build_ir, description="L1 image reconstruction over the synthesised views (paper L_ir)")
+    registry.add("fr", _build_fr, description="L1 feature reconstruction with the run's feature (paper L_fr; "
+                                              "only when a feature is set)")
+    registry.add("ds", _build_ds, description="edge-aware smoothness of inverse depth (paper L_ds)")

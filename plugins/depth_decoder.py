@@ -56,7 +56,7 @@ from featrecon.errors import PluginError
 from featrecon.features import FeatureExtractor, flag_option
 
 NAME = "depth_decoder"
-OPTIONS = ("weights", "detach", "normalize", "center", "center_momentum")
+OPTIONS = ("weights", "normalize", "center", "center_momentum")
 CENTER = ("position", "none")
 
 
@@ -117,7 +117,7 @@ def build(options: dict, context) -> DepthDecoderFeature:
     """Factory: needs ``context.depth_net`` with the learnable decoder."""
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
-        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: detach, normalize, center, center_momentum)")
+        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: normalize, center, center_momentum)")
     normalize = flag_option(options, "normalize", True, NAME)
     center = str(options.get("center", "position"))
     try:

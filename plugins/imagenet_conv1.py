@@ -42,7 +42,7 @@ from featrecon.models.depth_net import ImageNormalizer
 
 NAME = "imagenet_conv1"
 ARCHS = ("resnet50_1by2", "resnet50")
-OPTIONS = ("weights", "detach", "arch", "upsample")
+OPTIONS = ("weights", "arch", "upsample")
 PREFIXES = ("", "module.", "encoder.", "module.encoder.", "depth_net.encoder.", "backbone.", "module.backbone.")
 BN_KEYS = ("bn1.weight", "bn1.bias", "bn1.running_mean", "bn1.running_var")
 
@@ -137,11 +137,11 @@ def load_conv1(model: ImageNetConv1, path: str) -> None:
 
 
 def build(options: dict, context) -> ImageNetConv1:  # noqa: ARG001 - context unused: a frozen feature
-    """Factory: ``options`` = {weights, detach, arch?, upsample?}."""
+    """Factory: ``options`` = {weights, arch?, upsample?}."""
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
         raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} "
-                          f"(options: {', '.join(o for o in OPTIONS if o != 'detach')})")
+                          f"(options: {', '.join(OPTIONS)})")
     arch = str(options.get("arch", "resnet50_1by2"))
     if arch not in ARCHS:
         raise PluginError(f"feature.arch: must be one of {', '.join(ARCHS)} for feature {NAME!r}, got {arch!r}")

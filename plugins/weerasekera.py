@@ -28,7 +28,7 @@ from featrecon import hookimpl
 from featrecon.errors import CheckpointError, PluginError
 from featrecon.models.descriptor_net import WeerasekeraDescriptor
 
-OPTIONS = ("weights", "detach")
+OPTIONS = ("weights",)
 PRESETS = {
     "weerasekera": "Weerasekera dense descriptor, 32 ch, from a train-descriptor checkpoint (feature.weights=PATH)",
     "weerasekera_nyuv2": "Weerasekera descriptor trained with ground-truth depth+pose (paper's NYUv2 Feat.; "

@@ -8,7 +8,7 @@ from featrecon.errors import ConfigError
 
 def test_defaults_follow_the_paper():
     cfg = load_config()
-    assert cfg.loss.weights == [1.0, 0.1, 10.0]
+    assert cfg.loss.terms == {"ir": 1.0, "fr": 0.1, "ds": 10.0}
     assert (cfg.data.width, cfg.data.height) == (608, 160)
     assert cfg.train.lr == 1e-3 and cfg.train.betas == [0.9, 0.999] and cfg.train.eps == 1e-8
     assert cfg.loss.out_of_view == "mean"  # no mask; taps outside sample the mean colour (released code)
@@ -21,7 +21,7 @@ def test_yaml_delta_base_and_overrides(tmp_path):
     assert cfg.train.steps == 50 and cfg.train.batch_size == 2
     assert cfg.loss.temporal is False
     assert cfg.train.lr == pytest.approx(1e-4) and isinstance(cfg.train.lr, float)
-    assert cfg.loss.weights == [1.0, 0.2, 5.0]
+    assert cfg.loss.terms == {"ir": 1.0, "fr": 0.2, "ds": 5.0}  # the shorthand for the paper's three
     assert cfg.feature.options == {"foo": 3}
     assert {"train.steps", "train.lr", "loss.temporal"} <= cfg.explicit_keys
     assert "model.decoder" not in cfg.explicit_keys
@@ -34,6 +34,9 @@ def test_yaml_delta_base_and_overrides(tmp_path):
     ("data:\n  width: -5\n", "data.width: must be > 0"),
     ("model:\n  decoder: fancy\n", "model.decoder: must be one of bilinear, learnable"),
     ("loss:\n  weights: [1, 2]\n", "loss.weights: expected 3"),
+    ("loss:\n  terms: {ir: -1}\n", "loss.terms.ir: must be a non-negative weight"),
+    ("loss:\n  terms: {ir: lots}\n", "loss.terms.ir: expected float"),
+    ("loss:\n  options: {ir: 3}\n", "loss.options.ir: expected a mapping"),
     ("train: [1, 2]\n", "train: expected a mapping"),
     ("train:\n  steps: [\n", "invalid YAML"),
 ])
@@ -114,3 +117,20 @@ def test_flush_denormal_turns_subnormal_floats_into_zero():
     assert float(kept) == 1e-39 or abs(float(kept) - 1e-39) < 1e-44
     if platform.machine() in ("x86_64", "AMD64"):
         assert on == "True" and float(flushed) == 0.0
+
+
+def test_loss_terms_merge_entry_by_entry(tmp_path):
+    """A file or --set adds or re-weights terms; the defaults' other terms stay."""
+    (tmp_path / "row.yaml").write_text("loss:\n  terms: {extra: 2}\n  options: {extra: {k: 1}}\n")
+    cfg = load_config(tmp_path / "row.yaml", ["loss.terms.ds=5", "loss.options.extra.j=2"])
+    assert cfg.loss.terms == {"ir": 1.0, "fr": 0.1, "ds": 5.0, "extra": 2.0}
+    assert cfg.loss.options == {"extra": {"k": 1, "j": 2}}
+    assert {"loss.terms.ds", "loss.terms.extra"} <= cfg.explicit_keys
+    again = from_dict(to_dict(cfg))
+    assert again.loss.terms == cfg.loss.terms and again.loss.options == cfg.loss.options
+    # a checkpoint's config written before loss.terms existed reads its weights as the paper's three
+    old = to_dict(Config())
+    old["loss"].pop("terms")
+    old["loss"].pop("options")
+    old["loss"]["weights"] = [1.0, 0.0, 3.0]
+    assert from_dict(old).loss.terms == {"ir": 1.0, "fr": 0.0, "ds": 3.0}

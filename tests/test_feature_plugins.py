@@ -38,7 +38,7 @@ def plugins():
 
 
 def _build(plugins, name, depth_net=None, **options):
-    opts = {"weights": "", "detach": False, **options}
+    opts = {"weights": "", **options}
     return build_feature(plugins.features, name, opts, FeatureContext(depth_net=depth_net))
 
 
@@ -332,7 +332,7 @@ def test_census_values():
     plugins = load_plugins(extra=[("census", _load_census_module())], autoload=False, warn=False)
     img = torch.zeros(1, 3, 5, 5)
     img[..., :, 3:] = 0.1  # a vertical step edge
-    fx = build_feature(plugins.features, "census", {"weights": "", "detach": False}, FeatureContext())
+    fx = build_feature(plugins.features, "census", {"weights": ""}, FeatureContext())
     f = fx(img)
     assert f.shape == (1, 8, 5, 5)
     # pixel (2, 2), neighbour order row-major without the centre: (1,3) is index 2, (2,3) index 4
@@ -340,7 +340,7 @@ def test_census_values():
     assert torch.isclose(f[0, 2, 2, 2], torch.sigmoid(torch.tensor(2.0)))
     assert torch.isclose(f[0, 3, 2, 2], torch.tensor(0.5))
     assert torch.allclose(fx(img + 0.3), f, atol=1e-6)  # invariant to brightness offsets
-    f5 = build_feature(plugins.features, "census", {"weights": "", "detach": False, "window": 5},
+    f5 = build_feature(plugins.features, "census", {"weights": "", "window": 5},
                        FeatureContext())(img)
     assert f5.shape == (1, 24, 5, 5)
 

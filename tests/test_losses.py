@@ -2,7 +2,11 @@
 import torch
 from kornia.losses import inverse_depth_smoothness_loss
 
-from featrecon.losses import OUT_OF_VIEW, Objective, edge_aware_smoothness, fill_out_of_view, reconstruction_l1
+import pytest
+
+from featrecon.config import load_config
+from featrecon.errors import ConfigError
+from featrecon.losses import OUT_OF_VIEW, edge_aware_smoothness, fill_out_of_view, reconstruction_l1
 
 
 def test_l1_sum_and_mean_reductions():
@@ -49,11 +53,41 @@ def test_smoothness_edges_reduce_weight():
     assert edge_aware_smoothness(inv, img_edge) < 0.5 * edge_aware_smoothness(inv, img_flat)
 
 
-def test_objective_weights():
-    obj = Objective(weights=(1.0, 0.1, 10.0))
-    total = obj.combine({"ir": torch.tensor(2.0), "fr": torch.tensor(3.0), "ds": torch.tensor(0.5)})
-    assert torch.isclose(total, torch.tensor(2.0 + 0.3 + 5.0))
-    assert torch.isclose(obj.combine({"ir": torch.tensor(2.0), "ds": torch.tensor(0.5)}), torch.tensor(7.0))
+def test_objective_is_the_weighted_sum_of_the_configured_terms():
+    """Terms from a registry, weights from loss.terms; a factory returning None drops its term;
+    a term's parts are reported unweighted."""
+    from featrecon.objective import LossTerm, Objective, StepData
+    from featrecon.plugins import LossTermRegistry
+
+    class Const(LossTerm):
+        def __init__(self, name, value):
+            super().__init__()
+            self.name, self.value = name, value
+
+        def forward(self, step):
+            v = torch.tensor(self.value)
+            return {self.name: v, f"{self.name}_half": v / 2} if self.name == "a" else v
+
+    reg = LossTermRegistry()
+    reg.add("a", lambda opts, ctx: Const("a", 2.0))
+    reg.add("b", lambda opts, ctx: Const("b", float(opts.get("value", 3.0))))
+    reg.add("never", lambda opts, ctx: None)
+    cfg = load_config()
+    cfg.loss.terms = {"a": 1.0, "b": 0.1, "never": 5.0}
+    cfg.loss.options = {"b": {"value": 30.0}}
+    obj = Objective(reg, cfg)
+    step = StepData(batch={}, ref=torch.zeros(1, 3, 2, 2), outputs={}, views=[], warp=None, out_of_view="mean")
+    total, parts = obj(step)
+    assert torch.isclose(total, torch.tensor(2.0 + 3.0))
+    assert set(parts) == {"a", "a_half", "b"} and float(parts["b"]) == 30.0 and float(parts["a_half"]) == 1.0
+    cfg.loss.terms = {"a": 1.0, "missing": 1.0}
+    cfg.loss.options = {}
+    with pytest.raises(ConfigError, match="loss.terms.missing: unknown loss term 'missing'"):
+        Objective(reg, cfg)
+    cfg.loss.terms = {"a": 1.0}
+    cfg.loss.options = {"b": {}}
+    with pytest.raises(ConfigError, match="loss.options.b: options for a term"):
+        Objective(reg, cfg)
 
 
 def test_out_of_view_modes_on_a_pose_that_leaves_the_frame():

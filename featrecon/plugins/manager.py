@@ -18,7 +18,7 @@ from featrecon.plugins.registry import CommandRegistry, DatasetRegistry, Feature
 ENTRY_POINT_GROUP = "featrecon"
 DISABLE_ENV = "FEATRECON_DISABLE_PLUGIN_AUTOLOAD"
 # Core modules registered directly: they are part of featrecon, not plugins.
-CORE_MODULES = ("featrecon.data.builtin",)
+CORE_MODULES = ("featrecon.data.builtin", "featrecon.losses")
 
 
 @dataclass

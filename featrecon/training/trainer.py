@@ -97,10 +97,10 @@ class Trainer:
         depth_net, vo_net = build_networks(cfg)
         feature = None
         if cfg.feature.name:
-            opts = {"weights": cfg.feature.weights, "detach": cfg.feature.detach, **cfg.feature.options}
+            opts = {"weights": cfg.feature.weights, **cfg.feature.options}
             feature = build_feature(self.plugins.features, cfg.feature.name, opts,
                                     FeatureContext(depth_net=depth_net, device=self.device, config=cfg))
-        self.system = DepthVOSystem(cfg, depth_net, vo_net, feature).to(self.device)
+        self.system = DepthVOSystem(cfg, depth_net, vo_net, feature, self.plugins.loss_terms).to(self.device)
         if cfg.train.channels_last:
             self.system.to(memory_format=torch.channels_last)
         if cfg.train.init_from and self._resume_from is None:
