@@ -1,9 +1,10 @@
-"""``featrecon plugins``: list registered features, datasets and commands with their origin."""
+"""``featrecon plugins``: list registered features, datasets, loss terms and commands with their origin."""
 from featrecon.features import FeatureContext, FeatureExtractor
 from featrecon.plugins import load_plugins
 
 NAME = "plugins"
-HELP = "list registered feature extractors, datasets and commands, with the distribution that registered them"
+HELP = ("list registered feature extractors, datasets, loss terms and commands, with the distribution that "
+        "registered them")
 
 
 def add_arguments(p):
@@ -50,6 +51,13 @@ def run(args) -> int:
     _print_table(rows)
     print()
     print("datasets: " + (", ".join(f"{e.name} ({e.source})" for e in plugins.datasets.entries()) or "none"))
+    print()
+    terms = plugins.loss_terms.entries()
+    if terms:
+        _print_table([("loss term", "distribution", "description"),
+                      *((e.name, e.source, e.metadata.get("description", "")) for e in terms)])
+    else:
+        print("loss terms: none")
     print()
     commands = plugins.commands.entries()
     skipped = False
