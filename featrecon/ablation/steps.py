@@ -5,12 +5,14 @@ Run steps (``run/<row>/seed<k>``, folder ``OUT/runs/<row>/seed<k>``):
 1. train: skipped when ``summary.json`` says finished; RESUMED (``Trainer(resume=True)``)
    when ``latest.pt`` exists without it; else a new run. The config is the row's file <-
    the suite's ``set`` <- ``data.root`` (suite ``data_root``) <- ``data.cache_dir=OUT/cache``
-   (synthetic data, unless set) <- the row's ``set`` <- ``train.seed``, ``train.device``,
-   ``train.init_from`` (``init_from`` row's run of the same seed), ``feature.weights``.
+   (a dataset that renders its own data, capability ``reads_root=False``: synthetic; unless
+   set) <- the row's ``set`` <- ``train.seed``, ``train.device``, ``train.init_from``
+   (``init_from`` row's run of the same seed), ``feature.weights``.
 2. ``eval_depth/metrics.json`` (:func:`evaluate_depth_checkpoint`, the suite's caps) on the
    held-out test split, unless present;
 3. ``eval_vo/result.json`` (:func:`evaluate_vo_checkpoint`) when the run has a VO net and
-   the dataset has poses (``eval.vo: auto``: synthetic or kitti_odometry), unless present.
+   the dataset has poses (``eval.vo: auto``: its registered capabilities declare ``poses``,
+   e.g. synthetic, kitti_odometry), unless present.
 
 A run is complete when summary.json, metrics.jsonl and the evaluation results exist.
 Artefact steps write into ``OUT/deps/<name>`` and finish with ``artifact.json`` (their
@@ -37,7 +39,18 @@ __all__ = ["run_config", "run_overrides", "needs_vo", "run_state", "step_complet
            "LOG_NAME"]
 
 LOG_NAME = "ablation_log.jsonl"
-_VO_DATASETS = ("synthetic", "kitti_odometry")
+
+
+def _capabilities(name: str):
+    """The registered capabilities of dataset ``name``, or None for an unknown name (the training
+    step then reports it)."""
+    from featrecon.data.capabilities import capabilities
+    from featrecon.plugins import load_plugins
+
+    try:
+        return capabilities(load_plugins(warn=False).datasets, name)
+    except FeatreconError:
+        return None
 
 
 def log_event(out, step: str, event: str, **extra) -> None:
@@ -60,7 +73,8 @@ def run_overrides(suite: Suite, out, row: str, seed: int) -> list[str]:
     if suite.data_root:
         over.append(f"data.root={suite.data_root}")
     probe = load_config(spec.config, over + spec.set)
-    if probe.data.dataset == "synthetic" and "data.cache_dir" not in probe.explicit_keys:
+    caps = _capabilities(probe.data.dataset)
+    if caps is not None and not caps.reads_root and "data.cache_dir" not in probe.explicit_keys:
         over.append(f"data.cache_dir={Path(out).resolve() / 'cache'}")
     over += spec.set + [f"train.seed={seed}", f"train.device={suite.device}"]
     if spec.init_from:
@@ -80,7 +94,10 @@ def needs_vo(suite: Suite, cfg) -> bool:
     """Whether a run of ``cfg`` gets an eval-vo: it has a VO net and (auto) the data has poses."""
     if suite.eval.vo is False or not cfg.loss.temporal:
         return False
-    return suite.eval.vo is True or cfg.data.dataset in _VO_DATASETS
+    if suite.eval.vo is True:
+        return True
+    caps = _capabilities(cfg.data.dataset)
+    return caps is not None and caps.poses
 
 
 def run_state(rdir, vo: bool, depth: bool = True) -> str:

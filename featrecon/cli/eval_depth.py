@@ -1,8 +1,11 @@
 """``featrecon eval-depth``: Eigen-protocol depth metrics of a trained checkpoint.
 
-``featrecon eval-depth --checkpoint CKPT [--data-root DIR --dataset kitti_raw|kitti_odometry|synthetic]
-[--split-file F] [--out DIR] [--median-scaling] [--crop garg|none] [--device cpu]``
+``featrecon eval-depth --checkpoint CKPT [--data-root DIR] [--dataset NAME] [--split-file F] [--out DIR]
+[--median-scaling] [--crop garg|none] [--device cpu]``
 
+``--dataset`` takes any registered dataset (``featrecon plugins`` lists them) whose
+capabilities declare ground-truth depth; a ``--data-root`` without ``--dataset`` is read
+as the checkpoint's dataset when it looks like it, else as the layout found on disk.
 The test split and the network resolution come from the checkpoint's stored config;
 ``--set data.*=...`` / ``--set eval.*=...`` change it. Writes ``metrics.json``,
 ``metrics.md``, ``per_image.csv`` and ``depth_grid.png`` to ``--out`` (default: ``eval_depth``
@@ -19,14 +22,16 @@ HELP = "evaluate the depth network of a checkpoint (Eigen metrics, both caps) on
 def add_arguments(parser) -> None:
     parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="a featrecon training checkpoint (.pt)")
     parser.add_argument("--data-root", metavar="DIR", help="dataset root (default: the checkpoint's data.root)")
-    parser.add_argument("--dataset", choices=("kitti_raw", "kitti_odometry", "synthetic"),
-                        help="dataset layout (default: the checkpoint's data.dataset)")
+    parser.add_argument("--dataset", metavar="NAME",
+                        help="a registered dataset with ground-truth depth, e.g. kitti_raw, kitti_odometry, "
+                             "synthetic (default: the checkpoint's data.dataset, or the layout found in --data-root)")
     parser.add_argument("--split-file", metavar="F", help="KITTI raw Eigen test split file (sets data.split)")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: eval_depth next to the checkpoint)")
     parser.add_argument("--median-scaling", action="store_true", default=None,
                         help="per-image median scaling (monocular models; default off: stereo models are metric)")
     parser.add_argument("--crop", choices=("garg", "none"),
-                        help="evaluation crop (default: garg for KITTI datasets, none for synthetic)")
+                        help="evaluation crop (default: the dataset's eval_crop capability: garg for the KITTI "
+                             "datasets, none otherwise)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
     parser.add_argument("--batch-size", type=int, default=4, help="images per forward pass (default 4)")
     parser.add_argument("--save-predictions", action="store_true",

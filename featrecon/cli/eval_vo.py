@@ -4,8 +4,9 @@ Exactly one of two modes:
 
 * pose-file mode: ``featrecon eval-vo --pred PRED.txt --gt GT.txt [--json OUT]
   [--align none|se3|sim3] [--out DIR]``;
-* checkpoint mode: ``featrecon eval-vo --checkpoint CKPT [--data-root DIR] [--sequences 09 10]
-  [--out DIR] [--device cpu]``: runs the VO net over whole sequences, writes ``<seq>.txt``
+* checkpoint mode: ``featrecon eval-vo --checkpoint CKPT [--data-root DIR] [--dataset NAME]
+  [--sequences 09 10] [--out DIR] [--device cpu]``: any registered dataset whose capabilities
+  declare ground-truth poses; runs the VO net over whole sequences, writes ``<seq>.txt``
   KITTI pose files and (with ground truth) the report to ``--out`` (default ``eval_vo``
   next to the checkpoint); see :mod:`featrecon.evaluation.vo_eval`.
 
@@ -27,9 +28,12 @@ def add_arguments(parser) -> None:
     ck = parser.add_argument_group("checkpoint mode")
     ck.add_argument("--checkpoint", metavar="CKPT", help="a featrecon training checkpoint with a VO net")
     ck.add_argument("--data-root", metavar="DIR",
-                    help="KITTI-odometry-layout root (default: the checkpoint's data; a root given for a "
-                         "synthetic checkpoint is read as kitti_odometry)")
-    ck.add_argument("--dataset", choices=("kitti_odometry", "synthetic"), help="dataset (default: the checkpoint's)")
+                    help="dataset root (default: the checkpoint's data; without --dataset it is read as the "
+                         "checkpoint's dataset when it looks like it, else as the layout found on disk, e.g. "
+                         "sequences/NN/image_2 = kitti_odometry)")
+    ck.add_argument("--dataset", metavar="NAME",
+                    help="a registered dataset with ground-truth poses, e.g. kitti_odometry, synthetic "
+                         "(default: the checkpoint's)")
     ck.add_argument("--sequences", nargs="+", metavar="SEQ",
                     help="sequences to run (default: the test sequences: 09 10 for KITTI, held-out synthetic)")
     ck.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")

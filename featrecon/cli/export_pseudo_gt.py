@@ -1,7 +1,8 @@
 """``featrecon export-pseudo-gt``: a Temporal model's depth and chained poses as posed RGB-D pseudo ground truth.
 
-``featrecon export-pseudo-gt --checkpoint TEMPORAL.ckpt [--data-root DIR] [--dataset kitti_raw|kitti_odometry|
-synthetic] --out PSEUDO_DIR [--max-frames N]``; the output is what ``featrecon train-descriptor --format
+``featrecon export-pseudo-gt --checkpoint TEMPORAL.ckpt [--data-root DIR] [--dataset NAME] --out PSEUDO_DIR
+[--max-frames N]``; ``--dataset``: any registered dataset whose capabilities declare the triplet schema with
+stereo (kitti_raw, kitti_odometry, synthetic, ...). The output is what ``featrecon train-descriptor --format
 kitti_pseudo --data-root PSEUDO_DIR`` reads (see :mod:`featrecon.training.pseudo_gt`).
 """
 from __future__ import annotations
@@ -15,9 +16,9 @@ HELP = "write a Temporal checkpoint's predicted depth + chained VO poses over th
 def add_arguments(p) -> None:
     p.add_argument("--checkpoint", required=True, metavar="CKPT", help="a depth+VO checkpoint with a VO net (Temporal)")
     p.add_argument("--data-root", metavar="DIR", help="dataset root (default: the checkpoint's data)")
-    p.add_argument("--dataset", choices=("kitti_raw", "kitti_odometry", "synthetic"),
-                   help="dataset (default: the checkpoint's; a --data-root for a synthetic checkpoint is read as "
-                        "kitti_odometry)")
+    p.add_argument("--dataset", metavar="NAME",
+                   help="a registered stereo dataset of the triplet schema, e.g. kitti_raw, kitti_odometry, synthetic "
+                        "(default: the checkpoint's, or the layout found in --data-root)")
     p.add_argument("--out", required=True, metavar="PSEUDO_DIR", help="output folder (new or empty)")
     p.add_argument("--max-frames", type=int, metavar="N", help="export only the first N reference frames")
     p.add_argument("--max-depth", type=float, default=80.0, metavar="M",

@@ -1,10 +1,22 @@
-"""``featrecon train``: train depth + VO with the stereo, temporal and feature losses."""
+"""``featrecon train``: train depth + VO with the stereo, temporal and feature losses.
+
+Data: ``data.dataset`` names any registered dataset of the triplet schema (built-in or a
+plugin's, :mod:`featrecon.data.capabilities`). A data root given (``--data-root DIR`` or
+``data.root``) is used or refused, never ignored: without an explicit ``data.dataset`` the
+layout found in DIR picks the dataset (:func:`featrecon.data.detect.resolve_dataset`); an
+explicit one must look like DIR; ``synthetic`` (rendered into ``data.cache_dir``) refuses
+a root. ``dataset: synthetic`` in a config file (configs/base.yaml, under every shipped
+row) is the default, not a choice: only ``--set data.dataset=...`` or a config file
+naming another dataset count as explicit.
+"""
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 
-from featrecon.config import load_config
+from featrecon.config import DataConfig, load_config, parse_override
 
 NAME = "train"
 HELP = "train the depth and VO networks (Baseline / Temporal / + any feature loss)"
@@ -15,15 +27,53 @@ def add_arguments(p):
     p.add_argument("--config", default=None,
                    help="YAML config (default: configs/rows/temporal.yaml when present, else built-in defaults)")
     p.add_argument("--feature", default=None, help="feature plugin for the feature reconstruction loss")
-    p.add_argument("--data-root", default=None, help="dataset root (default: the synthetic renderer's cache)")
+    p.add_argument("--data-root", default=None,
+                   help="dataset root; without --set data.dataset=NAME the layout found there picks the dataset "
+                        "(default: no root: the synthetic renderer's cache)")
     p.add_argument("--out", default="runs/train", help="run directory (default: runs/train)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--deterministic", action="store_true", help="bit-identical runs on CPU for the same seed")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N (sets train.device)")
 
 
+def dataset_choice(cfg, overrides) -> tuple[bool, bool]:
+    """``(dataset_explicit, root_explicit)`` of a resolved train config.
+
+    The dataset is explicit when ``--set data.dataset=`` names it, or a config file names
+    one other than the built-in default (``synthetic``); the root when a config file,
+    ``--data-root`` or ``--set`` gave a non-empty ``data.root``.
+    """
+    explicit = getattr(cfg, "explicit_keys", set())
+    cli = {parse_override(text)[0] for text in overrides or []}
+    dataset_explicit = "data.dataset" in cli or (
+        "data.dataset" in explicit and cfg.data.dataset != DataConfig().dataset)
+    root_explicit = "data.root" in explicit and bool(str(cfg.data.root).strip())
+    return dataset_explicit, root_explicit
+
+
+def resolve_data(cfg, overrides, plugins=None, quiet: bool = False) -> str | None:
+    """Check or choose ``cfg.data.dataset`` for its data root, then require a trainable dataset.
+
+    Returns the dataset name when the data root's layout chose it (a note goes to stderr).
+    """
+    from featrecon.data.capabilities import require
+    from featrecon.data.detect import resolve_dataset
+
+    if plugins is None:
+        from featrecon.plugins import load_plugins
+
+        plugins = load_plugins(warn=False)  # the Trainer loads (and warns about) plugins itself
+    dataset_explicit, root_explicit = dataset_choice(cfg, overrides)
+    chosen = resolve_dataset(plugins.datasets, cfg.data, dataset_explicit, root_explicit)
+    if chosen and not quiet and os.environ.get("RANK", "0") == "0":  # one note under torchrun
+        print(f"train: {cfg.data.root} has the {chosen} layout: data.dataset={chosen}", file=sys.stderr)
+    for what in ("triplet", "train"):
+        require(plugins.datasets, cfg.data.dataset, what, "train")
+    return chosen
+
+
 def config_from_args(args):
-    """The resolved config of a train invocation (file <- CLI flags <- --set)."""
+    """The resolved config of a train invocation (file <- CLI flags <- --set), its dataset checked."""
     path = args.config or (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
     updates: dict = {}
     if args.feature:
@@ -34,7 +84,9 @@ def config_from_args(args):
         updates.setdefault("train", {})["deterministic"] = True
     if args.device:
         updates.setdefault("train", {})["device"] = args.device
-    return load_config(path, args.overrides, updates=updates)
+    cfg = load_config(path, args.overrides, updates=updates)
+    resolve_data(cfg, args.overrides)
+    return cfg
 
 
 def run(args) -> int:

@@ -22,12 +22,19 @@ Splits ("val" = held-out frames used for validation during training):
   (data.width, data.height) unless ``width``/``height`` kwargs are given.
 
 Ground-truth depth is loaded by default for val/test only (``depth_gt=True`` to force).
+
+Each dataset registers its :class:`~featrecon.data.capabilities.DatasetCapabilities`
+(schema, poses, stereo, depth ground truth, default evaluation crop, layout detection):
+the commands consult those, never the names (:func:`featrecon.data.capabilities.require`,
+:func:`featrecon.data.detect.resolve_dataset`).
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+from featrecon.data import detect
+from featrecon.data.capabilities import DatasetCapabilities
 from featrecon.errors import ConfigError
 from featrecon.plugins.hookspecs import hookimpl
 
@@ -113,10 +120,32 @@ def tum_factory(cfg, split: str, **kwargs):
     return TumRGBDPairs(_root(cfg, "tum"), **kwargs)
 
 
+#: capabilities of the core datasets (registry metadata ``capabilities``)
+CAPABILITIES = {
+    "synthetic": DatasetCapabilities(poses=True, stereo=True, depth_gt=True, eval_crop="none", metric_scale=True,
+                                     layout="rendered into data.cache_dir", reads_root=False),
+    "kitti_raw": DatasetCapabilities(poses=False, stereo=True, depth_gt=True, eval_crop="garg", metric_scale=True,
+                                     detect=detect.looks_like_kitti_raw, layout=detect.LAYOUTS["kitti_raw"]),
+    "kitti_odometry": DatasetCapabilities(poses=True, stereo=True, depth_gt=True, eval_crop="garg",
+                                          metric_scale=True, detect=detect.looks_like_kitti_odometry,
+                                          layout=detect.LAYOUTS["kitti_odometry"]),
+    "posed_rgbd": DatasetCapabilities(schema="pair", metric_scale=True, detect=detect.looks_like_posed_rgbd,
+                                      layout=detect.LAYOUTS["posed_rgbd"]),
+    "tum": DatasetCapabilities(schema="pair", metric_scale=True, detect=detect.looks_like_tum,
+                               layout=detect.LAYOUTS["tum"]),
+}
+
+
 @hookimpl
 def featrecon_register_datasets(registry):
-    registry.add("synthetic", synthetic_factory, description="procedural stereo driving sequences (rendered once)")
-    registry.add("kitti_raw", kitti_raw_factory, description="KITTI raw, Eigen split (Velodyne depth ground truth)")
-    registry.add("kitti_odometry", kitti_odometry_factory, description="KITTI odometry layout (00-08 / 09-10)")
-    registry.add("posed_rgbd", posed_rgbd_factory, description="posed RGB-D pairs for descriptor training")
-    registry.add("tum", tum_factory, description="TUM RGB-D format pairs for descriptor training")
+    caps = CAPABILITIES
+    registry.add("synthetic", synthetic_factory, description="procedural stereo driving sequences (rendered once)",
+                 capabilities=caps["synthetic"])
+    registry.add("kitti_raw", kitti_raw_factory, description="KITTI raw, Eigen split (Velodyne depth ground truth)",
+                 capabilities=caps["kitti_raw"])
+    registry.add("kitti_odometry", kitti_odometry_factory, description="KITTI odometry layout (00-08 / 09-10)",
+                 capabilities=caps["kitti_odometry"])
+    registry.add("posed_rgbd", posed_rgbd_factory, description="posed RGB-D pairs for descriptor training",
+                 capabilities=caps["posed_rgbd"])
+    registry.add("tum", tum_factory, description="TUM RGB-D format pairs for descriptor training",
+                 capabilities=caps["tum"])

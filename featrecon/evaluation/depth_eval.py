@@ -3,7 +3,7 @@
 The networks and the data settings come from the checkpoint alone
 (:func:`featrecon.training.system.load_trained`); ``dataset`` / ``data_root`` /
 ``split_file`` and ``--set data.*|eval.*`` overrides change where the test frames come
-from. Protocol (REFERENCE.md section 2):
+from. Protocol (the paper's Section 4; the released code's tools/eval_depth.py):
 
 1. the depth net runs on every test image at the network resolution (``data.height x
    data.width`` of the checkpoint);
@@ -12,11 +12,17 @@ from. Protocol (REFERENCE.md section 2):
 3. :func:`featrecon.evaluation.depth_metrics.evaluate_depth` per image, for every cap of
    ``eval.caps``, averaged over images.
 
-Crop: the Garg crop for the KITTI datasets (``kitti_raw``, ``kitti_odometry``: it is
-defined for KITTI's camera geometry and LiDAR coverage), no crop for ``synthetic``
-(dense ground truth over the whole image); ``crop=`` or ``--set eval.crop=...``
-overrides. No median scaling by default (stereo-trained models are metric); with it
-the per-image ratios median(gt)/median(pred) are reported (median and std).
+Data: ``dataset`` / ``data_root`` go through :func:`resolve_for_eval`: a data root given
+without a dataset is read as the checkpoint's dataset when the folder looks like it, else as
+the registered dataset whose layout it has (:func:`featrecon.data.detect.resolve_dataset`);
+the dataset must declare ground-truth depth (``depth_gt`` capability) and the triplet schema.
+
+Crop: the dataset's ``eval_crop`` capability: ``"garg"`` (the KITTI datasets: the crop
+is defined for KITTI's camera geometry and LiDAR coverage) uses ``eval.crop`` (default
+garg), ``"none"`` (``synthetic``: dense ground truth over the whole image; any dataset
+that does not say otherwise) evaluates the whole image; ``crop=`` or ``--set
+eval.crop=...`` overrides. No median scaling by default (stereo-trained models are
+metric); with it the per-image ratios median(gt)/median(pred) are reported (median and std).
 
 Output files in ``out_dir`` (all atomic): ``metrics.json`` (the returned dict),
 ``metrics.md`` (paper column order, one row per cap), ``per_image.csv`` (metrics of every
@@ -35,12 +41,11 @@ import torch
 
 from featrecon.errors import ConfigError, DataError
 
-__all__ = ["evaluate_depth_checkpoint", "load_for_eval", "default_crop", "PER_IMAGE_FIELDS"]
+__all__ = ["evaluate_depth_checkpoint", "load_for_eval", "resolve_for_eval", "default_crop", "PER_IMAGE_FIELDS"]
 
 #: columns of ``per_image.csv`` after ``index, sequence, frame, cap``
 PER_IMAGE_FIELDS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale")
 _OVERRIDABLE = ("data.", "eval.")
-_KITTI = ("kitti_raw", "kitti_odometry")
 
 
 def load_for_eval(ckpt, device="cpu", overrides=None, dataset=None, data_root=None, split_file=None):
@@ -74,11 +79,43 @@ def load_for_eval(ckpt, device="cpu", overrides=None, dataset=None, data_root=No
     return cfg, depth_net, vo_net, explicit
 
 
-def default_crop(cfg, explicit=frozenset()) -> str:
-    """``eval.crop`` when set explicitly or for KITTI datasets; ``"none"`` for synthetic data."""
-    if "eval.crop" in explicit or cfg.data.dataset in _KITTI:
+def resolve_for_eval(cfg, explicit, command: str, needs=(), plugins=None):
+    """Check / choose ``cfg.data.dataset`` for an evaluation command -> the loaded Plugins.
+
+    A data root given explicitly (``data.root`` in ``explicit``) goes through
+    :func:`featrecon.data.detect.resolve_dataset` (the checkpoint's dataset is kept when
+    the folder looks like it); then every capability of ``needs`` is required
+    (:func:`featrecon.data.capabilities.require`: one-line ConfigError naming the command).
+    """
+    from featrecon.data.capabilities import require
+    from featrecon.data.detect import resolve_dataset
+
+    if plugins is None:
+        from featrecon.plugins import load_plugins
+
+        plugins = load_plugins()
+    resolve_dataset(plugins.datasets, cfg.data, "data.dataset" in explicit, "data.root" in explicit,
+                    choose="--dataset NAME")
+    for what in needs:
+        require(plugins.datasets, cfg.data.dataset, what, command)
+    return plugins
+
+
+def default_crop(cfg, explicit=frozenset(), registry=None) -> str:
+    """``eval.crop`` when set explicitly; else the dataset's ``eval_crop`` capability: ``"none"``,
+    or ``"garg"`` = the configured ``eval.crop`` (default garg).
+
+    ``registry``: the DatasetRegistry (or Plugins) to ask (default: ``load_plugins()``).
+    """
+    from featrecon.data.capabilities import capabilities
+
+    if "eval.crop" in explicit:
         return cfg.eval.crop
-    return "none" if cfg.data.dataset == "synthetic" else cfg.eval.crop
+    if registry is None:
+        from featrecon.plugins import load_plugins
+
+        registry = load_plugins(warn=False)
+    return "none" if capabilities(registry, cfg.data.dataset).eval_crop == "none" else cfg.eval.crop
 
 
 def _caps(cfg) -> dict:
@@ -156,7 +193,8 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
     """Evaluate the depth net of checkpoint ``ckpt`` on the test split; see the module docstring.
 
     ``dataset``/``data_root``/``split_file`` replace ``data.dataset``/``data.root``/
-    ``data.split``; ``crop``: ``"garg"`` | ``"none"`` | None (dataset default);
+    ``data.split`` (a ``data_root`` without ``dataset``: the layout on disk decides, see
+    :func:`resolve_for_eval`); ``crop``: ``"garg"`` | ``"none"`` | None (dataset default);
     ``median_scaling``: None = ``eval.median_scaling``; ``num_workers``: None =
     ``data.num_workers``. Returns ``{cap: {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3,
     n_images, n_skipped[, scale_median]}, ["scale_ratio": {median, std, cap}],
@@ -168,15 +206,13 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
     from featrecon.training.validation import depth_to_gt_size
 
     cfg, depth_net, _, explicit = load_for_eval(ckpt, device, overrides, dataset, data_root, split_file)
-    if cfg.data.dataset == "synthetic" and data_root is not None and dataset is None:
-        raise ConfigError(f"--data-root {data_root}: the checkpoint's data.dataset is 'synthetic' (rendered "
-                          "into the cache); name the layout with --dataset kitti_raw|kitti_odometry")
-    crop = default_crop(cfg, explicit) if crop is None else crop
+    plugins = resolve_for_eval(cfg, explicit, "eval-depth", needs=("triplet", "test", "depth_gt"))
+    crop = default_crop(cfg, explicit, plugins) if crop is None else crop
     if crop not in ("garg", "none"):
         raise ConfigError(f"crop: expected 'garg' or 'none', got {crop!r}")
     median_scaling = cfg.eval.median_scaling if median_scaling is None else bool(median_scaling)
     caps = _caps(cfg)
-    ds = build_dataset(cfg, "test")
+    ds = build_dataset(cfg, "test", plugins=plugins)
     if len(ds) == 0:
         raise DataError(f"{cfg.data.root or cfg.data.dataset}: the test split has no frames")
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)

@@ -8,7 +8,8 @@ frame k in frame k-1's camera. :func:`chain_relative_poses` chains them into
 
 Frames: the VO net sees the left colour camera (KITTI camera 2); KITTI pose files are of
 camera 0. Each relative pose is conjugated by ``C = T_cam0_to_cam2`` (from P0/P2 of the
-sequence's calib.txt, identity without P0): ``T0 = inv(C) T2 C``, so the written
+sequence's calib.txt, identity without P0; a dataset may give ``camera_offset(seq)``
+itself): ``T0 = inv(C) T2 C``, so the written
 ``<seq>.txt`` compares directly with ``poses/<seq>.txt``. Rotations are projected onto
 SO(3) (SVD, float64) before chaining so that long chains stay rigid.
 
@@ -101,16 +102,32 @@ def _trajectory_result(gt, pred, align, lengths, step) -> dict:
     return out
 
 
-def _test_dataset(cfg, sequences):
+_VO_API = ("sequences", "sequence_indices", "poses", "frame_count")
+
+
+def _dataset_camera_offset(ds, seq: str) -> np.ndarray:
+    """``C`` of ``seq``: the dataset's ``camera_offset(seq)`` when it has one, else from the
+    odometry-layout calib.txt under its ``root``, else the identity (images of camera 0)."""
+    if callable(getattr(ds, "camera_offset", None)):
+        return np.asarray(ds.camera_offset(seq), dtype=np.float64)
+    root = getattr(ds, "root", None)
+    if root is not None and (Path(root) / "sequences" / seq / "calib.txt").is_file():
+        return camera_offset(root, seq)
+    return np.eye(4)
+
+
+def _test_dataset(cfg, sequences, plugins=None):
     from featrecon.data.kitti_odometry import KittiOdometry
     from featrecon.data.loader import build_dataset
 
     if sequences:
         cfg.data.test_sequences = [str(s) for s in sequences]
-    ds = build_dataset(cfg, "test", depth_gt=False)
-    if not all(hasattr(ds, a) for a in ("sequences", "sequence_indices", "poses", "frame_count")):
-        raise ConfigError(f"data.dataset={cfg.data.dataset}: VO evaluation needs sequences in the KITTI odometry "
-                          "layout (data.dataset kitti_odometry or synthetic)")
+    ds = build_dataset(cfg, "test", plugins=plugins, depth_gt=False)
+    missing = [a for a in _VO_API if not hasattr(ds, a)]
+    if missing:
+        raise ConfigError(f"data.dataset={cfg.data.dataset}: its test split ({type(ds).__name__}) lacks the "
+                          f"sequence API that VO evaluation reads ({', '.join(missing)}; see "
+                          "featrecon.data.kitti_odometry.KittiOdometry), although the dataset declares poses")
     if sequences and list(ds.sequences) != [str(s) for s in sequences]:
         if not isinstance(ds, KittiOdometry):
             raise DataError(f"{cfg.data.dataset}: cannot select sequences {', '.join(map(str, sequences))}")
@@ -124,27 +141,28 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     """Run the VO net of ``ckpt`` over whole sequences, write pose files and reports to ``out_dir``.
 
     ``sequences``: names (default: the dataset's test sequences: 09 10 for KITTI
-    odometry, the held-out ones for synthetic); ``data_root`` with a synthetic
-    checkpoint (and no ``dataset``) reads that root as ``kitti_odometry``; ``lengths``:
+    odometry, the held-out ones for synthetic); ``data_root`` without ``dataset`` is read
+    as the checkpoint's dataset when the folder looks like it, else as the registered
+    dataset whose layout it has (a synthetic checkpoint's root of odometry sequences:
+    ``kitti_odometry``); the dataset must declare ground-truth poses; ``lengths``:
     KITTI segment lengths in metres (default 100..800), ``step``: start-frame step.
     Returns ``{"checkpoint", "dataset", "sequences": {seq: {"pose_file", "n_frames",
     "has_gt"[, evaluate_trajectory keys]}}, "files": [...]}``. Raises CheckpointError
     when the checkpoint has no VO net (a run without the temporal loss).
     """
     from featrecon.data.kitti_files import write_poses
-    from featrecon.evaluation.depth_eval import load_for_eval
+    from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
     from featrecon.evaluation.odometry import KITTI_LENGTHS
     from featrecon.evaluation.vo_report import write_vo_report
 
     if out_dir is None:
         raise ConfigError("evaluate_vo_checkpoint: out_dir is required (pose files are written there)")
-    cfg, _, vo_net, _ = load_for_eval(ckpt, device, overrides, dataset, data_root)
+    cfg, _, vo_net, explicit = load_for_eval(ckpt, device, overrides, dataset, data_root)
     if vo_net is None:
         raise CheckpointError(f"{ckpt}: the run has no VO network (trained without the temporal loss, "
                               "loss.temporal=false, e.g. the stereo-only Baseline): nothing to evaluate for VO")
-    if data_root is not None and dataset is None and cfg.data.dataset == "synthetic":
-        cfg.data.dataset = "kitti_odometry"
-    ds = _test_dataset(cfg, sequences)
+    plugins = resolve_for_eval(cfg, explicit, "eval-vo", needs=("triplet", "test", "poses"))
+    ds = _test_dataset(cfg, sequences, plugins)
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)
     lengths = KITTI_LENGTHS if lengths is None else tuple(lengths)
     out = Path(out_dir)
@@ -157,7 +175,7 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     try:
         for seq in ds.sequences:
             rel = predict_sequence(vo_net, ds, seq, device, batch_size, workers, bar)
-            poses = trajectory_from_relative(rel, camera_offset(ds.root, seq))
+            poses = trajectory_from_relative(rel, _dataset_camera_offset(ds, seq))
             pose_file = out / f"{seq}.txt"
             write_poses(pose_file, poses)
             files.append(str(pose_file))

@@ -6,7 +6,8 @@ from typing import TYPE_CHECKING
 import pluggy
 
 if TYPE_CHECKING:  # pragma: no cover
-    from featrecon.plugins.registry import CommandRegistry, DatasetRegistry, FeatureRegistry, LossTermRegistry
+    from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, DatasetRegistry, FeatureRegistry,
+                                            LossTermRegistry)
 
 PROJECT = "featrecon"
 hookspec = pluggy.HookspecMarker(PROJECT)
@@ -33,9 +34,20 @@ class FeatreconSpecs:
     def featrecon_register_datasets(self, registry: "DatasetRegistry") -> None:
         """Register datasets.
 
-        Call ``registry.add(name, factory, description=...)`` where
+        Call ``registry.add(name, factory, description=..., capabilities=...)`` where
         ``factory(cfg: DataConfig, split: str, **kwargs) -> torch.utils.data.Dataset``
         returns samples in the batch schema of :mod:`featrecon.data.schema`.
+
+        ``capabilities``: a :class:`featrecon.data.capabilities.DatasetCapabilities` (or a
+        dict of its fields) saying what the commands may do with the dataset: ``splits``,
+        ``schema`` (``"triplet"`` training samples or ``"pair"`` descriptor pairs),
+        ``poses`` (sequences with ground-truth poses: ``eval-vo``), ``stereo``
+        (``export-pseudo-gt``), ``depth_gt`` (``eval-depth``), ``eval_crop``
+        (``"garg"`` | ``"none"``), ``metric_scale``, ``detect(root: Path) -> bool`` (does
+        a ``--data-root`` folder have this layout? lets ``train --data-root DIR`` pick the
+        dataset), ``layout`` (text for messages) and ``reads_root``. Without it the
+        dataset gets the conservative default: triplet schema, train/val/test, nothing
+        else (trainable with ``--set data.dataset=NAME``; the evaluation commands refuse it).
         """
 
     @hookspec
@@ -56,4 +68,16 @@ class FeatreconSpecs:
         module with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``. ``factory`` is
         only called when the command line is built, so registering stays cheap (import heavy
         modules inside ``run``). A name that a built-in command already has is an error.
+        """
+
+    @hookspec
+    def featrecon_register_config_sections(self, registry: "ConfigSectionRegistry") -> None:
+        """Register top-level config sections that a plugin's own code reads.
+
+        Call ``registry.add(name, cls, choices=..., positive=..., non_negative=..., validate=...)``
+        where ``cls`` is a dataclass with a typed default for every field. The core config
+        (:mod:`featrecon.config`) then accepts ``NAME:`` in YAML files and ``--set NAME.KEY=VALUE``
+        with the strictness of its own sections (unknown keys rejected, types coerced), stores
+        the section in checkpoints and exposes it as ``cfg.NAME``. A name that a core section
+        already has is skipped with a warning.
         """

@@ -1,7 +1,8 @@
 """Pseudo ground truth for descriptor training ("KITTI Feat."): a Temporal model's depth and poses.
 
 :func:`export_pseudo_gt` runs a trained depth + VO checkpoint over the TRAIN split of its
-dataset (kitti_raw, kitti_odometry or synthetic), in sequence then frame order, and
+dataset (any registered dataset whose capabilities declare the triplet schema with stereo:
+kitti_raw, kitti_odometry, synthetic, or a plugin's), in sequence then frame order, and
 writes the posed RGB-D format (:mod:`featrecon.data.posed_rgbd`) at the network
 resolution (data.width x data.height of the checkpoint, K of that resolution):
 
@@ -35,9 +36,10 @@ from torch.utils.data import DataLoader, Subset
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.io import atomic_write_text
 
-__all__ = ["DATASETS", "chain_left_poses", "right_pose", "export_pseudo_gt"]
+__all__ = ["NEEDS", "chain_left_poses", "right_pose", "export_pseudo_gt"]
 
-DATASETS = ("kitti_raw", "kitti_odometry", "synthetic")
+#: capabilities the exported dataset must declare (featrecon.data.capabilities.require)
+NEEDS = ("triplet", "stereo", "train")
 
 
 def chain_left_poses(rel) -> np.ndarray:
@@ -80,32 +82,29 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
                      progress: bool = True) -> dict:
     """Write the pseudo-ground-truth posed RGB-D folder ``out_dir`` (module docstring) -> export.json content.
 
-    ``data_root`` (default: the checkpoint's) with a synthetic checkpoint and no ``dataset``
-    is read as kitti_odometry; ``max_frames``: export only the first N reference frames;
+    ``data_root`` (default: the checkpoint's) without ``dataset`` is read as the checkpoint's
+    dataset when the folder looks like it, else as the registered dataset whose layout it has
+    (a synthetic checkpoint's root of odometry sequences: kitti_odometry); the dataset must
+    declare the triplet schema with stereo (:data:`NEEDS`); ``max_frames``: export only the
+    first N reference frames;
     ``overrides``: ``data.*`` / ``eval.*`` ``--set`` strings. A checkpoint without a VO net
     (the stereo-only Baseline) raises CheckpointError.
     """
     from featrecon.data.loader import build_dataset
     from featrecon.data.posed_rgbd import write_format_marker
-    from featrecon.evaluation.depth_eval import load_for_eval
+    from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
     from featrecon.evaluation.vo_eval import project_rotations
 
-    if dataset is not None and dataset not in DATASETS:
-        raise ConfigError(f"--dataset: must be one of {', '.join(DATASETS)}, got {dataset!r}")
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise FeatreconError(f"{out}: output folder exists and is not empty; choose a new --out "
                              "(or remove the earlier export)")
-    cfg, depth_net, vo_net, _ = load_for_eval(checkpoint, device, overrides, dataset, data_root)
+    cfg, depth_net, vo_net, explicit = load_for_eval(checkpoint, device, overrides, dataset, data_root)
     if vo_net is None:
         raise CheckpointError(f"{checkpoint}: the run has no VO network (trained without the temporal loss, e.g. "
                               "the stereo-only Baseline); export-pseudo-gt needs a Temporal checkpoint")
-    if data_root is not None and dataset is None and cfg.data.dataset == "synthetic":
-        cfg.data.dataset = "kitti_odometry"
-    if cfg.data.dataset not in DATASETS:
-        raise ConfigError(f"data.dataset={cfg.data.dataset}: export-pseudo-gt reads stereo video "
-                          f"({', '.join(DATASETS)})")
-    ds = build_dataset(cfg, "train", depth_gt=False)
+    plugins = resolve_for_eval(cfg, explicit, "export-pseudo-gt", needs=NEEDS)
+    ds = build_dataset(cfg, "train", plugins=plugins, depth_gt=False)
     if max_frames is not None:
         if int(max_frames) < 1:
             raise ConfigError(f"--max-frames: must be >= 1, got {max_frames}")
