@@ -15,7 +15,7 @@ from featrecon.data.kitti_raw import (
 from featrecon.data.schema import validate_sample
 from featrecon.errors import DataError
 
-# The real 2011_09_26 calibration (REFERENCE.md section 2, plus the date's R_rect_00 and
+# The real 2011_09_26 calibration (KITTI raw's calib_cam_to_cam.txt of that date, plus its R_rect_00 and
 # velo->cam values) so that fixtures are realistic.
 CAM_TO_CAM = """calib_time: 09-Jan-2012 13:57:47
 corner_dist: 9.950000e-02

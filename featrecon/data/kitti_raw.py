@@ -13,8 +13,10 @@ the 28 Eigen test drives (:data:`EIGEN_TEST_DRIVES`; a warning is printed when t
 a number other than 33); ``val`` = the pairs of those drives whose reference frame index
 ``f`` has ``f % VAL_EVERY == VAL_OFFSET`` (held out of ``train``); ``test`` = the frames of
 an Eigen split file in eval mode (``ref``, ``K``, ``depth_gt``, ``meta``; see
-:func:`parse_split_file` for the accepted line formats), or, with no split file, every
-frame of the test drives found (with a warning). Samples follow :mod:`featrecon.data.schema`.
+:func:`parse_split_file` for the accepted line formats); with no split file, the packaged
+Eigen list (:mod:`featrecon.data.eigen_split`, 697 frames) when the root holds every frame of
+it, else every frame of the test drives found (with a warning). Samples follow
+:mod:`featrecon.data.schema`.
 
 Stereo extrinsics come from the rectified projections (:func:`stereo_extrinsics`).
 """
@@ -40,7 +42,8 @@ __all__ = [
 
 _D26 = ("0002", "0009", "0013", "0020", "0023", "0027", "0029", "0036", "0046", "0048", "0052", "0056",
         "0059", "0064", "0084", "0086", "0093", "0096", "0101", "0106", "0117")
-#: The 28 drives of the Eigen test split (REFERENCE.md section 2), as ``<date>_drive_NNNN``.
+#: The 28 drives of the Eigen test split (the drives of :data:`featrecon.data.eigen_split.TEST_FILES`),
+#: as ``<date>_drive_NNNN``.
 EIGEN_TEST_DRIVES = tuple(f"2011_09_26_drive_{d}" for d in _D26) + (
     "2011_09_28_drive_0002", "2011_09_29_drive_0071", "2011_09_30_drive_0016", "2011_09_30_drive_0018",
     "2011_09_30_drive_0027", "2011_10_03_drive_0027", "2011_10_03_drive_0047")
@@ -266,6 +269,11 @@ class KittiRaw(Dataset):
         return out
 
     def _eval_frames(self, drives: list[str], split_file) -> list[FrameRef]:
+        if not split_file:  # default: the packaged Eigen list, when every frame of it is here
+            from featrecon.data import eigen_split
+
+            if all(fr.image(self.root).is_file() for fr in eigen_split.test_files()):
+                split_file = eigen_split.TEST_FILES
         if not split_file:
             test = [d for d in drives if d in set(EIGEN_TEST_DRIVES)]
             print(f"warning: {self.root}: no Eigen split file given; testing on every frame of the "
