@@ -1,4 +1,4 @@
-"""Benchmark: the synthetic renderer, 200 stereo frames at 256x80 (issue 3: "well under a minute").
+"""Benchmark: the synthetic renderer, 200 stereo frames at 256x80 (target: "well under a minute").
 
 Renders the dataset with ``featrecon.data.synthetic.render_dataset`` (default realism
 knobs: nuisances on, supersampling 2, lens blur, anisotropic texture filtering) into a

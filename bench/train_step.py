@@ -1,6 +1,6 @@
 """Benchmark: one full training step against the networks' forward+backward alone.
 
-At 608x160, batch 4 on this machine (CPU by default): the Temporal objective with the
+At 608x160, batch 4 on the machine it runs on (CPU by default): the Temporal objective with the
 ``rgb`` feature loss (stereo + temporal warps, image and feature L1, smoothness) versus
 the depth and VO networks' forward+backward on the same inputs with a trivial loss.
 ``overhead = full / networks - 1`` is the cost of everything that is not the networks
@@ -27,9 +27,10 @@ import torch
 
 from featrecon.config import load_config
 from featrecon.features import FeatureContext, build_feature
+from featrecon.models.loading import build_networks
 from featrecon.plugins import load_plugins
 from featrecon.training.health import training_health
-from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
+from featrecon.training.system import DepthVOSystem, autocast_context
 
 
 def make_batch(B, H, W, device, channels_last=False):

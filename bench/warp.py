@@ -1,6 +1,6 @@
 """Benchmark: featrecon.geometry.inverse_warp vs kornia's warp_frame_depth vs grid_sample alone.
 
-At B=4, 160x608 on this machine, for C=3 and C=32: forward and forward+backward times.
+At B=4, 160x608 on the machine it runs on, for C=3 and C=32: forward and forward+backward times.
 The floor is ``F.grid_sample`` on the very same sampling grid and the same (contiguous)
 source: ``ours / floor`` is the cost of the geometry on top (below 1 when our warp's own
 channels_last sampling beats the contiguous kernel). A second set of rows gives the source

@@ -1,6 +1,22 @@
 # `make demo`: Temporal + descriptor feature loss ("Full-NYUv2" on synthetic data), CPU sized.
 # The descriptor is trained first on the renderer's ground-truth depth and poses.
 base: rows/full_nyuv2.yaml
+# Commands featrecon/demo.py runs before the main job, each through the command registry as
+# `featrecon COMMAND --config configs/demo.yaml --out OUT/<out> [--data-root DATA] [--set ...]`
+# (skipped when OUT/<out>/summary.json exists, resumed when OUT/<out>/<output> does):
+#   data: render the training sequences' ground truth in this layout first (--data-root)
+#   steps: the config key FEATRECON_DEMO_STEPS sets too; into: the main job's key set to OUT/<out>/<output>
+#   title / data_title: the stage lines ({cfg.KEY} = a value of this config, {n} = training sequences)
+prerequisites:
+  - command: train-descriptor
+    title: "descriptor training ({cfg.descriptor.steps} steps)"
+    data: posed_rgbd
+    data_title: "synthetic ground truth for the descriptor ({n} training sequences, posed RGB-D)"
+    out: descriptor
+    set: [data.dataset=posed_rgbd]
+    steps: descriptor.steps
+    output: latest.pt
+    into: feature.weights
 data:
   width: 256
   height: 80

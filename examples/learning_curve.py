@@ -18,7 +18,8 @@ import torch
 from featrecon.config import load_config
 from featrecon.data.loader import build_dataset
 from featrecon.io import atomic_write_text
-from featrecon.training.system import DepthVOSystem, build_networks
+from featrecon.models.loading import build_networks
+from featrecon.training.system import DepthVOSystem
 from featrecon.training.trainer import Trainer
 from featrecon.training.validation import validate
 

@@ -5,14 +5,26 @@ of its own, resolved relative to itself), then ``--set a.b=value`` overrides app
 Unknown keys are rejected with their path and the nearest valid key; values are
 type-checked against the field types below. The resolved config is stored in every
 checkpoint as plain types (:func:`to_dict`) and rebuilt with :func:`from_dict`.
+
+Plugins add top-level sections of their own through the ``featrecon_register_config_sections``
+hook (:class:`featrecon.plugins.ConfigSectionRegistry`): a dataclass with typed defaults per
+section, looked up lazily from the installed plugins (:func:`plugin_sections`, cached) or
+given explicitly (``sections=`` of :class:`Config`, :func:`load_config`, :func:`from_dict`).
+A registered section is as strict as the core's (unknown keys, types, ``--set NAME.KEY=V``,
+round trip, ``cfg.NAME``); a section that no installed plugin registers is an error in a file
+or ``--set``, and dropped from a stored config (:func:`from_dict`).
+
+Besides ``base:``, a file may hold ``prerequisites:``, a list of commands that a driver runs
+before the job the file configures (read by :mod:`featrecon.demo`); it is not part of the config.
 """
 from __future__ import annotations
 
 import dataclasses
 import difflib
 import os
+import sys
 import typing
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -144,31 +156,104 @@ class EvalConfig:
     grid_frames: int = 4  # frames shown in the depth PNG grid
 
 
-@dataclass
-class DescriptorConfig:
-    format: str = "posed_rgbd"  # posed_rgbd | tum | kitti_pseudo
-    steps: int = 2000  # training iterations
-    batch_size: int = 4
-    lr: float = 1e-3
-    width: int = 256  # training resolution
-    height: int = 80
-    hypotheses: int = 32  # depth hypotheses sampled along the epipolar line
-    pixels: int = 512  # reference pixels sampled per image
-    min_offset_px: float = 3.0  # negatives at least this far (pixels) from the true match
-    temperature: float = 0.1  # softmax temperature of the matching cost cross-entropy
-    levels: list[int] = field(default_factory=lambda: [0, 1, 2])  # supervised levels (0 = full res)
-    seed: int = 0
-
-
-@dataclass
+@dataclass(eq=False)
 class Config:
+    """The core sections as fields; each registered plugin section as an attribute of the same kind.
+
+    ``Config(sections=REGISTRY)`` uses those plugin sections (a
+    :class:`~featrecon.plugins.ConfigSectionRegistry` or ``{name: dataclass}``) instead of the
+    installed plugins' (:func:`plugin_sections`). Equality compares :func:`to_dict`.
+    """
+
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     feature: FeatureConfig = field(default_factory=FeatureConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
-    descriptor: DescriptorConfig = field(default_factory=DescriptorConfig)
+    sections: InitVar[Any] = None
+
+    def __post_init__(self, sections) -> None:
+        self._plugin_sections = plugin_sections(sections)
+        for name, spec in self._plugin_sections.items():
+            setattr(self, name, spec.cls())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Config) and to_dict(self) == to_dict(other)
+
+    __hash__ = None  # mutable, like the dataclass it was
+
+
+# ------------------------------------------------------------- plugin sections
+
+@dataclass(frozen=True)
+class SectionSpec:
+    """A plugin's config section: its dataclass and the checks :func:`validate` runs on it."""
+
+    name: str
+    cls: type
+    choices: dict = field(default_factory=dict)
+    positive: tuple = ()
+    non_negative: tuple = ()
+    validate: Any = None
+    source: str = ""
+
+
+_CORE_SECTIONS = tuple(f.name for f in dataclasses.fields(Config))
+_default_sections: dict | None = None
+_loading = False
+
+
+def _spec(name: str, value: Any, source: str = "") -> SectionSpec:
+    if isinstance(value, SectionSpec):
+        return value
+    meta = {}
+    if hasattr(value, "factory") and hasattr(value, "metadata"):  # a registry entry
+        meta, source, value = dict(value.metadata), value.source, value.factory
+    return SectionSpec(name, value, dict(meta.get("choices") or {}), tuple(meta.get("positive") or ()),
+                       tuple(meta.get("non_negative") or ()), meta.get("validate"), source)
+
+
+def plugin_sections(registry: Any = None) -> dict[str, SectionSpec]:
+    """``{name: SectionSpec}`` of the plugin config sections.
+
+    ``registry``: a :class:`~featrecon.plugins.ConfigSectionRegistry`, a ``{name: dataclass}``
+    dict, or None for the installed plugins' (``load_plugins(warn=False).config_sections``,
+    looked up once and cached). A name that a core section has is skipped with a warning.
+    """
+    global _default_sections, _loading
+    if registry is None:
+        if _default_sections is not None:
+            return _default_sections
+        if _loading:  # a Config built while the plugins themselves load: no plugin sections yet
+            return {}
+        from featrecon.plugins import load_plugins
+
+        _loading = True
+        try:
+            registry = load_plugins(warn=False).config_sections
+        finally:
+            _loading = False
+        _default_sections = plugin_sections(registry)
+        return _default_sections
+    if hasattr(registry, "entries"):
+        items = [(e.name, e) for e in registry.entries()]
+    else:
+        items = list(dict(registry).items())
+    out = {}
+    for name, value in items:
+        spec = _spec(name, value)
+        if name in _CORE_SECTIONS:
+            print(f"warning: config section {name!r} ({spec.source or 'plugin'}) skipped: a core section has "
+                  "this name", file=sys.stderr)
+            continue
+        out[name] = spec
+    return out
+
+
+def _top_fields(cfg: Config) -> dict[str, Any]:
+    """Field name -> type of the top level: the core sections, then the plugin sections."""
+    return {**_fields(Config), **{n: s.cls for n, s in cfg._plugin_sections.items()}}
 
 
 # ---------------------------------------------------------------------------- checks
@@ -187,30 +272,31 @@ _CHOICES = {
     "train.schedule": ("plateau", "step", "none"),
     "train.amp": ("none", "bf16", "fp16"),
     "eval.crop": ("garg", "none"),
-    "descriptor.format": ("posed_rgbd", "tum", "kitti_pseudo"),
 }
 _POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train.eps", "train.lr_step",
-             "descriptor.batch_size", "descriptor.lr", "descriptor.width", "descriptor.height",
-             "descriptor.hypotheses", "descriptor.pixels", "descriptor.temperature",
              "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
              "train.max_bad_steps", "train.val_batches", "model.min_depth", "model.max_depth",
              "train.bias_lr_mult", "model.bilinear_gain")
-_NON_NEGATIVE = ("train.steps", "descriptor.steps", "data.num_workers", "train.weight_decay",
+_NON_NEGATIVE = ("train.steps", "data.num_workers", "train.weight_decay",
                  "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
                  "eval.grid_frames")
 
 
-def validate(cfg: Config) -> Config:
-    """Check value ranges and choices; raises ConfigError naming the key."""
-    for key, choices in _CHOICES.items():
-        if get(cfg, key) not in choices:
-            raise ConfigError(f"{key}: must be one of {', '.join(choices)}, got {get(cfg, key)!r}")
-    for key in _POSITIVE:
+def _check_ranges(cfg: Any, choices: dict, positive, non_negative, prefix: str = "") -> None:
+    for key, allowed in choices.items():
+        if get(cfg, key) not in allowed:
+            raise ConfigError(f"{prefix}{key}: must be one of {', '.join(allowed)}, got {get(cfg, key)!r}")
+    for key in positive:
         if not get(cfg, key) > 0:
-            raise ConfigError(f"{key}: must be > 0, got {get(cfg, key)!r}")
-    for key in _NON_NEGATIVE:
+            raise ConfigError(f"{prefix}{key}: must be > 0, got {get(cfg, key)!r}")
+    for key in non_negative:
         if get(cfg, key) < 0:
-            raise ConfigError(f"{key}: must be >= 0, got {get(cfg, key)!r}")
+            raise ConfigError(f"{prefix}{key}: must be >= 0, got {get(cfg, key)!r}")
+
+
+def validate(cfg: Config) -> Config:
+    """Check value ranges and choices (the core's, then each plugin section's); raises ConfigError naming the key."""
+    _check_ranges(cfg, _CHOICES, _POSITIVE, _NON_NEGATIVE)
     if not cfg.loss.terms:
         raise ConfigError("loss.terms: empty; expected a mapping of loss-term names to weights, e.g. "
                           "{ir: 1, fr: 0.1, ds: 10}")
@@ -228,9 +314,11 @@ def validate(cfg: Config) -> Config:
         raise ConfigError("loss.stereo and loss.temporal are both false: nothing to reconstruct")
     if cfg.data.synthetic.test_sequences >= cfg.data.synthetic.sequences:
         raise ConfigError("data.synthetic.test_sequences: must be smaller than data.synthetic.sequences")
-    for lvl in cfg.descriptor.levels:
-        if not 0 <= lvl <= 4:
-            raise ConfigError(f"descriptor.levels: levels must be in 0..4, got {lvl}")
+    for name, spec in cfg._plugin_sections.items():
+        section = getattr(cfg, name)
+        _check_ranges(section, spec.choices, spec.positive, spec.non_negative, prefix=f"{name}.")
+        if spec.validate is not None:
+            spec.validate(section)
     return cfg
 
 
@@ -299,7 +387,7 @@ def _bad(value, typ, key, where):
 def _merge(obj: Any, delta: dict, prefix: str, where: str, explicit: set, from_text: bool = False) -> None:
     if not isinstance(delta, dict):
         raise ConfigError(f"{where}{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(delta).__name__}")
-    fields = _fields(type(obj))
+    fields = _top_fields(obj) if isinstance(obj, Config) else _fields(type(obj))
     for k, v in delta.items():
         key = f"{prefix}{k}"
         if prefix == "loss." and k == "weights":  # shorthand for the paper's three terms
@@ -315,6 +403,9 @@ def _merge(obj: Any, delta: dict, prefix: str, where: str, explicit: set, from_t
             explicit.add(key)
             continue
         if k not in fields:
+            if not prefix and isinstance(v, dict) and not difflib.get_close_matches(str(k), list(fields), n=1,
+                                                                                    cutoff=0.5):
+                raise ConfigError(f"{where}unknown config key {key!r} (no installed plugin registers this section)")
             raise ConfigError(f"{where}unknown config key {key!r}{_nearest(str(k), fields, prefix)}")
         typ = fields[k]
         if dataclasses.is_dataclass(typ):
@@ -346,17 +437,30 @@ def _paper_weights(value: Any, where: str, from_text: bool) -> dict:
             enumerate(zip(("ir", "fr", "ds"), value))}
 
 
-def from_dict(d: dict, where: str = "") -> Config:
-    """Rebuild a Config from plain types (strict: unknown keys are errors)."""
-    cfg = Config()
+def from_dict(d: dict, where: str = "", sections: Any = None) -> Config:
+    """Rebuild a Config from plain types, e.g. a checkpoint's stored config.
+
+    Strict inside every known section: an unknown key or a bad type is an error. A top-level
+    section that is a mapping but that no installed plugin registers (``sections``: as for
+    :class:`Config`) is DROPPED, not an error, so that checkpoints written with a plugin (or
+    before a section moved into one) still load without it; :func:`load_config` (user files,
+    ``--set``) stays strict about them.
+    """
+    cfg = Config(sections=sections)
+    if isinstance(d, dict):
+        known = _top_fields(cfg)
+        d = {k: v for k, v in d.items() if k in known or not isinstance(v, dict)}
     explicit: set = set()
     _merge(cfg, d, "", where, explicit)
     return validate(cfg)
 
 
 def to_dict(cfg: Config) -> dict:
-    """Plain-type (YAML/JSON/torch.load(weights_only=True)-safe) copy of the config."""
-    return dataclasses.asdict(cfg)
+    """Plain-type (YAML/JSON/torch.load(weights_only=True)-safe) copy of the config, plugin sections last."""
+    d = dataclasses.asdict(cfg)
+    for name in cfg._plugin_sections:
+        d[name] = dataclasses.asdict(getattr(cfg, name))
+    return d
 
 
 def get(cfg: Config, key: str) -> Any:
@@ -392,6 +496,7 @@ def _read_yaml(path: Path, chain: tuple = ()) -> dict:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of config sections, got {type(data).__name__}")
+    data.pop("prerequisites", None)  # read by drivers (featrecon.demo), not config
     base = data.pop("base", None)
     if base:
         parent = _read_yaml((path.parent / str(base)).resolve(), chain + (path,))
@@ -406,17 +511,18 @@ def _deep_merge(a: dict, b: dict) -> dict:
     return out
 
 
-def _field_type(key: str):
-    """The declared type of dotted ``key``, or None when it is not a config field."""
-    cls: Any = Config
+def _field_type(key: str, cfg: Config | None = None):
+    """The declared type of dotted ``key`` (plugin sections: those of ``cfg``), or None when it is not a config field."""
     typ = None
-    for part in key.split("."):
-        if not dataclasses.is_dataclass(cls):
+    for i, part in enumerate(key.split(".")):
+        if i == 0:
+            typ = (_top_fields(cfg) if cfg is not None else _fields(Config)).get(part)
+        elif not dataclasses.is_dataclass(typ):
             return None
-        typ = _fields(cls).get(part)
+        else:
+            typ = _fields(typ).get(part)
         if typ is None:
             return None
-        cls = typ
     return typ
 
 
@@ -433,14 +539,15 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None,
-                updates: dict | None = None) -> Config:
+                updates: dict | None = None, sections: Any = None) -> Config:
     """Defaults <- YAML file (and its bases) <- ``updates`` dict <- ``--set`` overrides.
 
     The returned config carries ``explicit_keys``: the dotted keys a file or override
     set, so that automatic adjustments (e.g. a feature's required decoder) can tell
-    a user's explicit choice from a default.
+    a user's explicit choice from a default. ``sections``: the plugin config sections
+    (as for :class:`Config`; default: the installed plugins').
     """
-    cfg = Config()
+    cfg = Config(sections=sections)
     explicit: set = set()
     if path:
         p = Path(path)
@@ -449,10 +556,11 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
         _merge(cfg, updates, "", "", explicit)
     for text in overrides or []:
         key, value = parse_override(text)
-        if _field_type(key) in (str, list[str]):  # keep text as typed: sequence "09" stays "09"
+        typ = _field_type(key, cfg)
+        if typ in (str, list[str]):  # keep text as typed: sequence "09" stays "09"
             raw = text.split("=", 1)[1].strip()
             value = [v.strip().strip("'\"") for v in raw.strip("[]").replace(",", " ").split()] \
-                if _field_type(key) == list[str] else raw
+                if typ == list[str] else raw
         if key.startswith("feature.") and key.split(".")[1] not in _fields(FeatureConfig):
             # plugin-specific feature options: feature.foo=1 -> feature.options.foo
             cfg.feature.options[key.split(".", 1)[1]] = value

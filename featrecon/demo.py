@@ -1,13 +1,16 @@
 """``make demo``: the main job on the built-in synthetic data, end to end on the CPU.
 
-1. render the synthetic stereo video (cached) and its ground-truth posed RGB-D twin;
-2. train the Weerasekera-style descriptor on the ground truth of the training sequences;
-3. train Temporal + descriptor feature loss (configs/demo.yaml);
-4. evaluate depth (both caps, no median scaling) and VO on the held-out sequences;
-5. print the tables and the paths of the pictures.
+1. for each of the config's ``prerequisites`` (configs/demo.yaml): render the ground truth it
+   trains on (the training sequences' posed RGB-D twin, cached), then run its command through
+   the command registry (:func:`featrecon.cli.run_command`) -- in the shipped config the
+   descriptor training whose checkpoint the feature loss uses;
+2. train the main job (configs/demo.yaml: Temporal + feature loss);
+3. evaluate depth (both caps, no median scaling) and VO on the held-out sequences;
+4. print the tables and the paths of the pictures.
 
 Re-running skips finished steps and resumes interrupted ones. Output: ``runs/demo`` (or
-``$FEATRECON_DEMO_OUT``); ``FEATRECON_DEMO_STEPS`` overrides both training budgets (a smoke test).
+``$FEATRECON_DEMO_OUT``); ``FEATRECON_DEMO_STEPS`` overrides every training budget (``train.steps``
+and each prerequisite's ``steps`` key; a smoke test).
 """
 from __future__ import annotations
 
@@ -16,9 +19,14 @@ import sys
 import time
 from pathlib import Path
 
+import yaml
+
 from featrecon.config import load_config
+from featrecon.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "demo.yaml"
+_PREREQ_KEYS = ("command", "title", "data", "data_title", "out", "set", "args", "steps", "output", "into")
 
 
 def _stage(title: str) -> None:
@@ -29,51 +37,106 @@ def _finished(run: Path) -> bool:
     return (run / "summary.json").exists()
 
 
-def main(argv=None) -> int:
+def prerequisites(path: Path = CONFIG) -> list[dict]:
+    """The ``prerequisites:`` list of a config file (see configs/demo.yaml), checked."""
+    doc = yaml.safe_load(Path(path).read_text()) or {}
+    items = doc.get("prerequisites") or []
+    if not isinstance(items, list):
+        raise ConfigError(f"{path}: prerequisites: expected a list of commands, got {items!r}")
+    out = []
+    for i, item in enumerate(items):
+        where = f"{path}: prerequisites[{i}]"
+        if not isinstance(item, dict) or not item.get("command"):
+            raise ConfigError(f"{where}: expected a mapping with command: NAME, got {item!r}")
+        unknown = sorted(set(item) - set(_PREREQ_KEYS))
+        if unknown:
+            raise ConfigError(f"{where}.{unknown[0]}: unknown key (keys: {', '.join(_PREREQ_KEYS)})")
+        out.append({"title": f"{item['command']}", "data": "", "data_title": "ground truth ({n} training sequences)",
+                    "out": str(item["command"]), "set": [], "args": [], "steps": "", "output": "latest.pt",
+                    "into": "", **item})
+    return out
+
+
+def _render_ground_truth(cfg, layout: str) -> Path:
+    """The training sequences of the synthetic config, rendered once (cached) in ``layout``."""
     from featrecon.data.builtin import default_cache_dir
     from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
+
+    sc = cfg.data.synthetic
+    return ensure_synthetic_dataset(default_cache_dir(cfg.data), sequences=sc.sequences - sc.test_sequences,
+                                    frames=sc.frames, width=cfg.data.width, height=cfg.data.height, seed=sc.seed,
+                                    config=SynthConfig(clean=sc.clean), format=layout)
+
+
+def _run_prerequisite(p: dict, run: Path, data: Path | None, overrides: list[str]) -> int:
+    """``featrecon COMMAND ...`` for prerequisite ``p`` in ``run``; its exit status."""
+    from featrecon.cli import run_command
+
+    argv = ["--config", str(CONFIG), "--out", str(run)]
+    if data is not None:
+        argv += ["--data-root", str(data)]
+    argv += [str(a) for a in p["args"]]
+    for s in [*overrides, *p["set"]]:
+        argv += ["--set", str(s)]
+    if (run / p["output"]).exists():
+        argv.append("--resume")
+    return run_command(p["command"], argv)
+
+
+def main(argv=None) -> int:
     from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
     from featrecon.evaluation.depth_metrics import metrics_markdown
     from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
     from featrecon.evaluation.vo_report import vo_markdown
-    from featrecon.training.descriptor import DescriptorTrainer
     from featrecon.training.trainer import Trainer
 
     out = Path(os.environ.get("FEATRECON_DEMO_OUT", "runs/demo"))
+    prereqs = prerequisites(CONFIG)
     overrides = []
     if os.environ.get("FEATRECON_DEMO_STEPS"):
         n = int(os.environ["FEATRECON_DEMO_STEPS"])
-        overrides += [f"train.steps={n}", f"descriptor.steps={n}"]
-    cfg = load_config(ROOT / "configs" / "demo.yaml", overrides)
+        overrides += [f"train.steps={n}"] + [f"{p['steps']}={n}" for p in prereqs if p["steps"]]
+    cfg = load_config(CONFIG, overrides)
     t0 = time.time()
     sc = cfg.data.synthetic
-    n_train = sc.sequences - sc.test_sequences
+    n_stages = sum(2 if p["data"] else 1 for p in prereqs) + 2
+    stage = 0
 
-    _stage(f"1/4 synthetic ground truth for the descriptor ({n_train} training sequences, posed RGB-D)")
-    posed = ensure_synthetic_dataset(default_cache_dir(cfg.data), sequences=n_train, frames=sc.frames,
-                                     width=cfg.data.width, height=cfg.data.height, seed=sc.seed,
-                                     config=SynthConfig(clean=sc.clean), format="posed_rgbd")
-    print(f"posed RGB-D: {posed}")
+    def next_stage(title: str) -> None:
+        nonlocal stage
+        stage += 1
+        _stage(f"{stage}/{n_stages} {title}")
 
-    _stage(f"2/4 descriptor training ({cfg.descriptor.steps} steps)")
-    desc_run = out / "descriptor"
-    if not _finished(desc_run):
-        dcfg = load_config(ROOT / "configs" / "demo.yaml", overrides + [f"data.root={posed}",
-                                                                        "data.dataset=posed_rgbd"])
-        DescriptorTrainer(dcfg, desc_run, resume=(desc_run / "latest.pt").exists()).run()
-    else:
-        print(f"done already: {desc_run}")
+    for p in prereqs:
+        data = None
+        if p["data"]:
+            next_stage(p["data_title"].format(cfg=cfg, n=sc.sequences - sc.test_sequences))
+            data = _render_ground_truth(cfg, p["data"])
+            print(f"posed RGB-D: {data}" if p["data"] == "posed_rgbd" else f"{p['data']}: {data}")
+        next_stage(p["title"].format(cfg=cfg))
+        run = out / p["out"]
+        if not _finished(run):
+            rc = _run_prerequisite(p, run, data, overrides)
+            if rc != 0:
+                print(f"featrecon {p['command']} stopped (status {rc}); run the demo again to resume it",
+                      file=sys.stderr)
+                return rc
+        else:
+            print(f"done already: {run}")
+        if p["into"]:
+            from featrecon.config import set_value
 
-    _stage(f"3/4 Temporal + feature loss '{cfg.feature.name}' ({cfg.train.steps} steps, "
-           f"{cfg.data.width}x{cfg.data.height}, batch {cfg.train.batch_size})")
+            set_value(cfg, p["into"], str(run / p["output"]))
+
+    next_stage(f"Temporal + feature loss '{cfg.feature.name}' ({cfg.train.steps} steps, "
+               f"{cfg.data.width}x{cfg.data.height}, batch {cfg.train.batch_size})")
     run = out / "temporal_feat"
-    cfg.feature.weights = str(desc_run / "latest.pt")
     if not _finished(run):
         Trainer(cfg, run, resume=(run / "latest.pt").exists()).run()
     else:
         print(f"done already: {run}")
 
-    _stage("4/4 evaluation on the held-out synthetic sequences")
+    next_stage("evaluation on the held-out synthetic sequences")
     ckpt = run / "latest.pt"
     depth = evaluate_depth_checkpoint(ckpt, out_dir=out / "eval_depth", progress=False)
     vo = evaluate_vo_checkpoint(ckpt, out_dir=out / "eval_vo", progress=False)

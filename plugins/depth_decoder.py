@@ -37,7 +37,8 @@ mode, momentum ``feature.center_momentum``; the first batch is uncentred, and no
 cancels itself, also at batch size 1): what is left is what differs between images. With the
 centring the same fine-tuning gave abs rel 0.42. ``feature.center=none`` is the plain feature.
 The mean is not saved: outside training (``featrecon match`` on a checkpoint) the descriptor
-is the uncentred unit vector.
+is the uncentred unit vector. Outside training, ``feature.weights=CKPT`` names a ``featrecon
+train`` checkpoint whose depth net computes the feature (``featrecon match --weights``).
 
 The reference view's features are the ones the depth net computed with its depth
 (:meth:`from_depth_output`), so each step runs the depth net on the reference once and
@@ -113,6 +114,18 @@ class DepthDecoderFeature(FeatureExtractor):
         return None if f is None else self._descriptor(f)
 
 
+def _checkpoint_depth_net(path: str, device) -> nn.Module:
+    """The depth net (eval mode, on ``device``) of a ``featrecon train`` checkpoint."""
+    from featrecon.errors import FeatreconError
+    from featrecon.models.loading import load_trained
+
+    try:
+        depth_net = load_trained(path, device=device).depth_net
+    except FeatreconError as exc:
+        raise PluginError(f"feature.weights={exc} (feature {NAME!r})") from None
+    return depth_net
+
+
 def build(options: dict, context) -> DepthDecoderFeature:
     """Factory: needs ``context.depth_net`` with the learnable decoder."""
     unknown = sorted(set(options) - set(OPTIONS))
@@ -124,13 +137,16 @@ def build(options: dict, context) -> DepthDecoderFeature:
         momentum = float(options.get("center_momentum", 0.5))
     except (TypeError, ValueError):
         raise PluginError(f"feature.center_momentum={options['center_momentum']}: expected a number in (0, 1]") from None
-    if options.get("weights"):
-        raise PluginError(f"feature.weights={options['weights']}: feature {NAME!r} takes no weights file "
-                          "(it uses the depth network being trained)")
     net = getattr(context, "depth_net", None)
+    weights = str(options.get("weights") or "")
+    if weights and net is not None:
+        raise PluginError(f"feature.weights={weights}: feature {NAME!r} takes no weights file "
+                          "(it uses the depth network being trained)")
+    if weights:  # outside training (e.g. featrecon match): the depth net of a featrecon train checkpoint
+        net = _checkpoint_depth_net(weights, getattr(context, "device", "cpu"))
     if net is None:
-        raise PluginError(f"feature {NAME!r} needs the depth network under training (context.depth_net is None); "
-                          "it is only available inside 'featrecon train'")
+        raise PluginError(f"feature {NAME!r} needs the depth network under training (context.depth_net is None) "
+                          "or feature.weights=CKPT, a 'featrecon train' checkpoint whose depth net is loaded")
     if not getattr(net, "has_features", False):
         decoder = getattr(net, "decoder_name", type(net).__name__)
         raise PluginError(f"feature {NAME!r} needs model.decoder=learnable; the depth network has decoder "

@@ -32,9 +32,10 @@ def _doc(**extra):
                     "imagenet_feat": {"weights": "imagenet"}},
            "artifacts": {"imagenet": {"kind": "file", "path": "", "missing": "needs ImageNet weights (feature.weights)"},
                          "gdata": {"kind": "render_posed_rgbd"},
-                         "gdesc": {"kind": "descriptor", "data": "gdata"},
+                         "gdesc": {"kind": "command", "command": "train-descriptor", "data": "gdata"},
                          "pgt": {"kind": "pseudo_gt", "row": "temporal"},
-                         "kdesc": {"kind": "descriptor", "data": "pgt", "format": "kitti_pseudo"}}}
+                         "kdesc": {"kind": "command", "command": "train-descriptor", "data": "pgt",
+                                   "args": ["--format", "kitti_pseudo"]}}}
     doc.update(extra)
     return doc
 
@@ -74,7 +75,12 @@ def test_shipped_suites_parse_with_every_paper_row():
     (lambda d: d["rows"]["temporal"].update(init_from="nope"), "rows.temporal.init_from"),
     (lambda d: d["rows"]["baseline"].update(weights="nope"), "rows.baseline.weights"),
     (lambda d: d["artifacts"]["gdata"].update(kind="magic"), "artifacts.gdata.kind"),
-    (lambda d: d["artifacts"]["gdesc"].pop("data"), "artifacts.gdesc.data"),
+    (lambda d: d["artifacts"]["gdesc"].pop("command"), "artifacts.gdesc.command"),
+    (lambda d: d["artifacts"]["gdesc"].update(command="train-descripter"), "artifacts.gdesc.command"),
+    (lambda d: d["artifacts"]["gdesc"].update(data="nope"), "artifacts.gdesc.data"),
+    (lambda d: d["artifacts"]["gdesc"].update(output="../x.pt"), "artifacts.gdesc.output"),
+    (lambda d: d["artifacts"]["gdesc"].update(format="tum"), "artifacts.gdesc.format"),
+    (lambda d: d["artifacts"].update(old={"kind": "descriptor", "data": "gdata"}), "artifacts.old.kind"),
     (lambda d: d.update(seeds=[0, 0]), "seeds"),
     (lambda d: d.update(eval={"cap": ["cap50"]}), "eval.cap"),
     (lambda d: d.update(set=["train.steps"]), "set"),
@@ -143,6 +149,82 @@ def test_planner_cycle_is_an_error():
     doc["rows"]["baseline"]["init_from"] = "temporal"
     with pytest.raises(ConfigError, match="cycle"):
         plan(parse_suite(doc, SUITES / "x.yaml"))
+
+
+class _BuildCommand:
+    """A plugin command that writes OUT/latest.pt and records its arguments (the artefact builder's contract)."""
+
+    HELP = "test: build an artefact"
+    calls: list = []
+
+    def add_arguments(self, p):
+        p.add_argument("--out", required=True)
+        p.add_argument("--config")
+        p.add_argument("--data-root")
+        p.add_argument("--flavour")
+        p.add_argument("--resume", action="store_true")
+
+    def run(self, args):
+        self.calls.append(args)
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "latest.pt").write_text("x")
+        return 0
+
+
+class _BuildPlugin:
+    from featrecon import hookimpl
+
+    @hookimpl
+    def featrecon_register_commands(self, registry):
+        registry.add("build-thing", _BuildCommand, help=_BuildCommand.HELP)
+
+
+def test_command_artifact_runs_a_registered_command(tmp_path, monkeypatch, capsys):
+    import featrecon.cli as cli
+    from featrecon.ablation.planner import artifact_output
+    from featrecon.ablation.steps import execute_step
+
+    real = cli.load_plugins
+    monkeypatch.setattr(cli, "load_plugins", lambda warn=True: real(extra=[("build", _BuildPlugin())], warn=warn))
+    (tmp_path / "c.yaml").write_text("{}\n")
+    doc = {"rows": {"nyuv2_feat": {"weights": "thing", "config": "c.yaml"}},
+           "artifacts": {"gdata": {"kind": "render_posed_rgbd", "sequences": 1, "frames": 2, "width": 32,
+                                   "height": 16},
+                         "thing": {"kind": "command", "command": "build-thing", "data": "gdata", "config": "c.yaml",
+                                   "args": ["--flavour", "mild"], "set": ["train.steps=3"]}}}
+    s = parse_suite(doc, tmp_path / "s.yaml")
+    out = tmp_path / "out"
+    p = plan(s)
+    by = p.by_id()
+    assert by["dep/thing"].deps == ["dep/gdata"] and by["run/nyuv2_feat/seed0"].deps == ["dep/thing"]
+    assert artifact_output(s, out, "thing") == out / "deps" / "thing" / "latest.pt"
+    assert execute_step(s, out, by["dep/gdata"]) == 0
+    _BuildCommand.calls.clear()
+    assert execute_step(s, out, by["dep/thing"]) == 0
+    (args,) = _BuildCommand.calls
+    assert (args.out, args.config, args.flavour, args.resume) == (str(out / "deps" / "thing"), str(tmp_path / "c.yaml"),
+                                                                  "mild", False)
+    assert args.data_root == str((out / "deps" / "gdata" / "data").resolve())
+    assert args.overrides == ["train.device=cpu", "train.steps=3"]
+    info = json.loads((out / "deps" / "thing" / "artifact.json").read_text())
+    assert info["kind"] == "command" and info["command"] == "build-thing" and info["output"].endswith("latest.pt")
+    assert execute_step(s, out, by["dep/thing"]) == 0 and len(_BuildCommand.calls) == 1  # complete: skipped
+    (out / "deps" / "thing" / "artifact.json").unlink()  # an interrupted build: its output is there, resumed
+    assert execute_step(s, out, by["dep/thing"]) == 0 and _BuildCommand.calls[-1].resume is True
+    with pytest.raises(ConfigError, match="artifacts.thing.command: unknown command 'build-thin'"):
+        parse_suite({**doc, "artifacts": {**doc["artifacts"], "thing": {**doc["artifacts"]["thing"],
+                                                                        "command": "build-thin"}}},
+                    tmp_path / "s.yaml")
+
+
+def test_old_descriptor_kind_names_the_replacement():
+    doc = _doc()
+    doc["artifacts"]["gdesc"] = {"kind": "descriptor", "data": "gdata", "format": "posed_rgbd"}
+    with pytest.raises(ConfigError) as exc:
+        parse_suite(doc, SUITES / "old.yaml")
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith(f"{SUITES / 'old.yaml'}: artifacts.gdesc.kind: ")
+    assert "kind: command" in msg and "command: COMMAND" in msg
 
 
 def test_run_state(tmp_path):
@@ -222,7 +304,7 @@ def test_mean_std_and_report_from_hand_made_runs(tmp_path):
     assert float(vo["t_err"]) == pytest.approx(statistics.mean(per_seed))
     assert float(vo["t_err_std"]) == pytest.approx(statistics.stdev(per_seed))
     paper = [r for r in rows if r["source"] == "paper (KITTI, Eigen, 50 m)" and r["row"] == "baseline"]
-    assert len(paper) == 1 and float(paper[0]["abs_rel"]) == 0.143  # REFERENCE.md section 4
+    assert len(paper) == 1 and float(paper[0]["abs_rel"]) == 0.143  # the paper's Baseline, Eigen split, 50 m (Section 4)
     md = (out / "report.md").read_text()
     t = statistics.mean(base["temporal"])
     # temporal has the lower abs rel (bold), baseline the higher a1 (bold: higher is better)

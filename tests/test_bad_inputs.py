@@ -17,13 +17,13 @@ from pathlib import Path
 import pytest
 import torch
 
+from featrecon.checkpoint import save_checkpoint
 from featrecon.cli import main
 from featrecon.config import load_config, to_dict
 from featrecon.data.synthetic import render_dataset
 from featrecon.errors import FeatreconError
-from featrecon.models.descriptor_net import WeerasekeraDescriptor
-from featrecon.training.checkpoint import save_checkpoint
-from featrecon.training.system import build_networks
+from featrecon.models.loading import build_networks
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 96, 32

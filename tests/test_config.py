@@ -75,7 +75,7 @@ def test_string_overrides_keep_their_text():
 
 def test_stored_configs_of_earlier_versions_still_load():
     """Checkpoints written before ``loss.mask`` became ``loss.out_of_view`` keep loading."""
-    from featrecon.training.checkpoint import checkpoint_config
+    from featrecon.checkpoint import checkpoint_config
 
     for mask, mode in [(True, "ignore"), (False, "zeros")]:
         stored = to_dict(Config())

@@ -10,6 +10,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from featrecon.checkpoint import load_checkpoint
 from featrecon.cli import main
 from featrecon.config import load_config
 from featrecon.data.capabilities import DEFAULT, DatasetCapabilities, capabilities, require
@@ -18,7 +19,6 @@ from featrecon.data.kitti_files import read_poses
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, DataError, PluginError
 from featrecon.plugins import hookimpl, load_plugins
-from featrecon.training.checkpoint import load_checkpoint
 
 FRAMES = 30  # ~5 m a frame: one 100 m KITTI segment fits, so eval-vo has something to evaluate
 TINY = ["data.width=128", "data.height=40", "train.batch_size=2", "data.num_workers=0", "train.log_every=1",

@@ -157,6 +157,6 @@ def test_plots_without_matplotlib(tmp_path, monkeypatch):
     from featrecon.evaluation.plots import plot_depth_grid
 
     monkeypatch.setitem(sys.modules, "matplotlib.figure", None)
-    with pytest.raises(FeatreconError, match=r"pip install featrecon\[plots\]"):
+    with pytest.raises(FeatreconError, match=r"plotting needs matplotlib \(a dependency of featrecon\)"):
         plot_depth_grid([np.zeros((4, 4, 3))], [np.ones((4, 4))], None, tmp_path / "x.png")
     assert not (tmp_path / "x.png").exists()

@@ -108,9 +108,9 @@ def test_eval_depth_cli(setup, capsys):
 
     # the saved prediction of frame 1 is the depth net's output on that frame
     from featrecon.data.kitti_odometry import KittiOdometry
-    from featrecon.training.system import load_trained
+    from featrecon.models.loading import load_trained
 
-    _, depth_net, _ = load_trained(setup["ckpt"])
+    depth_net = load_trained(setup["ckpt"]).depth_net
     sample = KittiOdometry(root, ["00"], 128, 40)[0]
     with torch.no_grad():
         d0 = depth_net(sample["ref"][None])["depth"][0, 0].numpy()
@@ -139,7 +139,7 @@ def test_eval_depth_median_scaling_no_crop(setup):
 
 def test_eval_vo_cli(setup, capsys):
     from featrecon.evaluation.odometry import kitti_odometry_errors_loop, trajectory_distances
-    from featrecon.training.system import load_trained
+    from featrecon.models.loading import load_trained
 
     root, out = setup["root"], setup["base"] / "vo"
     rc = main(["eval-vo", "--checkpoint", str(setup["ckpt"]), "--out", str(out)])
@@ -152,7 +152,7 @@ def test_eval_vo_cli(setup, capsys):
     # direct VO-net calls on pairs (0,1), (1,2): T_1->0 and T_1->0 @ T_2->1 (P0 = P2 here, C = I)
     from featrecon.data.kitti_odometry import KittiOdometry
 
-    _, _, vo_net = load_trained(setup["ckpt"])
+    vo_net = load_trained(setup["ckpt"]).vo_net
     ds = KittiOdometry(root, ["00"], 128, 40, depth_gt=False)
     with torch.no_grad():
         T = [vo_net(ds[i]["live_temporal"][None], ds[i]["ref"][None])["T"][0].double().numpy() for i in (0, 1)]
@@ -195,7 +195,7 @@ def test_eval_vo_short_segments_library(setup):
 
 @pytest.fixture(scope="module")
 def bad_checkpoints(setup):
-    from featrecon.training.checkpoint import save_checkpoint
+    from featrecon.checkpoint import save_checkpoint
 
     d = setup["base"] / "bad"
     d.mkdir()

@@ -13,15 +13,16 @@ import pytest
 import torch
 import torchvision
 
+from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.config import Config, load_config, to_dict
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.errors import ConfigError, PluginError
 from featrecon.features import FeatureContext, FeatureExtractor, build_feature
-from featrecon.models import DepthNet, ResNet50Half, VONet, WeerasekeraDescriptor
+from featrecon.models import DepthNet, ResNet50Half, VONet
 from featrecon.plugins import load_plugins
-from featrecon.training.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.training.system import DepthVOSystem
 from featrecon.training.trainer import Trainer, resolve_feature_requirements
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 ROOT = Path(__file__).resolve().parents[1]
 CENSUS_DIR = ROOT / "examples" / "featrecon-census"
@@ -168,7 +169,7 @@ def test_weerasekera_loads_state_dict_and_checkpoint(plugins, weights, tmp_path)
         want = weights["desc"](x)
         for name in ("weerasekera", "weerasekera_nyuv2", "weerasekera_kitti"):
             assert torch.allclose(_build(plugins, name, weights=str(weights["dir"] / "desc.pt"))(x), want)
-        # a featrecon descriptor checkpoint (format of featrecon.training.checkpoint), other size
+        # a featrecon descriptor checkpoint (format of featrecon.checkpoint), other size
         small = WeerasekeraDescriptor(channels=8, levels=3).eval()
         save_checkpoint(tmp_path / "d.pt", {"kind": "descriptor", "step": 5, "config": to_dict(Config()),
                                             "models": {"descriptor": small.state_dict()}})

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from featrecon.checkpoint import save_checkpoint
 from featrecon.cli import main
 from featrecon.config import Config, to_dict
 from featrecon.data.image_io import write_depth_png, write_rgb
@@ -16,9 +17,9 @@ from featrecon.evaluation.matching import (cost_volume, disparity_quality, gt_di
                                            match_features, matchable_mask, occlusion_mask, read_disparity, read_pfm,
                                            stereo_from_calib, upsample_to_image, write_pfm, wta_disparity)
 from featrecon.features import FeatureContext, FeatureExtractor, build_feature
-from featrecon.models import DepthNet, WeerasekeraDescriptor
+from featrecon.models import DepthNet
 from featrecon.plugins import load_plugins
-from featrecon.training.checkpoint import save_checkpoint
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 H, W, D0 = 24, 64, 5
 

@@ -10,8 +10,9 @@ import torch
 import torchvision
 
 from featrecon.errors import CheckpointError
-from featrecon.models import DepthNet, ResNet50Half, VONet, WeerasekeraDescriptor, build_encoder
+from featrecon.models import DepthNet, ResNet50Half, VONet, build_encoder
 from featrecon.models.encoders import convert_torchvision_resnet50
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 
 @pytest.fixture(autouse=True)

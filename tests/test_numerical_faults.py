@@ -14,16 +14,16 @@ import pytest
 import torch
 
 from featrecon import hookimpl
+from featrecon.checkpoint import load_checkpoint
 from featrecon.cli import main
 from featrecon.config import load_config
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
 from featrecon.features import FeatureExtractor
 from featrecon.plugins import load_plugins
-from featrecon.training.checkpoint import load_checkpoint
 from featrecon.training.trainer import NumericalFault, Trainer
 
 W, H = 96, 32
-# tiny runs on the default synthetic data (rendered once into the session's FEATRECON_CACHE)
+# tiny runs on the default synthetic data (rendered once into the test run's FEATRECON_CACHE)
 CLI_SET = ["data.width=96", "data.height=32", "model.encoder=resnet18", "train.batch_size=1", "data.num_workers=0",
            "train.log_every=1", "train.val_every=0", "train.panel_every=0", "data.synthetic.sequences=2",
            "data.synthetic.frames=4", "data.synthetic.test_sequences=1", "loss.temporal=false",
@@ -235,7 +235,7 @@ def test_cli_persistent_feature_fault_exits_2_naming_the_term(tmp_path, fault_pl
 
 def _dead_depth_net(cfg):
     """The real depth net with its output ReLU dead: inverse depth exactly 0 everywhere."""
-    from featrecon.training.system import build_networks
+    from featrecon.models.loading import build_networks
     depth_net, vo_net = build_networks(cfg)
     with torch.no_grad():
         depth_net.decoder.top.bias.fill_(-5.0)

@@ -18,14 +18,14 @@ from featrecon.cli import main
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.stereo_pair import MOTORCYCLE_CALIB, skimage_motorcycle, write_stereo_pair_sequence
 from featrecon.geometry import inverse_warp
-from featrecon.training.system import load_trained
+from featrecon.models.loading import load_trained
 
 W, H = 256, 176
 STEPS = 80
 
 
 def _abs_rel(ckpt, root):
-    _, net, _ = load_trained(ckpt)
+    net = load_trained(ckpt).depth_net
     sample = KittiOdometry(root, ["00"], W, H)[0]
     with torch.no_grad():
         depth = net(sample["ref"][None])["depth"][0, 0].numpy()

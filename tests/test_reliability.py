@@ -1,7 +1,7 @@
 """Reliability of training runs: SIGKILL at random moments, SIGINT/SIGTERM, disk full, run records, pipes.
 
 Kill and signal tests drive real ``python -m featrecon train`` subprocesses on the built-in
-synthetic data (rendered into the session's temporary FEATRECON_CACHE). Numerical faults are
+synthetic data (rendered into the test run's temporary FEATRECON_CACHE). Numerical faults are
 in test_numerical_faults.py, malformed inputs in test_bad_inputs.py.
 """
 import errno
@@ -19,11 +19,11 @@ import pytest
 import torch
 
 import featrecon
+from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.cli import main
 from featrecon.config import load_config, to_dict
 from featrecon.errors import FeatreconError
 from featrecon.io import atomic_write_bytes, atomic_write_text
-from featrecon.training.checkpoint import load_checkpoint, save_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 # tiny default-synthetic runs (stereo only: the checkpoint is the depth net + Adam state, ~130 MB)

@@ -75,7 +75,7 @@ def test_kitti_layout_calib_poses_times(tmp_path):
         assert {"P0", "P1", "P2", "P3", "Tr"} <= set(calib)
         P2, P3 = calib_matrix(calib, "P2", (3, 4)), calib_matrix(calib, "P3", (3, 4))
         assert (P2[0, 3] - P3[0, 3]) / P2[0, 0] == pytest.approx(0.54, abs=1e-9)
-        # KITTI intrinsics scaled to the output size (numbers from the brief)
+        # KITTI intrinsics scaled to the output size (the 2011_09_26 P_rect_02 values)
         np.testing.assert_allclose(P2[:, :3], [[721.5377 * W / 1242, 0, 609.5593 * W / 1242],
                                                [0, 721.5377 * H / 375, 172.854 * H / 375], [0, 0, 1]], rtol=1e-9)
         poses = read_poses(out / "poses" / f"{seq}.txt")
@@ -109,7 +109,7 @@ AGREE_W, AGREE_H = 608, 160  # the paper's training resolution
 def test_stereo_warp_agrees_with_renderer_through_files(tmp_path):
     """THE KEY TEST, stereo: right image warped into the left with the left GT depth, from files.
 
-    Target (issue 3): warped error < 10 % of the unwarped error on the pixels that have a
+    Target: warped error < 10 % of the unwarped error on the pixels that have a
     correspondence (inside the right image, depth > 0, not occluded there). All pixels
     inside the image, occluded ones included, are bounded too (about 5 % are occluded).
     """

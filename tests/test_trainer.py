@@ -9,13 +9,13 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from featrecon.checkpoint import load_checkpoint
 from featrecon.config import load_config
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.geometry import inverse_warp
 from featrecon.losses import reconstruction_l1
-from featrecon.training.checkpoint import load_checkpoint
 from featrecon.training.trainer import Trainer
 
 TINY = ["data.width=128", "data.height=40", "train.batch_size=2", "data.num_workers=0", "train.log_every=1",

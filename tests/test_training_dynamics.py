@@ -17,9 +17,10 @@ from featrecon.config import load_config
 from featrecon.geometry import inverse_warp
 from featrecon.models import DepthNet, VONet
 from featrecon.models.depth_net import bilinear_kernel, caffe_upsample2x
+from featrecon.models.loading import build_networks
 from featrecon.models.lr_mult import param_groups
 from featrecon.training.health import CollapseMonitor, rotation_angle_deg, training_health
-from featrecon.training.system import DepthVOSystem, build_networks
+from featrecon.training.system import DepthVOSystem
 from featrecon.training.trainer import Trainer
 
 
@@ -123,8 +124,11 @@ def test_system_fills_with_the_mean_colour_by_default():
         _, _, out = system(batch)
     assert not out["valid_stereo"].any()
     assert torch.allclose(out["warped_stereo"], torch.tensor(cfg.loss.fill_rgb).view(1, 3, 1, 1).expand(1, 3, H, W))
-    feats = torch.rand(2, 4, 5, 7)
-    assert torch.allclose(system._feature_fill(feats), feats.mean((2, 3), keepdim=True))
+    from featrecon.losses import FeatureReconstruction
+
+    feats = torch.rand(2, 4, 5, 7)  # features fill with their per-image, per-channel mean
+    assert torch.allclose(FeatureReconstruction._fill(feats, "mean"), feats.mean((2, 3), keepdim=True))
+    assert FeatureReconstruction._fill(feats, "zeros") is None
 
 
 # ------------------------------------------------------------------- bilinear decoder
@@ -165,7 +169,7 @@ def test_bilinear_decoder_initial_depth_matches_the_prototxt():
 
 
 def test_old_checkpoint_configs_keep_their_decoder():
-    from featrecon.training.checkpoint import _migrate_config
+    from featrecon.checkpoint import _migrate_config
     from featrecon.config import Config, to_dict
 
     stored = to_dict(Config())

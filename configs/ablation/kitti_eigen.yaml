@@ -1,7 +1,9 @@
 # The paper's ablation on KITTI raw (Eigen split), for a GPU machine. Settings of the released code
-# (REFERENCE.md section 1): 608x160, Adam 1e-3, weight decay 1e-4, x0.1 every 80k iterations,
-# 200k iterations; batch 15 stereo-only, 10 with the temporal loss, 8 with a feature loss; Temporal
-# (and Temporal2) fine-tuned from Baseline (Baseline2) at 1e-4 for 100k iterations.
+# (experiments/*/solver.prototxt, train.prototxt and train.sh of Huangying-Zhan/Depth-VO-Feat):
+# 608x160, Adam 1e-3, weight decay 1e-4, x0.1 every 80k iterations, 200k iterations; batch 15
+# stereo-only, 10 with the temporal loss, 8 with a feature loss; every row starts from its stereo
+# model (train.sh --weights). Temporal (and Temporal2) fine-tune at 1e-4 for 100k iterations, as
+# configs/recipes/kitti_feat.md (depth_odometry/solver.prototxt itself keeps 1e-3 and 200k).
 #   featrecon ablate --suite configs/ablation/kitti_eigen.yaml --out runs/ablation_kitti \
 #       --set data_root=/data/kitti_raw --set eval.split_file=/data/eigen_test_files.txt \
 #       --set artifacts.imagenet.path=/weights/resnet50_1by2.pt \
@@ -53,16 +55,20 @@ artifacts:
     path: ""
     missing: needs NYUv2/TUM-style posed RGB-D data (artifacts.nyuv2_data.path) for the NYUv2 descriptor
   gt_descriptor:
-    kind: descriptor
+    kind: command
+    command: train-descriptor
     data: nyuv2_data
-    format: tum
+    args: [--format, tum]
+    output: latest.pt
     config: ../descriptor/ground_truth.yaml
     set: [descriptor.width=320, descriptor.height=240, descriptor.steps=40000, data.num_workers=8]
   pseudo_gt: {kind: pseudo_gt, row: temporal, seed: 0, batch_size: 32}
   kitti_descriptor:
-    kind: descriptor
+    kind: command
+    command: train-descriptor
     data: pseudo_gt
-    format: kitti_pseudo
+    args: [--format, kitti_pseudo]
+    output: latest.pt
     config: ../descriptor/kitti_pseudo.yaml
     set: [data.num_workers=8]
 eval:

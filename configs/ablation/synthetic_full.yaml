@@ -61,18 +61,22 @@ artifacts:
   # "NYUv2-style" ground truth: posed RGB-D rendered from other streets (seed 1) with true depth and poses
   gt_data: {kind: render_posed_rgbd, sequences: 4, frames: 40, width: 256, height: 80, seed: 1}
   gt_descriptor:
-    kind: descriptor
+    kind: command
+    command: train-descriptor
     data: gt_data
-    format: posed_rgbd
+    args: [--format, posed_rgbd]
+    output: latest.pt
     config: ../descriptor/ground_truth.yaml
     set: [descriptor.steps=200, descriptor.batch_size=4, train.val_every=100, train.ckpt_every=50,
           data.num_workers=0]
   # "KITTI Feat.": pseudo ground truth of the Temporal model (seed 0) over the training sequences
   pseudo_gt: {kind: pseudo_gt, row: temporal, seed: 0, batch_size: 8}
   kitti_descriptor:
-    kind: descriptor
+    kind: command
+    command: train-descriptor
     data: pseudo_gt
-    format: kitti_pseudo
+    args: [--format, kitti_pseudo]
+    output: latest.pt
     config: ../descriptor/kitti_pseudo.yaml
     set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=256, descriptor.height=80,
           descriptor.pixels=512, train.val_every=100, train.ckpt_every=50, data.num_workers=0]

@@ -39,17 +39,21 @@ artifacts:
     missing: needs ImageNet weights (feature.weights)
   gt_data: {kind: render_posed_rgbd, sequences: 2, frames: 4, width: 96, height: 32, seed: 1}
   gt_descriptor:
-    kind: descriptor
+    kind: command
+    command: train-descriptor
     data: gt_data
-    format: posed_rgbd
+    args: [--format, posed_rgbd]
+    output: latest.pt
     config: ../descriptor/ground_truth.yaml
     set: [descriptor.steps=1, descriptor.batch_size=2, descriptor.width=96, descriptor.height=32,
           descriptor.pixels=64, descriptor.hypotheses=8, train.val_every=0, train.log_every=1, data.num_workers=0]
   pseudo_gt: {kind: pseudo_gt, row: temporal, seed: 0, batch_size: 4}
   kitti_descriptor:
-    kind: descriptor
+    kind: command
+    command: train-descriptor
     data: pseudo_gt
-    format: kitti_pseudo
+    args: [--format, kitti_pseudo]
+    output: latest.pt
     config: ../descriptor/kitti_pseudo.yaml
     set: [descriptor.steps=1, descriptor.batch_size=2, descriptor.width=96, descriptor.height=32,
           descriptor.pixels=64, descriptor.hypotheses=8, train.val_every=0, train.log_every=1, data.num_workers=0]

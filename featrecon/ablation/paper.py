@@ -1,4 +1,4 @@
-"""The paper's own KITTI numbers (Zhan et al. 2018; REFERENCE.md section 4), for reference columns only.
+"""The paper's own KITTI numbers (Zhan et al. 2018, Section 4), for reference columns only.
 
 Depth: Eigen split test set, metric order of
 :data:`featrecon.evaluation.depth_metrics.DEPTH_METRICS` (abs rel, sq rel, rmse, rmse

@@ -6,7 +6,7 @@ Step ids: ``run/<row>/seed<k>`` (train + evaluate one row for one seed, run fold
 
 * ``rows.R.init_from: B``  -> ``run/R/seed<k>`` needs ``run/B/seed<k>`` (same seed);
 * ``rows.R.weights: A``    -> ``run/R/seed<k>`` needs ``dep/A``;
-* ``artifacts.A`` of kind ``descriptor`` needs ``dep/<its data>``; of kind ``pseudo_gt``
+* ``artifacts.A`` of kind ``command`` with ``data: D`` needs ``dep/D``; of kind ``pseudo_gt``
   needs ``run/<its row>/seed<its seed>`` (default: the suite's first seed).
 
 ``file`` artefacts are not steps: they are checked when planning; a missing file blocks
@@ -69,8 +69,8 @@ def artifact_output(suite: Suite, out, name: str) -> Path:
     a = suite.artifacts[name]
     if a.kind == "file":
         return Path(a.options["path"])
-    if a.kind == "descriptor":
-        return dep_dir(out, name) / "latest.pt"
+    if a.kind == "command":
+        return dep_dir(out, name) / a.options["output"]
     return dep_dir(out, name) / "data"
 
 
@@ -145,7 +145,7 @@ def plan(suite: Suite, rows: list[str] | None = None, seeds: list[int] | None = 
                 out += _artifact_needs(spec.weights)
         else:
             a = suite.artifacts[step.artifact]
-            if a.kind == "descriptor":
+            if a.kind == "command" and a.options["data"]:
                 out += _artifact_needs(a.options["data"])
             elif a.kind == "pseudo_gt":
                 seed = a.options["seed"] if a.options["seed"] is not None else suite.seeds[0]
@@ -184,6 +184,6 @@ def _file_needs(suite: Suite, step: Step) -> list[str]:
     names = []
     if step.kind == "run" and suite.rows[step.row].weights:
         names.append(suite.rows[step.row].weights)
-    elif step.kind == "descriptor":
-        names.append(step.artifact and suite.artifacts[step.artifact].options["data"])
+    elif step.kind == "command" and suite.artifacts[step.artifact].options["data"]:
+        names.append(suite.artifacts[step.artifact].options["data"])
     return [n for n in names if suite.artifacts[n].kind == "file"]

@@ -4,9 +4,13 @@ Per row, every cap of ``eval.caps`` (the paper's ablation table is cap50; cap80 
 well): mean ± std over the seeds that finished (``runs/<row>/seed<k>/eval_depth/
 metrics.json``), std = SAMPLE standard deviation (n - 1; omitted for a single seed).
 The best mean per column is bold (lower is better, except a1-a3). Under each of our
-rows the paper's own KITTI number (REFERENCE.md section 4), labelled as such, for
+rows the paper's own KITTI number (Zhan et al. 2018, Section 4), labelled as such, for
 reference only. VO (``eval_vo/result.json``): t_err / r_err averaged over the evaluated
-sequences per seed, then mean ± std over seeds. Rows that were not run are listed with
+sequences per seed, then mean ± std over seeds. Per seed: every run's abs rel and t_err,
+and per row the 95 % confidence interval of the mean (Student's t). Paired differences:
+every row minus its reference row (``eval.reference``; by default the row it fine-tunes
+from, else the first row) seed by seed, their mean, 95 % interval and how many seeds are
+better. Rows that were not run are listed with
 the reason (a missing artefact, a failed step from ``ablation_log.jsonl``, or no run
 yet). The report depends only on the run folders and the log, so ``--report-only``
 reproduces it. Every file is written atomically.
@@ -22,7 +26,8 @@ from featrecon.ablation.planner import Plan, plan, run_dir, run_id
 from featrecon.ablation.suite import Suite
 from featrecon.io import atomic_write_text
 
-__all__ = ["mean_std", "collect", "aggregate", "write_report", "HIGHER_IS_BETTER", "METRICS"]
+__all__ = ["mean_std", "mean_ci", "t975", "paired_difference", "collect", "aggregate", "write_report",
+           "HIGHER_IS_BETTER", "METRICS"]
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADERS = ("abs rel", "sq rel", "rmse", "rmse log", "a1", "a2", "a3")
@@ -39,6 +44,50 @@ def mean_std(values) -> tuple:
     m = sum(v) / n
     s = math.sqrt(sum((x - m) ** 2 for x in v) / (n - 1)) if n > 1 else None
     return m, s, n
+
+
+# two-sided 95 % quantiles of Student's t, t(0.975; df) for df = 1..30
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def t975(df: int) -> float:
+    """t(0.975; df): the table to 30 degrees of freedom, then 1.96 + 2.4 / df (within 0.003)."""
+    if df < 1:
+        raise ValueError(f"degrees of freedom must be >= 1, got {df}")
+    return _T975[df - 1] if df <= len(_T975) else 1.960 + 2.4 / df
+
+
+def mean_ci(values) -> tuple:
+    """``(mean, sample std, n, half-width of the 95 % t interval)`` of the finite values;
+    std and half-width are None below two values."""
+    m, s, n = mean_std(values)
+    half = t975(n - 1) * s / math.sqrt(n) if s is not None else None
+    return m, s, n, half
+
+
+def paired_difference(per_seed_row: dict, per_seed_ref: dict, cap: str, metric: str = "abs_rel") -> dict | None:
+    """Seed-by-seed ``row - reference`` of ``metric`` over the seeds both finished without
+    collapsing -> ``{"seeds", "diffs", "mean", "std", "n", "ci": (lo, hi) or None, "better", "worse"}``
+    ("better" counts the seeds where the row is better: lower, or higher for a1-a3); None
+    without a common seed."""
+    diffs, seeds = [], []
+    for seed in sorted(set(per_seed_row) & set(per_seed_ref)):
+        a, b = per_seed_row[seed], per_seed_ref[seed]
+        if a.get("collapsed") or b.get("collapsed"):
+            continue
+        x, y = a["depth"].get(cap, {}).get(metric), b["depth"].get(cap, {}).get(metric)
+        if x is None or y is None:
+            continue
+        seeds.append(seed)
+        diffs.append(float(x) - float(y))
+    if not diffs:
+        return None
+    m, s, n, half = mean_ci(diffs)
+    sign = 1 if metric in HIGHER_IS_BETTER else -1
+    return {"seeds": seeds, "diffs": diffs, "mean": m, "std": s, "n": n,
+            "ci": (m - half, m + half) if half is not None else None,
+            "better": sum(1 for d in diffs if sign * d > 0), "worse": sum(1 for d in diffs if sign * d < 0)}
 
 
 def _read_json(path: Path):
@@ -100,6 +149,7 @@ def aggregate(per_seed: dict, caps) -> dict:
     out = {"n": len(per_seed), "seeds": sorted(per_seed), "collapsed": collapsed}
     for cap in caps:
         out[cap] = {m: mean_std([e["depth"].get(cap, {}).get(m) for e in per_seed.values()]) for m in METRICS}
+        out[cap]["abs_rel_ci"] = mean_ci([e["depth"].get(cap, {}).get("abs_rel") for e in per_seed.values()])[3]
     vos = [e["vo"] for e in per_seed.values() if e.get("vo")]
     out["vo"] = {k: mean_std([v[k] for v in vos]) for k in ("t_err", "r_err")} if vos else None
     if vos:
@@ -151,12 +201,15 @@ def _best(agg: dict, cap: str, metric: str):
     return max(vals) if metric in HIGHER_IS_BETTER else min(vals)
 
 
-def _per_seed_lines(suite: Suite, per: dict) -> list[str]:
-    """abs rel (first cap) and VO t_err of every run, seed by seed; collapsed runs marked."""
+def _per_seed_lines(suite: Suite, per: dict, agg: dict) -> list[str]:
+    """abs rel (first cap) and VO t_err of every run, seed by seed, collapsed runs marked; then the
+    row's abs rel mean, std and 95 % t interval over the runs that did not collapse."""
     cap = suite.eval.caps[0]
     head = " | ".join(f"seed {s}" for s in suite.seeds)
     lines = ["## Per seed", "", f"abs rel ({cap}) / VO t_err (%) of every run; *collapsed* runs (kept out of the "
-             "means above) are marked.", "", f"| row | {head} |", "|---|" + "---|" * len(suite.seeds)]
+             "means) are marked. Mean, sample std and the 95 % confidence interval of the mean "
+             "(Student's t, n - 1 degrees of freedom) of abs rel over the other runs.", "",
+             f"| row | {head} | mean | std | 95 % CI |", "|---|" + "---|" * (len(suite.seeds) + 3)]
     for row, spec in suite.rows.items():
         cells = []
         for seed in suite.seeds:
@@ -168,7 +221,51 @@ def _per_seed_lines(suite: Suite, per: dict) -> list[str]:
             t = (e.get("vo") or {}).get("t_err")
             txt = ("-" if a is None else f"{a:.3f}") + ("" if t is None else f" / {t:.1f} %")
             cells.append(f"*{txt} collapsed*" if e.get("collapsed") else txt)
+        m, sd, _ = agg[row][cap]["abs_rel"]
+        half = agg[row][cap].get("abs_rel_ci")
+        cells += ["-" if m is None else f"{m:.3f}", "-" if sd is None else f"{sd:.3f}",
+                  "-" if half is None else f"[{m - half:.3f}, {m + half:.3f}]"]
         lines.append(f"| {spec.label} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _reference_of(suite: Suite, row: str) -> str:
+    """The row ``row`` is compared with: ``eval.reference`` when set, else the row it fine-tunes
+    from (``init_from``), else the first row."""
+    return suite.eval.reference or suite.rows[row].init_from or next(iter(suite.rows))
+
+
+def _paired_lines(suite: Suite, per: dict) -> list[str]:
+    """Every row against its reference row, seed by seed (paired differences of abs rel)."""
+    cap = suite.eval.caps[0]
+    against = (f"{suite.rows[suite.eval.reference].label} (`eval.reference`)" if suite.eval.reference else
+               "the row it fine-tunes from (`init_from`; the first row for the others)")
+    lines = ["## Paired differences", "",
+             f"abs rel ({cap}) of the row minus that of its reference, {against}, in the same seed, over the seeds "
+             "where neither run collapsed; negative = better than the reference. The 95 % interval is Student's t "
+             "on the differences; *seeds better* counts the seeds in which the row is better.", "",
+             "| row | against | seeds | mean difference | 95 % CI | seeds better | verdict |",
+             "|---|---|---|---|---|---|---|"]
+    for row, spec in suite.rows.items():
+        ref = _reference_of(suite, row)
+        if row == ref:
+            continue
+        d = paired_difference(per[row], per[ref], cap)
+        head = f"| {spec.label} | {suite.rows[ref].label} |"
+        if d is None:
+            lines.append(f"{head} 0 | - | - | - | no common seed |")
+            continue
+        ci = d["ci"]
+        if ci is None:
+            verdict = "one seed: no interval"
+        elif ci[1] < 0:
+            verdict = "better (interval below 0)"
+        elif ci[0] > 0:
+            verdict = "worse (interval above 0)"
+        else:
+            verdict = "not distinguishable (interval contains 0)"
+        lines.append(f"{head} {d['n']} | {d['mean']:+.3f} | "
+                     f"{'-' if ci is None else f'[{ci[0]:+.3f}, {ci[1]:+.3f}]'} | {d['better']}/{d['n']} | {verdict} |")
     return lines + [""]
 
 
@@ -179,8 +276,8 @@ def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -
         lines += [suite.description.strip(), ""]
     lines += [f"Suite `{suite.path}`; seeds {', '.join(map(str, suite.seeds))}. Our rows: mean ± std over the "
               "finished seeds (sample std, n - 1; no std for one seed); **bold** = best of our rows per column "
-              "(lower is better, except a1-a3). The paper's rows are its own KITTI numbers (REFERENCE.md "
-              "section 4), for reference only: they are not comparable with another dataset.", ""]
+              "(lower is better, except a1-a3). The paper's rows are its own KITTI numbers (Zhan et al. "
+              "2018, Section 4), for reference only: they are not comparable with another dataset.", ""]
     if suite.overrides:
         lines += ["Suite overrides of this report: " + " ".join(f"`--set {o}`" for o in suite.overrides) + ".", ""]
     for cap in suite.eval.caps:
@@ -219,7 +316,9 @@ def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -
                          f"{_fmt(v['ate'], False)} | {ptxt} |")
         lines.append("")
     if per is not None:
-        lines += _per_seed_lines(suite, per)
+        lines += _per_seed_lines(suite, per, agg)
+        if len(suite.rows) > 1:
+            lines += _paired_lines(suite, per)
     collapsed = [(r, seed, why) for r in suite.rows for seed, why in agg[r]["collapsed"].items()]
     if collapsed:
         lines += ["## Collapsed runs", "", "Kept out of the means and standard deviations above:", ""]
@@ -269,7 +368,7 @@ def _plot(suite: Suite, agg: dict, path: Path) -> None:
     cap = "cap50" if "cap50" in suite.eval.caps else suite.eval.caps[0]
     rows = list(suite.rows)
     means = [agg[r][cap]["abs_rel"][0] for r in rows]
-    stds = [agg[r][cap]["abs_rel"][1] or 0.0 for r in rows]
+    stds = [agg[r][cap].get("abs_rel_ci") or 0.0 for r in rows]  # 95 % interval half-widths
     fig = _figure(max(6.0, 0.9 * len(rows)), 4.0)
     ax = fig.add_subplot(1, 1, 1)
     xs = list(range(len(rows)))
@@ -286,9 +385,18 @@ def _plot(suite: Suite, agg: dict, path: Path) -> None:
     ax.set_xticks(xs)
     ax.set_xticklabels([suite.rows[r].label for r in rows], rotation=35, ha="right")
     ax.set_ylabel(f"abs rel ({cap})")
-    ax.set_title(f"{suite.name}: abs rel per row, mean ± std over the seeds that did not collapse")
+    ax.set_title(f"{suite.name}: abs rel per row, mean and 95 % CI over the seeds that did not collapse",
+                 fontsize=10)
     ax.grid(True, axis="y", alpha=0.3)
     _save(fig, path)
+
+
+def _paired_json(suite: Suite, per: dict) -> dict:
+    cap = suite.eval.caps[0]
+    return {"cap": cap, "metric": "abs_rel",
+            "rows": {r: {"against": _reference_of(suite, r),
+                         **(paired_difference(per[r], per[_reference_of(suite, r)], cap) or {"n": 0})}
+                     for r in suite.rows if _reference_of(suite, r) != r}}
 
 
 def write_report(suite: Suite, out, p: Plan | None = None) -> list[str]:  # noqa: ARG001 - plan kept for callers
@@ -302,6 +410,7 @@ def write_report(suite: Suite, out, p: Plan | None = None) -> list[str]:  # noqa
     atomic_write_text(paths[1], _csv(suite, agg, reasons))
     atomic_write_text(paths[2], json.dumps({"suite": str(suite.path), "name": suite.name, "seeds": suite.seeds,
                                             "per_seed": {r: {str(s): e for s, e in v.items()} for r, v in per.items()},
-                                            "aggregate": agg, "not_run": reasons}, indent=2, default=str) + "\n")
+                                            "aggregate": agg, "not_run": reasons,
+                                            "paired": _paired_json(suite, per)}, indent=2, default=str) + "\n")
     _plot(suite, agg, paths[3])
     return [str(x) for x in paths]

@@ -72,20 +72,33 @@ def _tail_json(path: Path) -> dict | None:
     return None
 
 
+def _total_steps(folder: Path, step) -> int | None:
+    """The step budget a training folder records: ``total_steps`` of its latest run.json invocation
+    (written by every trainer, :func:`featrecon.training.loop.start_run`), else, for a training run,
+    ``train.steps`` of its config.yaml."""
+    try:
+        inv = json.loads((folder / "run.json").read_text())["invocations"][-1]
+        if inv.get("total_steps") is not None:
+            return int(inv["total_steps"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        pass
+    if step.kind != "run":
+        return None
+    import yaml
+
+    try:
+        return int(yaml.safe_load((folder / "config.yaml").read_text())["train"]["steps"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError):
+        return None
+
+
 def _progress(suite: Suite, out, step) -> str:
     folder = run_dir(out, step.row, step.seed) if step.kind == "run" else dep_dir(out, step.artifact)
     rec = _tail_json(folder / "metrics.jsonl")
-    total = None
-    try:
-        import yaml
-
-        cfg = yaml.safe_load((folder / "config.yaml").read_text())
-        total = cfg["train"]["steps"] if step.kind == "run" else cfg["descriptor"]["steps"]
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
+    total = _total_steps(folder, step)
     if rec and "step" in rec:
         return f"step {rec['step']}/{total if total is not None else '?'}"
-    return "starting" if step.kind in ("run", "descriptor") else "building"
+    return "starting" if step.kind in ("run", "command") else "building"
 
 
 def _child_setup() -> None:  # pragma: no cover - runs in the child before exec

@@ -17,7 +17,8 @@ Run steps (``run/<row>/seed<k>``, folder ``OUT/runs/<row>/seed<k>``):
 A run is complete when summary.json, metrics.jsonl and the evaluation results exist.
 Artefact steps write into ``OUT/deps/<name>`` and finish with ``artifact.json`` (their
 completion marker); an interrupted export or render is redone from scratch, an
-interrupted descriptor training is resumed. Every stage appends an event to
+interrupted command artefact (kind ``command``: a registered command such as a plugin's
+trainer, :mod:`featrecon.ablation.command_artifact`) is resumed. Every stage appends an event to
 ``OUT/ablation_log.jsonl``. A step holds ``OUT/locks/<id>.lock`` (flock) while it works,
 so two processes never build the same step at once.
 """
@@ -30,6 +31,7 @@ import shutil
 import time
 from pathlib import Path
 
+from featrecon.ablation.command_artifact import build_command_artifact
 from featrecon.ablation.planner import artifact_output, dep_dir, run_dir
 from featrecon.ablation.suite import Suite
 from featrecon.errors import ConfigError, FeatreconError
@@ -260,24 +262,4 @@ def _build_pseudo_gt(suite: Suite, out, name: str) -> dict:
     return {"checkpoint": str(ckpt), "frames": info["frames"], "views": info["views"]}
 
 
-def _build_descriptor(suite: Suite, out, name: str) -> dict | None:
-    from featrecon.config import load_config
-    from featrecon.training.descriptor import DescriptorTrainer
-
-    o = suite.artifacts[name].options
-    data = artifact_output(suite, out, o["data"])
-    cfg = load_config(o["config"] or None, list(o["set"]),
-                      updates={"data": {"root": str(data.resolve())}, "descriptor": {"format": o["format"]},
-                               "train": {"device": suite.device}})
-    d = dep_dir(out, name)
-    resume = (d / "latest.pt").exists()
-    log_event(out, f"dep/{name}", "train_resume" if resume else "train_new", steps=cfg.descriptor.steps)
-    summary = DescriptorTrainer(cfg, d, resume=resume).run()
-    if not summary["finished"]:
-        log_event(out, f"dep/{name}", "train_interrupted", at=summary["step"])
-        return None
-    val = summary["metrics"].get("val", {})
-    return {"steps": summary["step"], "val_acc": val.get("acc"), "data": str(data)}
-
-
-_BUILDERS = {"render_posed_rgbd": _build_render, "pseudo_gt": _build_pseudo_gt, "descriptor": _build_descriptor}
+_BUILDERS = {"render_posed_rgbd": _build_render, "pseudo_gt": _build_pseudo_gt, "command": build_command_artifact}

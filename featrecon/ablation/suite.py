@@ -18,12 +18,12 @@ evaluation settings. Schema (every key optional unless marked)::
         label: Temporal                 # default: the paper's row name
         set: [train.steps=100]          # this row only (after the suite's `set`)
         init_from: baseline             # fine-tune from that row's run of the same seed
-        weights: gt_descriptor          # feature.weights = that artefact's output
+        weights: gt_features            # feature.weights = that artefact's output
     artifacts:                       # name -> spec; `kind` selects the builder
       imagenet: {kind: file, path: "", missing: "needs ImageNet weights (feature.weights)"}
       gt_data: {kind: render_posed_rgbd, sequences: 2, frames: 20, width: 256, height: 80, seed: 1}
-      gt_descriptor: {kind: descriptor, data: gt_data, config: ../descriptor/ground_truth.yaml,
-                      format: posed_rgbd, set: [descriptor.steps=200]}
+      gt_features: {kind: command, command: NAME, data: gt_data, config: ../x/y.yaml,
+                    args: [--flag, value], set: [SECTION.steps=200], output: latest.pt}
       pseudo_gt: {kind: pseudo_gt, row: temporal, seed: 0, max_frames: 0, batch_size: 8}
     eval:
       depth: true
@@ -37,6 +37,17 @@ evaluation settings. Schema (every key optional unless marked)::
       vo_sequences: []
       collapse_abs_rel: 1.0          # a finished run at or above this abs rel (first cap) counts as
                                      # collapsed: kept out of the means and listed (0 = off)
+      reference: ""                  # the row every other row is compared with, seed by seed
+                                     # (paired differences; empty: the row each fine-tunes from
+                                     # (init_from), else the first row)
+
+Artefact kind ``command`` runs a registered ``featrecon`` command (built-in or a plugin's,
+:func:`featrecon.cli.run_command`) in ``OUT/deps/<name>``: ``featrecon NAME --out OUT/deps/<name>
+[--config CONFIG] [--data-root <output of artefact DATA>] ARGS... --set train.device=<device>
+[--set S ...] [--resume]``; ``--resume`` when ``resume`` (default true) and the folder already
+holds ``output`` (an interrupted run continues), else the folder is rebuilt. Its users get
+``OUT/deps/<name>/<output>`` (default ``latest.pt``). The old kind ``descriptor`` is refused
+with the replacement spelled out.
 
 Paths inside ``artifacts.*.path`` / ``data_root`` / ``eval.split_file`` are relative to
 the current directory; ``config:`` paths are relative to the suite file. ``--set KEY=VALUE``
@@ -57,7 +68,7 @@ from featrecon.errors import ConfigError
 __all__ = ["PAPER_ROWS", "ARTIFACT_KINDS", "RowSpec", "ArtifactSpec", "EvalSpec", "Suite", "load_suite",
            "parse_suite"]
 
-#: the paper's ablation rows (REFERENCE.md section 4) -> display label
+#: the paper's ablation rows (Zhan et al. 2018, Section 4) -> display label
 PAPER_ROWS = {
     "baseline": "Baseline", "temporal": "Temporal", "imagenet_feat": "ImageNet Feat.",
     "kitti_feat": "KITTI Feat.", "nyuv2_feat": "NYUv2 Feat.", "full_nyuv2": "Full-NYUv2",
@@ -69,14 +80,15 @@ ARTIFACT_KINDS = {
     "file": ((), {"path": "", "missing": ""}),
     "render_posed_rgbd": ((), {"sequences": 2, "frames": 20, "width": 256, "height": 80, "seed": 1,
                                "clean": False}),
-    "descriptor": (("data",), {"config": "", "format": "posed_rgbd", "set": []}),
+    "command": (("command",), {"data": "", "config": "", "args": [], "set": [], "output": "latest.pt",
+                               "resume": True}),
     "pseudo_gt": (("row",), {"seed": None, "max_frames": 0, "batch_size": 8, "max_depth": 80.0}),
 }
 
 _TOP = ("suite", "description", "dataset", "device", "data_root", "seeds", "set", "rows", "artifacts", "eval")
 _ROW = ("config", "label", "set", "init_from", "weights")
 _EVAL = {"depth": True, "caps": ["cap50", "cap80"], "set": [], "split_file": "", "batch_size": 4, "vo": "auto",
-         "vo_lengths": [], "vo_step": 10, "vo_sequences": [], "collapse_abs_rel": 1.0}
+         "vo_lengths": [], "vo_step": 10, "vo_sequences": [], "collapse_abs_rel": 1.0, "reference": ""}
 
 
 @dataclass
@@ -108,6 +120,7 @@ class EvalSpec:
     vo_step: int = 10
     vo_sequences: list[str] = field(default_factory=list)
     collapse_abs_rel: float = 1.0
+    reference: str = ""  # row of the paired comparison ("": each row's init_from, else the first row)
 
 
 @dataclass
@@ -210,11 +223,35 @@ def _row(path: Path, name: str, spec) -> RowSpec:
                    init_from=str(spec.get("init_from") or ""), weights=str(spec.get("weights") or ""))
 
 
+#: artefact kinds that no longer exist -> what to write instead (one line)
+_REPLACED_KINDS = {
+    "descriptor": "kind 'descriptor' was replaced by the generic kind 'command': write {kind: command, "
+                  "command: COMMAND, data: DATA, config: CONFIG, args: [--format, FORMAT], set: [...]} with "
+                  "COMMAND the command that trains the descriptor (featrecon --help lists them); its output "
+                  "latest.pt is what the rows' weights get",
+}
+
+
+def _check_command(path, key: str, name: str) -> None:
+    """The command must be a built-in or registered one (PluginErrors of a broken plugin surface when run)."""
+    from featrecon.cli import find_command
+    from featrecon.errors import PluginError
+
+    try:
+        find_command(name)
+    except PluginError:
+        pass
+    except ConfigError as exc:
+        raise _err(path, key, str(exc)) from None
+
+
 def _artifact(path: Path, name: str, spec) -> ArtifactSpec:
     where = f"artifacts.{name}"
     if not isinstance(spec, dict) or "kind" not in spec:
         raise _err(path, where, f"expected a mapping with kind: one of {', '.join(ARTIFACT_KINDS)}")
     kind = spec["kind"]
+    if kind in _REPLACED_KINDS:
+        raise _err(path, f"{where}.kind", _REPLACED_KINDS[kind])
     if kind not in ARTIFACT_KINDS:
         raise _err(path, f"{where}.kind", f"unknown kind {kind!r} (kinds: {', '.join(ARTIFACT_KINDS)})")
     required, optional = ARTIFACT_KINDS[kind]
@@ -226,8 +263,16 @@ def _artifact(path: Path, name: str, spec) -> ArtifactSpec:
         if spec.get(k) in (None, ""):
             raise _err(path, f"{where}.{k}", f"required for kind {kind}")
     opts = {**optional, **{k: v for k, v in spec.items() if k != "kind"}}
-    if kind == "descriptor":
+    if kind == "command":
         opts["set"] = _strlist(path, f"{where}.set", opts["set"])
+        opts["args"] = _strlist(path, f"{where}.args", opts["args"])
+        opts["command"], opts["data"] = str(opts["command"]), str(opts["data"] or "")
+        opts["resume"] = _typed(path, f"{where}.resume", opts["resume"], bool)
+        output = str(opts["output"] or "")
+        if not output or Path(output).is_absolute() or ".." in Path(output).parts:
+            raise _err(path, f"{where}.output", f"expected a file name inside the artefact's folder, got {output!r}")
+        opts["output"] = output
+        _check_command(path, f"{where}.command", opts["command"])
         if opts["config"]:
             cfg = (path.parent / str(opts["config"])).resolve()
             if not cfg.is_file():
@@ -262,7 +307,8 @@ def _eval(path: Path, spec) -> EvalSpec:
                     vo="auto" if d["vo"] == "auto" else bool(d["vo"]), vo_lengths=[float(x) for x in lengths],
                     vo_step=_typed(path, "eval.vo_step", d["vo_step"], int),
                     vo_sequences=_strlist(path, "eval.vo_sequences", d["vo_sequences"]),
-                    collapse_abs_rel=_typed(path, "eval.collapse_abs_rel", d["collapse_abs_rel"], float))
+                    collapse_abs_rel=_typed(path, "eval.collapse_abs_rel", d["collapse_abs_rel"], float),
+                    reference=str(d["reference"] or ""))
 
 
 def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) -> Suite:
@@ -292,11 +338,14 @@ def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) 
             raise _err(path, f"rows.{r.name}.weights", f"unknown artefact {r.weights!r} "
                                                        f"(artifacts: {', '.join(artifacts) or 'none'})")
     for a in artifacts.values():
-        if a.kind == "descriptor" and a.options["data"] not in artifacts:
+        if a.kind == "command" and a.options["data"] and a.options["data"] not in artifacts:
             raise _err(path, f"artifacts.{a.name}.data", f"unknown artefact {a.options['data']!r}")
         if a.kind == "pseudo_gt" and a.options["row"] not in rows:
             raise _err(path, f"artifacts.{a.name}.row", f"unknown row {a.options['row']!r}")
-    seeds = doc.get("seeds", [0])
+    ev = _eval(path, doc.get("eval"))
+    if ev.reference and ev.reference not in rows:
+        raise _err(path, "eval.reference", f"unknown row {ev.reference!r} (rows: {', '.join(rows)})")
+    seeds = doc.get("seeds", [0, 1, 2])  # three seeds unless the suite says otherwise
     if isinstance(seeds, int) and not isinstance(seeds, bool):
         seeds = [seeds]
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool)
@@ -306,7 +355,7 @@ def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) 
                  dataset=str(doc.get("dataset") or ""), device=str(doc.get("device") or "cpu"),
                  data_root=str(doc.get("data_root") or ""), seeds=list(seeds),
                  set=_strlist(path, "set", doc.get("set")), rows=rows, artifacts=artifacts,
-                 eval=_eval(path, doc.get("eval")), overrides=list(overrides or []))
+                 eval=ev, overrides=list(overrides or []))
 
 
 def load_suite(path: str | Path, overrides: list[str] | None = None) -> Suite:

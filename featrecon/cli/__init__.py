@@ -16,10 +16,13 @@ output, disk full) print one line ``error: ...`` and exit with status 2; a close
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import os
+import shlex
 import sys
 
+from featrecon import __version__
 from featrecon.errors import FeatreconError
 from featrecon.plugins import load_plugins
 
@@ -31,7 +34,6 @@ COMMANDS = [
     "train",
     "eval_depth",
     "eval_vo",
-    "train_descriptor",
     "export_pseudo_gt",
     "match",
     "ablate",
@@ -44,6 +46,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="override a config value, e.g. --set train.steps=1000 (repeatable)")
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help="show full tracebacks on errors")
+
+
+def _example(command) -> str | None:
+    """The ``--help`` epilog: the command's ``EXAMPLE`` line, if it has one."""
+    example = getattr(command, "EXAMPLE", "")
+    return f"example:\n  {example}" if example else None
 
 
 def builtin_commands() -> list:
@@ -65,9 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Self-supervised depth and VO from stereo video with pluggable feature reconstruction losses.",
     )
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"featrecon {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in builtin_commands():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP, epilog=_example(mod),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         mod.add_arguments(p)
         _add_common(p)
         p.set_defaults(_run=mod.run)
@@ -98,6 +108,53 @@ def resolve_plugin_command(entry, taken) -> tuple[object | None, str | None]:
     return obj, None
 
 
+def find_command(name: str):
+    """The command called ``name``: a built-in command module, or the object a plugin registered.
+
+    ConfigError for an unknown name, PluginError for a registered command that is unusable.
+    """
+    from featrecon.errors import ConfigError, PluginError
+
+    builtin = builtin_commands()
+    for mod in builtin:
+        if mod.NAME == name:
+            return mod
+    registry = load_plugins(warn=False).commands
+    if name not in registry:
+        known = sorted([m.NAME for m in builtin] + registry.names())
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"unknown command {name!r}{hint}; known: {', '.join(known)}")
+    entry = registry.get(name)
+    obj, problem = resolve_plugin_command(entry, {m.NAME for m in builtin})
+    if problem:
+        raise PluginError(f"command {name!r} ({entry.source}): {problem}")
+    return obj
+
+
+def run_command(name: str, argv: list[str]) -> int:
+    """Run ``featrecon NAME ARGV...`` in this process and return its status.
+
+    Unlike :func:`main`, errors propagate to the caller (e.g. a pipeline step that runs a
+    registered command to build an artefact); bad arguments are a one-line ConfigError after
+    argparse's own message on stderr.
+    """
+    from featrecon.errors import ConfigError
+
+    obj = find_command(name)
+    p = argparse.ArgumentParser(prog=f"featrecon {name}", description=str(obj.HELP))
+    obj.add_arguments(p)
+    _add_common(p)
+    argv = [str(a) for a in argv]
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code:
+            raise ConfigError(f"featrecon {name} {shlex.join(argv)}: invalid arguments") from None
+        return 0
+    return int(obj.run(args) or 0)
+
+
 def _add_plugin_commands(sub) -> None:
     """Add the commands registered through ``featrecon_register_commands``, skipping bad ones."""
     taken = set(sub.choices)  # the built-in commands
@@ -110,7 +167,8 @@ def _add_plugin_commands(sub) -> None:
             skip(problem)
             continue
         help_text = str(obj.HELP)
-        p = sub.add_parser(entry.name, help=help_text, description=help_text)
+        p = sub.add_parser(entry.name, help=help_text, description=help_text, epilog=_example(obj),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         try:
             obj.add_arguments(p)
             _add_common(p)

@@ -20,6 +20,7 @@ NAME = "ablate"
 HELP = "run an ablation suite (rows x seeds + dependencies), evaluate every run, write the report"
 
 
+EXAMPLE = "featrecon ablate --suite configs/ablation/synthetic_quick.yaml --out runs/ablation_quick --jobs 2"
 def add_arguments(p) -> None:
     p.add_argument("--suite", required=True, metavar="SUITE.yaml", help="suite file (configs/ablation/*.yaml)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (runs, deps, logs, report)")

@@ -5,6 +5,7 @@ NAME = "config"
 HELP = "show the resolved configuration (defaults <- YAML <- --set)"
 
 
+EXAMPLE = "featrecon config --config configs/rows/temporal.yaml --set train.steps=1000"
 def add_arguments(p):
     p.add_argument("action", choices=["show"], help="'show': print the resolved config")
     p.add_argument("config", nargs="?", default=None, help="YAML config file (default: built-in defaults)")

@@ -19,6 +19,7 @@ NAME = "eval-depth"
 HELP = "evaluate the depth network of a checkpoint (Eigen metrics, both caps) on a test split"
 
 
+EXAMPLE = "featrecon eval-depth --checkpoint runs/baseline/latest.pt --data-root /data/kitti_raw"
 def add_arguments(parser) -> None:
     parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="a featrecon training checkpoint (.pt)")
     parser.add_argument("--data-root", metavar="DIR", help="dataset root (default: the checkpoint's data.root)")

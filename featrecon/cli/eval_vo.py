@@ -21,6 +21,7 @@ NAME = "eval-vo"
 HELP = "evaluate visual odometry: KITTI t_err/r_err and ATE of a pose file or of a checkpoint's VO net"
 
 
+EXAMPLE = "featrecon eval-vo --checkpoint runs/temporal/latest.pt --data-root /data/kitti_odometry"
 def add_arguments(parser) -> None:
     src = parser.add_argument_group("pose-file mode")
     src.add_argument("--pred", metavar="PRED.txt", help="estimated poses (KITTI format, 12 numbers a line)")

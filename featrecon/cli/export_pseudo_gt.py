@@ -2,8 +2,9 @@
 
 ``featrecon export-pseudo-gt --checkpoint TEMPORAL.ckpt [--data-root DIR] [--dataset NAME] --out PSEUDO_DIR
 [--max-frames N]``; ``--dataset``: any registered dataset whose capabilities declare the triplet schema with
-stereo (kitti_raw, kitti_odometry, synthetic, ...). The output is what ``featrecon train-descriptor --format
-kitti_pseudo --data-root PSEUDO_DIR`` reads (see :mod:`featrecon.training.pseudo_gt`).
+stereo (kitti_raw, kitti_odometry, synthetic, ...). The output is a posed RGB-D folder
+(:mod:`featrecon.data.posed_rgbd`) for a command that trains on posed pairs to read with
+``--data-root PSEUDO_DIR`` (see :mod:`featrecon.training.pseudo_gt`).
 """
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ NAME = "export-pseudo-gt"
 HELP = "write a Temporal checkpoint's predicted depth + chained VO poses over the train split as posed RGB-D"
 
 
+EXAMPLE = "featrecon export-pseudo-gt --checkpoint runs/temporal/latest.pt --out runs/pseudo_gt"
 def add_arguments(p) -> None:
     p.add_argument("--checkpoint", required=True, metavar="CKPT", help="a depth+VO checkpoint with a VO net (Temporal)")
     p.add_argument("--data-root", metavar="DIR", help="dataset root (default: the checkpoint's data)")

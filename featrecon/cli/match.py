@@ -3,7 +3,7 @@
 One pair::
 
     featrecon match --left L.png --right R.png [--disparity GT.npy|GT.pfm|GT.png |
-        --depth DEPTH.png --calib calib.txt] --features rgb,kitti=weerasekera_kitti
+        --depth DEPTH.png --calib calib.txt] --features rgb,kitti=NAME
         [--weights kitti=CKPT] [--set LABEL.KEY=VALUE] [--max-disp 64] [--pixels "u,v;u,v"] --out DIR
 
 Held-out pairs of a rendered synthetic dataset (``featrecon synth``; any KITTI odometry
@@ -12,12 +12,11 @@ layout with ``depth_2`` ground truth)::
     featrecon match --data-root DIR [--sequence NN[,MM]] [--frames 8] --features ... --out DIR
 
 ``--features`` items are ``NAME`` or ``LABEL=NAME`` (the same feature may appear twice under
-two labels, e.g. ``trained=weerasekera,untrained=weerasekera``). ``--weights LABEL=PATH``
-sets a feature's ``weights`` option (``--set LABEL.weights=PATH``); ``--weights
-LABEL=untrained[:SEED]`` gives a freshly initialised 32-ch WeerasekeraDescriptor (the
-"untrained network" baseline of the weerasekera features). For a feature that uses the
-depth net under training (``depth_decoder``), the weights are a ``featrecon train``
-checkpoint whose depth net is loaded.
+two labels, e.g. ``trained=NAME,fresh=NAME``). ``--weights LABEL=VALUE`` sets a feature's
+``weights`` option (``--set LABEL.weights=VALUE``); what VALUE means is the feature's own
+business (its factory gets the options as given and no depth net): a weights file, a
+``featrecon train`` checkpoint for a feature computed by the depth net, or a word such as
+``untrained[:SEED]`` for a freshly initialised network (see ``featrecon plugins``).
 
 Ground truth: disparity files (.npy, .pfm, KITTI 16-bit .png = disparity x 256; 0 / inf =
 invalid) or a depth PNG (metres x 256) with a KITTI odometry ``calib.txt`` (P2, P3) or raw
@@ -36,17 +35,17 @@ import itertools
 import json
 import math
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from featrecon.errors import ConfigError, DataError, FeatreconError, PluginError
+from featrecon.errors import ConfigError, DataError, PluginError
 
 NAME = "match"
 HELP = "stereo matching analysis: cost curves and winner-take-all disparity quality of dense features"
 
 
+EXAMPLE = "featrecon match --data-root runs/synth --features rgb --out runs/match"
 def add_arguments(p) -> None:
     p.add_argument("--left", metavar="L.png", help="left (reference) image of a rectified pair")
     p.add_argument("--right", metavar="R.png", help="right image")
@@ -59,7 +58,8 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=8, metavar="N", help="dataset mode: evenly spaced pairs (default 8)")
     p.add_argument("--features", required=True, metavar="LIST", help="comma list of NAME or LABEL=NAME")
     p.add_argument("--weights", action="append", default=[], metavar="LABEL=PATH",
-                   help="weights of a feature (repeatable); PATH 'untrained[:SEED]' = a fresh descriptor")
+                   help="weights option of a feature (repeatable), passed to the feature as given "
+                        "(e.g. a file, or untrained[:SEED] where the feature offers a fresh network)")
     p.add_argument("--max-disp", type=int, default=64, metavar="D", help="disparities searched: 0..D-1 (default 64)")
     p.add_argument("--pixels", metavar="U,V;U,V", help="pixels for the cost curves (default: 4 well spread)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -69,7 +69,7 @@ def add_arguments(p) -> None:
 # ------------------------------------------------------------------ features
 
 def parse_features(text: str) -> list[tuple[str, str]]:
-    """``"rgb,kitti=weerasekera_kitti"`` -> [(label, name)]; labels must be unique."""
+    """``"rgb,fresh=NAME"`` -> [(label, name)]; labels must be unique."""
     specs = []
     for item in (s.strip() for s in str(text).split(",")):
         if not item:
@@ -101,27 +101,11 @@ def feature_options(specs, weights: list[str], overrides: list[str]) -> dict:
     return opts
 
 
-def _untrained(value: str, folder: Path, label: str) -> str:
-    """Write a fresh WeerasekeraDescriptor state dict (seed from ``untrained:SEED``) -> its path."""
-    import torch
+def build_extractors(specs, options: dict, device: str) -> dict:
+    """{label: FeatureExtractor} in eval mode on ``device``; one-line PluginError per bad feature.
 
-    from featrecon.models.descriptor_net import WeerasekeraDescriptor
-
-    seed_text = value.partition(":")[2] or "0"
-    try:
-        seed = int(seed_text)
-    except ValueError:
-        raise ConfigError(f"--weights {label}={value}: expected untrained or untrained:SEED (an integer)") from None
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        model = WeerasekeraDescriptor()
-    path = folder / f"untrained_{label}_seed{seed}.pt"
-    torch.save(model.state_dict(), path)
-    return str(path)
-
-
-def build_extractors(specs, options: dict, device: str, scratch: Path) -> dict:
-    """{label: FeatureExtractor} in eval mode on ``device``; one-line PluginError per bad feature."""
+    Each factory gets its options as given and a context without a depth net.
+    """
     from featrecon.features import FeatureContext, build_feature
     from featrecon.plugins import load_plugins
 
@@ -136,15 +120,6 @@ def build_extractors(specs, options: dict, device: str, scratch: Path) -> dict:
         opts = dict(options[label])
         context = FeatureContext(device=device)
         weights = str(opts.get("weights", ""))
-        if weights.split(":")[0] == "untrained":
-            opts["weights"] = _untrained(weights, scratch, label)
-        elif weights and registry.get(name).metadata.get("trainable"):
-            from featrecon.training.system import load_trained
-            try:
-                _, context.depth_net, _ = load_trained(weights, device=device)
-            except FeatreconError as exc:
-                raise PluginError(f"--weights {label}={weights}: {exc}") from None
-            del opts["weights"]
         try:
             fx = build_feature(registry, name, opts, context)
         except PluginError as exc:
@@ -293,32 +268,31 @@ def run(args) -> int:
     first_pair = next(pairs)  # input errors before any feature is built
     pairs = itertools.chain([first_pair], pairs)
     per_pair, first = [], None
-    with tempfile.TemporaryDirectory(prefix="featrecon_match_") as scratch:
-        extractors = build_extractors(specs, options, args.device, Path(scratch))
-        progress = contextlib.nullcontext()
-        if dataset:
-            from tqdm import tqdm
-            progress = tqdm(desc="match", unit="pair", total=len(items), mininterval=1.0, file=sys.stderr)
-        with progress as bar:
-            for pair in pairs:
-                valid = None
-                if pair["gt"] is not None:
-                    valid = matchable_mask(pair["gt"], args.max_disp)
-                    if pair.get("visible") is not None:
-                        valid &= pair["visible"]
-                try:
-                    res = match_features(pair["left"], pair["right"], extractors, args.max_disp, gt_disp=pair["gt"],
-                                         pixels=pixels if first is None else (pixels or first[1]), valid=valid,
-                                         device=args.device)
-                except ValueError as exc:
-                    raise DataError(f"{pair['name']}: {exc}" if "pixel" not in str(exc) else f"--pixels: {exc}") \
-                        from None
-                if first is None:
-                    first = (pair, res[specs[0][0]]["pixels"], res, valid)
-                per_pair.append({"pair": pair["name"], "n_valid": int(valid.sum()) if valid is not None else 0,
-                                 "quality": {k: r["quality"] for k, r in res.items()}})
-                if bar is not None:
-                    bar.update(1)
+    extractors = build_extractors(specs, options, args.device)
+    progress = contextlib.nullcontext()
+    if dataset:
+        from tqdm import tqdm
+        progress = tqdm(desc="match", unit="pair", total=len(items), mininterval=1.0, file=sys.stderr)
+    with progress as bar:
+        for pair in pairs:
+            valid = None
+            if pair["gt"] is not None:
+                valid = matchable_mask(pair["gt"], args.max_disp)
+                if pair.get("visible") is not None:
+                    valid &= pair["visible"]
+            try:
+                res = match_features(pair["left"], pair["right"], extractors, args.max_disp, gt_disp=pair["gt"],
+                                     pixels=pixels if first is None else (pixels or first[1]), valid=valid,
+                                     device=args.device)
+            except ValueError as exc:
+                raise DataError(f"{pair['name']}: {exc}" if "pixel" not in str(exc) else f"--pixels: {exc}") \
+                    from None
+            if first is None:
+                first = (pair, res[specs[0][0]]["pixels"], res, valid)
+            per_pair.append({"pair": pair["name"], "n_valid": int(valid.sum()) if valid is not None else 0,
+                             "quality": {k: r["quality"] for k, r in res.items()}})
+            if bar is not None:
+                bar.update(1)
     pair, pts, res, valid = first
     has_gt = pair["gt"] is not None
     table = {}

@@ -1,10 +1,12 @@
-"""``featrecon plugins``: list registered features, datasets, loss terms and commands with their origin."""
+"""``featrecon plugins``: list registered features, datasets, loss terms, commands and config sections with their
+origin."""
 from featrecon.features import FeatureContext, FeatureExtractor
 from featrecon.plugins import load_plugins
 
 NAME = "plugins"
-HELP = ("list registered feature extractors, datasets, loss terms and commands, with the distribution that "
-        "registered them")
+HELP = ("list registered feature extractors, datasets, loss terms, commands and config sections, with the "
+        "distribution that registered them")
+EXAMPLE = "featrecon plugins"
 
 
 def add_arguments(p):
@@ -70,6 +72,9 @@ def run(args) -> int:
         _print_table([("command", "distribution", "description"), *cmd_rows])
     else:
         print("commands: none")
+    print()
+    print("config sections: " + (", ".join(f"{e.name} ({e.source})" for e in plugins.config_sections.entries())
+                                 or "none"))
     for f in plugins.failures:
         print(f"failed: {f}")
     return 1 if plugins.failures or skipped else 0

@@ -23,6 +23,7 @@ NAME = "prepare"
 HELP = "write pre-resized KITTI images and scaled calibration into a cache the loaders read without resizing"
 
 
+EXAMPLE = "featrecon prepare --data-root /data/kitti_raw --dataset kitti_raw --width 608 --height 160 --out /data/kitti_608"
 def add_arguments(parser) -> None:
     parser.add_argument("--data-root", required=True, metavar="DIR", help="original dataset root")
     parser.add_argument("--dataset", required=True, choices=("kitti_raw", "kitti_odometry"))

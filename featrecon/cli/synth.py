@@ -7,6 +7,7 @@ NAME = "synth"
 HELP = "render synthetic stereo driving sequences (KITTI odometry layout or posed RGB-D)"
 
 
+EXAMPLE = "featrecon synth --out data/synth --sequences 2 --frames 30"
 def add_arguments(p) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--sequences", type=int, default=2, metavar="N", help="number of sequences (default 2)")

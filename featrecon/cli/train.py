@@ -20,6 +20,7 @@ from featrecon.config import DataConfig, load_config, parse_override
 
 NAME = "train"
 HELP = "train the depth and VO networks (Baseline / Temporal / + any feature loss)"
+EXAMPLE = "featrecon train --config configs/rows/baseline.yaml --out runs/baseline --set train.steps=200"
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "rows" / "temporal.yaml"
 
 

@@ -1,7 +1,7 @@
 """Depth evaluation of a trained checkpoint (``featrecon eval-depth``).
 
 The networks and the data settings come from the checkpoint alone
-(:func:`featrecon.training.system.load_trained`); ``dataset`` / ``data_root`` /
+(:func:`featrecon.models.loading.load_trained`); ``dataset`` / ``data_root`` /
 ``split_file`` and ``--set data.*|eval.*`` overrides change where the test frames come
 from. Protocol (the paper's Section 4; the released code's tools/eval_depth.py):
 
@@ -56,9 +56,10 @@ def load_for_eval(ckpt, device="cpu", overrides=None, dataset=None, data_root=No
     Returns ``(cfg, depth_net, vo_net or None, explicit_keys)``.
     """
     from featrecon.config import parse_override, set_value, validate
-    from featrecon.training.system import load_trained
+    from featrecon.models.loading import load_trained
 
-    cfg, depth_net, vo_net = load_trained(ckpt, device=device)
+    trained = load_trained(ckpt, device=device)
+    cfg, depth_net, vo_net = trained.cfg, trained.depth_net, trained.vo_net
     explicit: set = set()
     for text in overrides or []:
         key, value = parse_override(text)

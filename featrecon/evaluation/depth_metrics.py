@@ -1,6 +1,6 @@
 """Depth metrics of the Eigen protocol (KITTI), numpy only.
 
-Protocol (see REFERENCE.md section 2): for every test image, at the ground truth's own
+Protocol (the paper's Section 4; the released code's tools/eval_depth.py): for every test image, at the ground truth's own
 (original) resolution, keep the pixels inside the Garg crop whose gt depth lies strictly
 inside ``(min, max)`` of the cap; optionally scale the prediction by
 ``median(gt) / median(pred)`` over those pixels (monocular models only); clamp the

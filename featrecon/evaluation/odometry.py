@@ -3,7 +3,7 @@
 Poses are (N, 4, 4) float ``T_world<-cam_k`` (KITTI pose-file convention, frame 0 usually
 the identity); positions are ``poses[:, :3, 3]`` in metres.
 
-KITTI metric (REFERENCE.md section 2): path distances are measured on the ground
+KITTI metric (the KITTI odometry devkit's, used in the paper's Section 4): path distances are measured on the ground
 truth; for every start frame ``f = 0, step, 2 step, ...`` and every length ``L`` the end
 frame ``l`` is the first frame with ``dist[l] > dist[f] + L`` (strict; no segment when
 none exists); ``E = inv(inv(P_f) P_l) @ (inv(G_f) G_l)``; ``t_err = |E_t| / L`` and

@@ -1,4 +1,4 @@
-"""Evaluation plots (PNG). matplotlib is optional: ``pip install featrecon[plots]``.
+"""Evaluation plots (PNG) with matplotlib (a dependency; imported lazily, when a picture is drawn).
 
 Figures are drawn with the Agg canvas directly (no pyplot, no global backend state)
 and written atomically (rendered into memory, then :func:`featrecon.io.atomic_write_bytes`).
@@ -22,7 +22,7 @@ def _figure(w: float, h: float):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:
-        raise FeatreconError("plotting needs matplotlib: pip install featrecon[plots]") from None
+        raise FeatreconError("plotting needs matplotlib (a dependency of featrecon): pip install matplotlib") from None
     fig = Figure(figsize=(w, h), dpi=100)
     FigureCanvasAgg(fig)
     return fig

@@ -11,10 +11,11 @@ turns entry-point loading off.
 """
 from featrecon.plugins.hookspecs import hookimpl, hookspec
 from featrecon.plugins.manager import PluginFailure, Plugins, load_plugins
-from featrecon.plugins.registry import (CommandRegistry, DatasetRegistry, FeatureRegistry, LossTermRegistry,
-                                        RegistryEntry)
+from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, DatasetRegistry, FeatureRegistry,
+                                        LossTermRegistry, RegistryEntry)
 
 __all__ = [
     "hookimpl", "hookspec", "load_plugins", "Plugins", "PluginFailure",
-    "FeatureRegistry", "DatasetRegistry", "LossTermRegistry", "CommandRegistry", "RegistryEntry",
+    "FeatureRegistry", "DatasetRegistry", "LossTermRegistry", "CommandRegistry", "ConfigSectionRegistry",
+    "RegistryEntry",
 ]

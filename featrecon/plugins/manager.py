@@ -13,7 +13,8 @@ from importlib import metadata
 import pluggy
 
 from featrecon.plugins.hookspecs import PROJECT, FeatreconSpecs
-from featrecon.plugins.registry import CommandRegistry, DatasetRegistry, FeatureRegistry, LossTermRegistry
+from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, DatasetRegistry, FeatureRegistry,
+                                        LossTermRegistry)
 
 ENTRY_POINT_GROUP = "featrecon"
 DISABLE_ENV = "FEATRECON_DISABLE_PLUGIN_AUTOLOAD"
@@ -44,6 +45,7 @@ class Plugins:
     sources: dict[str, str] = field(default_factory=dict)  # plugin name -> distribution
     loss_terms: LossTermRegistry = field(default_factory=LossTermRegistry)
     commands: CommandRegistry = field(default_factory=CommandRegistry)
+    config_sections: ConfigSectionRegistry = field(default_factory=ConfigSectionRegistry)
 
 
 def _autoload_enabled() -> bool:
@@ -96,11 +98,12 @@ def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: 
         failures.append(PluginFailure(getattr(exc, "plugin_name", "?"), "?", str(exc)))
 
     features, datasets = FeatureRegistry(), DatasetRegistry()
-    loss_terms, commands = LossTermRegistry(), CommandRegistry()
+    loss_terms, commands, config_sections = LossTermRegistry(), CommandRegistry(), ConfigSectionRegistry()
     for hook, registry in ((pm.hook.featrecon_register_features, features),
                            (pm.hook.featrecon_register_datasets, datasets),
                            (pm.hook.featrecon_register_loss_terms, loss_terms),
-                           (pm.hook.featrecon_register_commands, commands)):
+                           (pm.hook.featrecon_register_commands, commands),
+                           (pm.hook.featrecon_register_config_sections, config_sections)):
         for impl in hook.get_hookimpls():
             registry._source = (sources.get(impl.plugin_name, "?"), impl.plugin_name)
             try:
@@ -111,4 +114,4 @@ def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: 
     if warn:
         for f in failures:
             print(f"warning: {f}", file=sys.stderr)
-    return Plugins(pm, features, datasets, failures, sources, loss_terms, commands)
+    return Plugins(pm, features, datasets, failures, sources, loss_terms, commands, config_sections)

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import difflib
+import dataclasses
+import keyword
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -79,3 +81,36 @@ class CommandRegistry(_Registry):
     ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.cli`)."""
 
     kind = "command"
+
+
+class ConfigSectionRegistry(_Registry):
+    """Top-level config sections owned by plugins: ``add(name, cls, **checks)``.
+
+    ``cls`` is a dataclass whose every field has a typed default (nested dataclasses
+    allowed); :mod:`featrecon.config` then treats ``NAME:`` in YAML files, ``--set NAME.KEY=V``,
+    ``cfg.NAME`` and the stored config exactly like its own sections. Optional checks, run by
+    :func:`featrecon.config.validate` with the same messages as the core's:
+    ``choices={"key": (allowed, ...)}``, ``positive=("key", ...)`` (> 0),
+    ``non_negative=("key", ...)`` (>= 0), and ``validate=fn`` (``fn(section)`` raises
+    :class:`featrecon.errors.ConfigError` naming ``NAME.key``). Keys are relative to the section.
+    """
+
+    kind = "config section"
+
+    def add(self, name: str, factory: Callable[..., Any], **metadata: Any) -> None:
+        if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
+            raise PluginError(f"{self.kind} name must be a Python identifier, got {name!r}")
+        if not (isinstance(factory, type) and dataclasses.is_dataclass(factory)):
+            raise PluginError(f"{self.kind} {name!r}: expected a dataclass, got {factory!r}")
+        try:
+            factory()
+        except TypeError as exc:
+            raise PluginError(f"{self.kind} {name!r}: every field of {factory.__name__} needs a default ({exc})") \
+                from None
+        unknown = sorted(set(metadata) - {"choices", "positive", "non_negative", "validate", "description"})
+        if unknown:
+            raise PluginError(f"{self.kind} {name!r}: unknown option {unknown[0]!r} (options: choices, positive, "
+                              "non_negative, validate, description)")
+        if metadata.get("validate") is not None and not callable(metadata["validate"]):
+            raise PluginError(f"{self.kind} {name!r}: validate must be callable")
+        super().add(name, factory, **metadata)

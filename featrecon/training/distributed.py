@@ -25,7 +25,7 @@ def setup(device: str) -> tuple[int, int, torch.device]:
     """Initialise the process group when launched by torchrun -> (rank, world_size, device)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"train.device={device}: CUDA is not available on this machine")
+        raise ConfigError(f"train.device={device}: CUDA is not available (torch.cuda.is_available() is false)")
     if world <= 1:
         return 0, 1, torch.device(device)
     rank = int(os.environ["RANK"])

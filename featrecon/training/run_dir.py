@@ -11,8 +11,8 @@ import json
 import math
 from pathlib import Path
 
+from featrecon.checkpoint import LATEST
 from featrecon.io import atomic_write_text, remove_stale_temps
-from featrecon.training.checkpoint import LATEST
 
 
 def json_safe(obj):

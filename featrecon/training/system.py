@@ -28,19 +28,6 @@ from featrecon.models import DepthNet, VONet
 from featrecon.objective import Objective, StepData, View
 
 
-def build_networks(cfg: Config) -> tuple[DepthNet, VONet | None]:
-    """The depth net and (when the temporal loss is on) the VO net described by ``cfg.model``."""
-    m = cfg.model
-    depth_net = DepthNet(encoder=m.encoder, decoder=m.decoder, encoder_weights=m.encoder_weights,
-                         checkpoint_encoder=m.checkpoint_encoder, activation=m.depth_activation,
-                         min_depth=m.min_depth, max_depth=m.max_depth,
-                         bilinear_upsample=m.bilinear_upsample, bilinear_activation=m.bilinear_activation,
-                         bilinear_gain=m.bilinear_gain)
-    vo_net = VONet(pose_convention=m.pose_convention, output_scale=m.vo_output_scale, init=m.vo_init) \
-        if cfg.loss.temporal else None
-    return depth_net, vo_net
-
-
 class DepthVOSystem(nn.Module):
     """Networks + objective. ``forward(batch) -> (total_loss, terms, outputs)``.
 
@@ -120,24 +107,3 @@ def autocast_context(device: torch.device, amp: str):
     if amp == "none" or device.type != "cuda":
         return contextlib.nullcontext()
     return torch.autocast(device_type="cuda", dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
-
-
-def load_trained(path, device="cpu"):
-    """Rebuild the trained networks from a checkpoint alone -> (cfg, depth_net, vo_net or None).
-
-    The networks are in eval mode on ``device``; ``vo_net`` is None for stereo-only runs.
-    """
-    from featrecon.training.checkpoint import checkpoint_config, load_checkpoint, load_state
-
-    ckpt = load_checkpoint(path, kind="depth_vo")
-    cfg = checkpoint_config(ckpt, path)
-    cfg.model.encoder_weights = ""  # the checkpoint holds the trained encoder
-    depth_net, vo_net = build_networks(cfg)
-    load_state(depth_net, ckpt["models"]["depth_net"], "depth network", path)
-    if vo_net is not None:
-        if "vo_net" not in ckpt["models"]:
-            vo_net = None
-        else:
-            load_state(vo_net, ckpt["models"]["vo_net"], "VO network", path)
-            vo_net = vo_net.to(device).eval()
-    return cfg, depth_net.to(device).eval(), vo_net

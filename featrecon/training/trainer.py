@@ -18,32 +18,32 @@ import json
 import math
 import os
 import random
-import signal
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
+                                           save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
 from featrecon.io import atomic_write_text
+from featrecon.models.loading import build_networks
 from featrecon.models.lr_mult import param_groups
 from featrecon.plugins import load_plugins
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
-from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
-                                           save_checkpoint, set_rng_state)
 from featrecon.training.health import CollapseMonitor, training_health
+from featrecon.training.loop import (BadSteps, JsonlLog, StopSignals, Throughput, append_jsonl, every, guard_run_dir,
+                                     is_ckpt_step, is_log_step, progress_bar, start_run)
 from featrecon.training.panels import training_panel, write_png
-from featrecon.training.run_dir import json_safe, prepare_run_dir
-from featrecon.training.run_info import write_run_info
+from featrecon.training.tensorboard import EventLog
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon.training.step_health import StepHealth
-from featrecon.training.system import DepthVOSystem, autocast_context, build_networks
+from featrecon.training.system import DepthVOSystem, autocast_context
 from featrecon.training.validation import validate
 
 # config sections that must match when resuming a run
@@ -79,17 +79,30 @@ class Trainer:
         np.random.seed(cfg.train.seed + self.rank)
         self.step = 0
         self.samples = 0  # global samples consumed (sampler position)
-        self.bad_steps = 0
+        self.bad = BadSteps(cfg.train.max_bad_steps)  # the checked path's streak; total = bad_steps
         self.metrics: dict = {}
         self.saved_step: int | None = None  # step of the checkpoint in out_dir/latest.pt, when known
-        self._stop_signal: int | None = None
+        self.stop = StopSignals()
         self._datasets = datasets
-        latest = self.out / LATEST
-        if latest.exists() and not resume:
-            raise FeatreconError(f"{self.out}: run directory already holds a checkpoint; "
-                                 "pass --resume to continue it or choose another --out")
-        self._resume_from = latest if (resume and latest.exists()) else None
+        self._resume_from = guard_run_dir(self.out, resume)
         self._build()
+
+    @property
+    def bad_steps(self) -> int:
+        """Non-finite (skipped) steps of the whole run, resumed segments included."""
+        return self.bad.total
+
+    @bad_steps.setter
+    def bad_steps(self, n: int) -> None:
+        self.bad.total = int(n)
+
+    @property
+    def _stop_signal(self) -> int | None:
+        return self.stop.signum
+
+    @_stop_signal.setter
+    def _stop_signal(self, signum: int | None) -> None:
+        self.stop.signum = signum
 
     # ------------------------------------------------------------------ setup
     def _build(self) -> None:
@@ -246,9 +259,6 @@ class Trainer:
         return path
 
     # ------------------------------------------------------------------ loop
-    def _signal(self, signum, frame):  # noqa: ARG002
-        self._stop_signal = signum
-
     def _stop_requested(self) -> bool:
         """A signal reached this process, or (under DDP) any rank: all ranks stop after the same step."""
         if self.world > 1:
@@ -264,33 +274,25 @@ class Trainer:
     def run(self) -> dict:
         cfg = self.cfg
         if self.is_main:
-            self.out.mkdir(parents=True, exist_ok=True)
-            prepare_run_dir(self.out, self.step)
-            write_run_info(self.out, cfg, "train", {"world_size": self.world, "resumed_at_step": self.step})
+            start_run(self.out, cfg, "train", self.step, cfg.train.steps, {"world_size": self.world})
         loader, val_loader = self._data()
-        old_handlers = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)} \
-            if _main_thread() else {}
-        try:
-            return self._loop(loader, val_loader)
-        finally:
-            for s, h in old_handlers.items():
-                signal.signal(s, h)
-            dist_utils.cleanup()
+        with self.stop:
+            try:
+                return self._loop(loader, val_loader)
+            finally:
+                dist_utils.cleanup()
 
     def _loop(self, loader, val_loader) -> dict:
         cfg = self.cfg.train
         gbs = cfg.batch_size * self.world
-        bar = None
-        if self.is_main and not self.quiet:
-            from tqdm import tqdm
-            bar = tqdm(total=cfg.steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
-                       file=sys.stderr)
-        log_f = open(self.out / "metrics.jsonl", "a") if self.is_main else None
-        self._streak, self._last_good = 0, None  # checked path: consecutive bad steps, last good step
+        bar = progress_bar(cfg.steps, self.step, "train", enabled=self.is_main and not self.quiet)
+        log = JsonlLog(self.out / "metrics.jsonl", enabled=self.is_main, events=EventLog(self.out, self.is_main))
+        self._events = log.events
+        self.bad.streak, self.bad.last_good = 0, None  # checked path: consecutive bad steps, last good step
         self.health = StepHealth(self.device)
         self.collapse = CollapseMonitor()
         self._bad_base = self.bad_steps  # bad steps before this run segment (resume)
-        t_last, step_last = time.perf_counter(), self.step
+        speed = Throughput(self.step, gbs)
         self.system.train()
         buffers = list(self.system.buffers())  # BatchNorm statistics: restored when a step is skipped
         try:
@@ -308,29 +310,27 @@ class Trainer:
                     self._step_checked(total, terms, buffers, saved_buffers)
                 if isinstance(self.scheduler, torch.optim.lr_scheduler.StepLR):
                     self.scheduler.step()
-                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
-                    now = time.perf_counter()
-                    rate = (self.step - step_last) * gbs / max(now - t_last, 1e-9)
-                    t_last, step_last = now, self.step
+                if is_log_step(self.step, cfg.log_every, cfg.steps):
+                    rate = speed.rate(self.step)
                     rec = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
                            "lr": self._base_lr(), "samples_per_s": rate, "bad_steps": self.bad_steps}
                     rec.update(training_health(batch, out, _plain(self.system.depth_net)))
                     warning = self.collapse.update(self.step, rec)
                     if warning and self.is_main:
                         (bar.write if bar is not None else print)(warning, file=sys.stderr)
-                    rec = json_safe(rec)  # a skipped step logs its non-finite terms as null
-                    if log_f is not None:
-                        log_f.write(json.dumps(rec) + "\n")
-                        log_f.flush()
+                    log.write(rec)  # a skipped step logs its non-finite terms as null
                     if bar is not None:
                         bar.set_postfix(loss=f"{float(total.detach()):.4g}", img_s=f"{rate:.1f}")
                 if bar is not None:
                     bar.update(1)
-                if self.is_main and cfg.panel_every and self.step % cfg.panel_every == 0:
-                    write_png(self.out / "panels" / f"step_{self.step:07d}.png", training_panel(batch, out, self.step))
-                if val_loader is not None and cfg.val_every and self.step % cfg.val_every == 0:
+                if self.is_main and every(self.step, cfg.panel_every):
+                    panel = training_panel(batch, out, self.step)
+                    write_png(self.out / "panels" / f"step_{self.step:07d}.png", panel)
+                    if self._events is not None:
+                        self._events.image("panel", panel, self.step)
+                if val_loader is not None and every(self.step, cfg.val_every):
                     self._validate(val_loader)
-                if self.step % cfg.ckpt_every == 0 and self.step < cfg.steps:
+                if is_ckpt_step(self.step, cfg.ckpt_every, cfg.steps):
                     self.save()
                 # under DDP asking the other ranks costs a sync: sync-free runs ask at check steps only
                 if (not self.sync_free or self.world == 1 or self._is_check_step()) and self._stop_requested():
@@ -338,8 +338,7 @@ class Trainer:
         finally:
             if bar is not None:
                 bar.close()
-            if log_f is not None:
-                log_f.close()
+            log.close()
         if self.sync_free:
             self._check_health(terms=None)
         interrupted = self._stop_signal is not None and self.step < cfg.steps
@@ -372,17 +371,16 @@ class Trainer:
     def _step_checked(self, total, terms, buffers, saved_buffers) -> None:
         bad_term = self._apply_step(total, terms)
         self._advance()
+        too_many = self.bad.record(bad_term is None, self.step)  # counts the bad step into bad_steps
         if bad_term is None:
-            self._streak, self._last_good = 0, self.step
             return
         with torch.no_grad():  # a NaN batch must not poison the running statistics
             for b, old in zip(buffers, saved_buffers):
                 b.copy_(old)
-        self.bad_steps += 1
-        self._streak += 1
-        if self._streak >= self.cfg.train.max_bad_steps:
-            raise NumericalFault(f"{self._streak} consecutive steps with non-finite {bad_term} "
-                                 f"(step {self.step}, last finite step {self._last_good}); {self._last_checkpoint()}")
+        if too_many:
+            raise NumericalFault(f"{self.bad.streak} consecutive steps with non-finite {bad_term} "
+                                 f"(step {self.step}, last finite step {self.bad.last_good}); "
+                                 f"{self._last_checkpoint()}")
 
     def _last_checkpoint(self) -> str:
         ck = self.out / LATEST
@@ -393,7 +391,7 @@ class Trainer:
         """Steps at which the host reads the device: logging, checkpoint, validation, the last."""
         t = self.cfg.train
         return (self.step % t.log_every == 0 or self.step % t.ckpt_every == 0 or self.step >= t.steps
-                or bool(t.val_every and self.step % t.val_every == 0))
+                or every(self.step, t.val_every))
 
     def _apply_step_sync_free(self, total: torch.Tensor) -> torch.Tensor:
         """Backward + fused Adam step that the device skips when the loss or gradient is not finite.
@@ -470,8 +468,9 @@ class Trainer:
         if isinstance(self.scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau):
             self.scheduler.step(res["loss"])
         if self.is_main:
-            with open(self.out / "val.jsonl", "a") as f:
-                f.write(json.dumps(json_safe(res), default=float) + "\n")
+            append_jsonl(self.out / "val.jsonl", res, default=float)
+            if getattr(self, "_events", None) is not None:
+                self._events.scalars(self.step, res, prefix="val/")
             if not self.quiet:
                 d = res.get("depth", {})
                 first = next(iter(d.values()), None) if d else None
@@ -484,7 +483,3 @@ def _plain(module):
     """The original module behind torch.compile / DDP wrappers."""
     return getattr(module, "_orig_mod", module)
 
-
-def _main_thread() -> bool:
-    import threading
-    return threading.current_thread() is threading.main_thread()

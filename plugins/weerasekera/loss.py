@@ -1,4 +1,4 @@
-"""The descriptor's matching cost-volume loss along the epipolar line (design: featrecon.training.descriptor).
+"""The loss: the descriptor's matching cost-volume along the epipolar line (design: :mod:`.trainer`).
 
 Pure functions on tensors: pixel sampling, inverse-depth hypotheses, their projection into
 the source view, the per-level cross-entropy of the true hypothesis, and the deeply
@@ -121,7 +121,7 @@ def matching_loss(f_ref, f_src, uv, rho, valid, K_ref, K_src, T, image_hw: tuple
 
 def descriptor_loss(levels_ref: list, levels_src: list, batch: dict, cfg, generator: torch.Generator | None,
                     cost: str = "l1", scale_weight: float = SCALE_WEIGHT):
-    """Deeply supervised loss over ``cfg.levels`` (DescriptorConfig) -> (loss 0-d, stats {name: float}).
+    """Deeply supervised loss over ``cfg.levels`` (:class:`.config.DescriptorConfig`) -> (loss 0-d, stats {name: float}).
 
     ``levels_ref`` / ``levels_src``: fine-to-coarse maps (``forward_levels``); ``batch``: a
     collated pair batch. ``generator`` draws pixels and jitters hypotheses (None: a fixed

@@ -1,4 +1,4 @@
-"""Descriptor training: the Weerasekera-style net from posed RGB-D pairs (true or pseudo ground truth).
+"""The trainer: the Weerasekera-style descriptor net from posed RGB-D pairs (true or pseudo ground truth).
 
 LOSS (multi-view matching cost volume along the epipolar line, deeply supervised). Per pair
 (:mod:`featrecon.data.posed_rgbd`), ``descriptor.pixels`` reference pixels are drawn among
@@ -6,7 +6,7 @@ those with depth whose true match lies in the source image. Each gets D =
 ``descriptor.hypotheses`` inverse depths: the true one (index 0) and D-1 stratified samples
 (bin centres for validation) of ``[0, 1.25 q99(1/depth)]`` of that image: the whole line,
 from the point at infinity to the nearest surface. At each level l of ``descriptor.levels``
-(:meth:`WeerasekeraDescriptor.forward_levels`, fine to coarse) pixels and K are scaled to the
+(:meth:`.network.WeerasekeraDescriptor.forward_levels`, fine to coarse) pixels and K are scaled to the
 level (:func:`featrecon.geometry.scale_intrinsics` rule, integer pixel centres), descriptors
 are sampled bilinearly (``align_corners=True``) and ``cost_d = mean_c |f_ref - f_src,d| /
 s_l`` (s_l = mean |f_ref| of the sampled pixels). Hypotheses behind the source camera or
@@ -27,7 +27,10 @@ alternative. ACCURACY = fraction of pixels whose true hypothesis costs strictly 
 every negative (winner-take-all along the line), per level, on training batches and on
 held-out pairs (``val.jsonl``; step 0 = the untrained net).
 
-Run directory as ``featrecon train``: config.yaml, run.json, metrics.jsonl, val.jsonl, atomic
+The loss itself is in :mod:`.loss`, the ``descriptor:`` config section in :mod:`.config`.
+
+Run directory as ``featrecon train`` (the shared pieces of :mod:`featrecon.training.loop`):
+config.yaml, run.json, metrics.jsonl, val.jsonl, atomic
 ``latest.pt`` (``kind="descriptor"``, ``models["descriptor"]``, resolved config, optimiser,
 step, RNG states with the pixel-sampling generator, sampler position: ``resume=True``
 continues exactly), summary.json + summary.md. Also used: ``train.log_every``,
@@ -38,31 +41,31 @@ continues exactly), summary.json + summary.md. Also used: ``train.log_every``,
 from __future__ import annotations
 
 import json
-import signal
 import sys
-import threading
-import time
 from pathlib import Path
 
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
+                                           save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.io import atomic_write_text
-from featrecon.models.descriptor_net import WeerasekeraDescriptor
 from featrecon.runtime import flush_denormals
-from featrecon.training.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
-                                           save_checkpoint, set_rng_state)
-from featrecon.training.run_dir import json_safe, prepare_run_dir
-from featrecon.training.run_info import write_run_info
+from featrecon.training.loop import (BadSteps, JsonlLog, StopSignals, Throughput, append_jsonl, every, guard_run_dir,
+                                     is_ckpt_step, is_log_step, progress_bar, start_run)
+from featrecon.training.tensorboard import EventLog
+from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
-from featrecon.training.descriptor_loss import (COSTS, descriptor_loss, inverse_depth_hypotheses,
-                                                matching_loss, project_hypotheses, sample_at, sample_pixels)
+from featrecon_plugins.weerasekera.loss import (COSTS, descriptor_loss, inverse_depth_hypotheses, matching_loss,
+                                                project_hypotheses, sample_at, sample_pixels)
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 __all__ = ["COSTS", "sample_pixels", "inverse_depth_hypotheses", "project_hypotheses", "sample_at",
            "matching_loss", "descriptor_loss", "pair_datasets", "DescriptorTrainer"]
 
+COMMAND = "train-descriptor"  # recorded in run.json
 
 
 # ----------------------------------------------------------------------------- data
@@ -116,12 +119,9 @@ class DescriptorTrainer:
         self.cfg, self.out, self.quiet, self.cost = cfg, Path(out_dir), quiet, cost
         dev = cfg.train.device
         if dev.startswith("cuda") and not torch.cuda.is_available():
-            raise ConfigError(f"train.device={dev}: CUDA is not available on this machine")
+            raise ConfigError(f"train.device={dev}: CUDA is not available (torch.cuda.is_available() is false)")
         self.device = torch.device(dev)
-        latest = self.out / LATEST
-        if latest.exists() and not resume:
-            raise FeatreconError(f"{self.out}: run directory already holds a checkpoint; "
-                                 "pass --resume to continue it or choose another --out")
+        resume_from = guard_run_dir(self.out, resume)
         if cfg.train.deterministic:
             torch.use_deterministic_algorithms(True)
         if dataset is None:
@@ -136,10 +136,19 @@ class DescriptorTrainer:
         self.net = WeerasekeraDescriptor().to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.descriptor.lr)
         self.gen = torch.Generator().manual_seed(cfg.descriptor.seed)
-        self.step, self.samples, self.bad_steps, self.metrics = 0, 0, 0, {}
-        self._stop: int | None = None
-        if resume and latest.exists():
-            self._load_resume(latest)
+        self.step, self.samples, self.metrics = 0, 0, {}
+        self.bad = BadSteps(cfg.train.max_bad_steps)
+        self.stop = StopSignals()
+        if resume_from is not None:
+            self._load_resume(resume_from)
+
+    @property
+    def bad_steps(self) -> int:
+        return self.bad.total
+
+    @bad_steps.setter
+    def bad_steps(self, n: int) -> None:
+        self.bad.total = int(n)
 
     def _load_resume(self, path: Path) -> None:
         ckpt = load_checkpoint(path, kind="descriptor")
@@ -168,9 +177,6 @@ class DescriptorTrainer:
     def save(self) -> Path:
         save_checkpoint(self.out / LATEST, self.state())
         return self.out / LATEST
-
-    def _signal(self, signum, frame):  # noqa: ARG002
-        self._stop = signum
 
     def _loss(self, batch: dict, generator):
         """One forward pass of reference and source through the net -> :func:`descriptor_loss`."""
@@ -208,16 +214,15 @@ class DescriptorTrainer:
         if self.step == 0:
             self.metrics["val_initial"] = res
         self.metrics["val"] = res
-        with open(self.out / "val.jsonl", "a") as f:
-            f.write(json.dumps(json_safe(res)) + "\n")
+        append_jsonl(self.out / "val.jsonl", res)
+        if getattr(self, "_events", None) is not None:
+            self._events.scalars(self.step, res, prefix="val/")
         if not self.quiet:
             print(f"\n[val step {self.step}] loss {_fmt(res['loss'])} acc {_fmt(res['acc'])}", file=sys.stderr)
 
     def run(self) -> dict:
         cfg, d = self.cfg, self.cfg.descriptor
-        self.out.mkdir(parents=True, exist_ok=True)
-        prepare_run_dir(self.out, self.step)
-        write_run_info(self.out, cfg, "train-descriptor", {"resumed_at_step": self.step, "cost": self.cost})
+        start_run(self.out, cfg, COMMAND, self.step, d.steps, {"cost": self.cost})
         val_on = self.val_ds is not None and len(self.val_ds) > 0 and cfg.train.val_every > 0
         if val_on and self.step == 0:
             self._validate()
@@ -226,65 +231,57 @@ class DescriptorTrainer:
         workers = cfg.data.num_workers
         loader = DataLoader(self.train_ds, batch_sampler=sampler, num_workers=workers,
                             pin_memory=self.device.type == "cuda")
-        main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
         bar = None
-        if not self.quiet:
-            from tqdm import tqdm
-            bar = tqdm(total=d.steps, initial=self.step, desc="train-descriptor", unit="step", dynamic_ncols=True,
-                       file=sys.stderr)
-        log_f = open(self.out / "metrics.jsonl", "a")
-        t_last, s_last, consecutive = time.perf_counter(), self.step, 0
+        log = None
+        speed = Throughput(self.step, d.batch_size)
         self.net.train()
-        try:
-            for batch in loader:
-                loss, st = self._loss(batch, self.gen)
-                self.optimizer.zero_grad(set_to_none=True)
-                ok = bool(torch.isfinite(loss))
-                if ok:
-                    loss.backward()
-                    ok = all(torch.isfinite(p.grad).all() for p in self.net.parameters() if p.grad is not None)
-                if ok:
-                    self.optimizer.step()
-                    consecutive = 0
-                else:
-                    self.bad_steps, consecutive = self.bad_steps + 1, consecutive + 1
-                    if consecutive >= cfg.train.max_bad_steps:
-                        raise FeatreconError(f"{consecutive} consecutive steps with a non-finite descriptor loss or "
-                                             f"gradient (step {self.step + 1}); last checkpoint: {self.out / LATEST}")
-                self.step += 1
-                self.samples += d.batch_size
-                if self.step % cfg.train.log_every == 0 or self.step == d.steps:
-                    now = time.perf_counter()
-                    rate = (self.step - s_last) * d.batch_size / max(now - t_last, 1e-9)
-                    t_last, s_last = now, self.step
-                    rec = {"step": self.step, "loss": float(loss.detach()), **st, "lr": d.lr,
-                           "pairs_per_s": rate, "bad_steps": self.bad_steps}
-                    log_f.write(json.dumps(json_safe(rec)) + "\n")
-                    log_f.flush()
+        with self.stop:
+            try:
+                bar = progress_bar(d.steps, self.step, COMMAND, enabled=not self.quiet)
+                log = JsonlLog(self.out / "metrics.jsonl", events=EventLog(self.out))
+                self._events = log.events
+                for batch in loader:
+                    loss, st = self._loss(batch, self.gen)
+                    self.optimizer.zero_grad(set_to_none=True)
+                    ok = bool(torch.isfinite(loss))
+                    if ok:
+                        loss.backward()
+                        ok = all(torch.isfinite(p.grad).all() for p in self.net.parameters() if p.grad is not None)
+                    if ok:
+                        self.optimizer.step()
+                    if self.bad.record(ok, self.step + 1):
+                        raise FeatreconError(f"{self.bad.streak} consecutive steps with a non-finite descriptor "
+                                             f"loss or gradient (step {self.step + 1}); last checkpoint: "
+                                             f"{self.out / LATEST}")
+                    self.step += 1
+                    self.samples += d.batch_size
+                    if is_log_step(self.step, cfg.train.log_every, d.steps):
+                        rate = speed.rate(self.step)
+                        rec = {"step": self.step, "loss": float(loss.detach()), **st, "lr": d.lr,
+                               "pairs_per_s": rate, "bad_steps": self.bad_steps}
+                        log.write(rec)
+                        if bar is not None:
+                            bar.set_postfix(loss=f"{rec['loss']:.4g}", acc=_fmt(st[f"acc_l{d.levels[0]}"]),
+                                            pairs_s=f"{rate:.1f}")
                     if bar is not None:
-                        bar.set_postfix(loss=f"{rec['loss']:.4g}", acc=_fmt(st[f"acc_l{d.levels[0]}"]),
-                                        pairs_s=f"{rate:.1f}")
+                        bar.update(1)
+                    if val_on and every(self.step, cfg.train.val_every):
+                        self._validate()
+                    if is_ckpt_step(self.step, cfg.train.ckpt_every, d.steps):
+                        self.save()
+                    if self.stop.requested:
+                        break
+            finally:
                 if bar is not None:
-                    bar.update(1)
-                if val_on and self.step % cfg.train.val_every == 0:
-                    self._validate()
-                if self.step % cfg.train.ckpt_every == 0 and self.step < d.steps:
-                    self.save()
-                if self._stop is not None:
-                    break
-        finally:
-            if bar is not None:
-                bar.close()
-            log_f.close()
-            for s, h in old.items():
-                signal.signal(s, h)
-        interrupted = self._stop is not None and self.step < d.steps
+                    bar.close()
+                if log is not None:
+                    log.close()
+        interrupted = self.stop.requested and self.step < d.steps
         if val_on and not interrupted and self.step % cfg.train.val_every != 0:
             self._validate()
         path = self.save()
         summary = {"step": self.step, "steps": d.steps, "finished": self.step >= d.steps and not interrupted,
-                   "interrupted_by": self._stop if interrupted else None, "bad_steps": self.bad_steps,
+                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.bad_steps,
                    "checkpoint": str(path), "cost": self.cost, "metrics": self.metrics}
         if summary["finished"]:
             text = json.dumps(json_safe(summary), indent=2, default=str)

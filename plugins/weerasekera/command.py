@@ -1,9 +1,11 @@
-"""``featrecon train-descriptor``: train the Weerasekera-style descriptor from posed RGB-D pairs.
+"""The command ``featrecon train-descriptor``: train the Weerasekera-style descriptor from posed RGB-D pairs.
+
+Registered through the ``featrecon_register_commands`` hook (:mod:`featrecon_plugins.weerasekera`).
 
 ``featrecon train-descriptor --data-root DIR [--format posed_rgbd|tum|kitti_pseudo] --out RUN_DIR
 [--config CFG] [--resume] [--val-root DIR] [--cost l1|cosine] [--device D] [--set descriptor.steps=N ...]``.
 ``kitti_pseudo`` is the folder written by ``featrecon export-pseudo-gt`` (posed RGB-D layout). The loss and
-the run directory are described in :mod:`featrecon.training.descriptor`; the checkpoint ``RUN_DIR/latest.pt``
+the run directory are described in :mod:`featrecon_plugins.weerasekera.trainer`; the checkpoint ``RUN_DIR/latest.pt``
 is what ``--feature weerasekera* --set feature.weights=RUN_DIR/latest.pt`` loads.
 """
 from __future__ import annotations
@@ -16,6 +18,8 @@ NAME = "train-descriptor"
 HELP = "train the dense descriptor with an epipolar matching cost-volume loss (ground truth or pseudo GT)"
 
 
+EXAMPLE = ("featrecon train-descriptor --config configs/descriptor/ground_truth.yaml "
+           "--data-root data/synth_posed --out runs/desc_gt --set descriptor.steps=500")
 def add_arguments(p) -> None:
     p.add_argument("--data-root", metavar="DIR", help="training pairs (sets data.root)")
     p.add_argument("--format", choices=("posed_rgbd", "tum", "kitti_pseudo"),
@@ -43,7 +47,7 @@ def config_from_args(args):
 
 
 def run(args) -> int:
-    from featrecon.training.descriptor import DescriptorTrainer
+    from featrecon_plugins.weerasekera.trainer import DescriptorTrainer
 
     cfg = config_from_args(args)
     trainer = DescriptorTrainer(cfg, args.out, resume=args.resume, cost=args.cost, val_root=args.val_root)

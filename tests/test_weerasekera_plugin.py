@@ -1,4 +1,6 @@
-"""Descriptor training (epipolar cost-volume loss, trainer, CLI) and pseudo-ground-truth export."""
+"""The weerasekera plugin package: descriptor training (epipolar cost-volume loss, trainer, the
+train-descriptor command registered by the plugin, its config section), the features, old
+checkpoints, and the pseudo-ground-truth export it trains on."""
 import json
 import math
 
@@ -6,17 +8,18 @@ import numpy as np
 import pytest
 import torch
 
+from featrecon.checkpoint import checkpoint_config, load_checkpoint, rng_state, save_checkpoint
 from featrecon.cli import main
-from featrecon.config import DescriptorConfig, load_config
+from featrecon.config import Config, from_dict, load_config, to_dict
 from featrecon.data.image_io import read_depth_png
 from featrecon.data.posed_rgbd import PosedRGBDPairs, read_scene
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import FeatreconError
 from featrecon.features import FeatureContext, build_feature
-from featrecon.models.descriptor_net import WeerasekeraDescriptor
 from featrecon.plugins import load_plugins
-from featrecon.training.checkpoint import load_checkpoint, save_checkpoint
-from featrecon.training.descriptor import DescriptorTrainer, descriptor_loss, project_hypotheses
+from featrecon_plugins.weerasekera.config import DescriptorConfig
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
+from featrecon_plugins.weerasekera.trainer import DescriptorTrainer, descriptor_loss, project_hypotheses
 
 W, H = 96, 32
 SMALL = ["descriptor.width=96", "descriptor.height=32", "descriptor.batch_size=2", "descriptor.pixels=256",
@@ -190,7 +193,7 @@ def test_cli_data_errors(kind, tmp_path, capsys):
 def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
     """Temporal model -> export-pseudo-gt -> posed RGB-D with chained VO poses -> train-descriptor."""
     from featrecon.data.loader import build_dataset
-    from featrecon.training.system import load_trained
+    from featrecon.models.loading import load_trained
     from featrecon.training.trainer import Trainer
 
     cfg = load_config(None, ["model.encoder=resnet18", "data.width=128", "data.height=40", "train.batch_size=1",
@@ -205,7 +208,8 @@ def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
     assert info["frames"] == 3 and info["views"] == 4 + 3 and list(info["scenes"]) == ["00"]
 
     # independent truth: the VO net's relative poses chained by hand, T_w<-t+1 = T_w<-t @ T_{t+1->t}
-    _, depth_net, vo_net = load_trained(ckpt)
+    trained = load_trained(ckpt)
+    depth_net, vo_net = trained.depth_net, trained.vo_net
     ds = build_dataset(cfg, "train")
     views = {r.name: r for r in read_scene(pseudo / "00")}
     T = np.eye(4)
@@ -250,3 +254,114 @@ def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
     fx = build_feature(load_plugins().features, "weerasekera_kitti", {"weights": str(run / "latest.pt")},
                        FeatureContext())
     assert fx(torch.rand(1, 3, 40, 128)).shape == (1, 32, 40, 128)
+
+
+# ------------------------------------------------------------------ the plugin package itself
+
+# The descriptor section exactly as the core config wrote it into every checkpoint before the
+# section moved into this plugin (DescriptorConfig defaults of featrecon 0.1.0).
+OLD_DESCRIPTOR_SECTION = {"format": "posed_rgbd", "steps": 2000, "batch_size": 4, "lr": 1e-3, "width": 256,
+                          "height": 80, "hypotheses": 32, "pixels": 512, "min_offset_px": 3.0, "temperature": 0.1,
+                          "levels": [0, 1, 2], "seed": 0}
+
+
+def _old_config(**descriptor) -> dict:
+    """A stored config in the old layout: the core sections plus a descriptor section."""
+    stored = to_dict(Config(sections={}))
+    stored["descriptor"] = {**OLD_DESCRIPTOR_SECTION, **descriptor}
+    return stored
+
+
+def test_train_descriptor_is_a_plugin_command(capsys):
+    from featrecon.cli import builtin_commands
+
+    assert "train-descriptor" not in {m.NAME for m in builtin_commands()}
+    entry = load_plugins().commands.get("train-descriptor")
+    assert entry.plugin == "weerasekera" and entry.factory().NAME == "train-descriptor"
+    with pytest.raises(SystemExit) as exc:
+        main(["train-descriptor", "--help"])
+    out = capsys.readouterr().out
+    assert exc.value.code == 0 and out.startswith("usage: featrecon train-descriptor")
+    for opt in ("--data-root", "--format", "--out", "--config", "--resume", "--val-root", "--cost", "--device",
+                "--set", "--debug"):
+        assert opt in out, opt
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "train-descriptor" in capsys.readouterr().out
+    sections = load_plugins().config_sections
+    assert sections.names() == ["descriptor"] and sections.get("descriptor").factory is DescriptorConfig
+
+
+def test_old_checkpoints_load_through_the_new_paths(posed, tmp_path):
+    """Checkpoints written before the move: a descriptor run's and a depth-VO run's (whose stored
+    config has the descriptor section), with and without the plugin's section installed."""
+    from featrecon.models.loading import build_networks, load_trained
+
+    torch.manual_seed(0)
+    net = WeerasekeraDescriptor()
+    old = _old_config(steps=2, width=W, height=H, batch_size=2, pixels=64, hypotheses=8)
+    old["data"]["root"], old["data"]["num_workers"], old["train"]["log_every"] = str(posed), 0, 1
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    save_checkpoint(tmp_path / "desc" / "latest.pt", {
+        "kind": "descriptor", "step": 2, "config": old, "cost": "l1", "models": {"descriptor": net.state_dict()},
+        "optimizer": opt.state_dict(), "rng": {**rng_state(), "sampling": torch.Generator().get_state()},
+        "sampler": {"samples": 4, "world_size": 1}, "bad_steps": 0, "metrics": {}})
+    ck = load_checkpoint(tmp_path / "desc" / "latest.pt", kind="descriptor")
+    assert checkpoint_config(ck).descriptor.steps == 2
+    fx = build_feature(load_plugins().features, "weerasekera", {"weights": str(tmp_path / "desc" / "latest.pt")},
+                       FeatureContext())
+    x = torch.rand(1, 3, H, W)
+    with torch.no_grad():
+        assert torch.equal(fx(x), net.eval()(x))
+    # the old run resumes under the new trainer (same section, one more step)
+    cfg = from_dict({**old, "descriptor": {**old["descriptor"], "steps": 3}})
+    summary = DescriptorTrainer(cfg, tmp_path / "desc", resume=True, quiet=True).run()
+    assert summary["finished"] and summary["step"] == 3
+
+    dvo = load_config(None, ["model.encoder=resnet18", "loss.temporal=true"])
+    depth_net, vo_net = build_networks(dvo)
+    stored = {**_old_config(), "model": to_dict(dvo)["model"]}
+    save_checkpoint(tmp_path / "dvo.pt", {"kind": "depth_vo", "step": 1, "config": stored,
+                                          "models": {"depth_net": depth_net.state_dict(),
+                                                     "vo_net": vo_net.state_dict()}})
+    trained = load_trained(tmp_path / "dvo.pt")
+    assert trained.cfg.model.encoder == "resnet18" and trained.vo_net is not None
+    assert trained.cfg.descriptor.steps == 2000  # the plugin is installed: its section is kept
+    assert not trained.depth_net.training
+    without = from_dict(load_checkpoint(tmp_path / "dvo.pt")["config"], sections={})
+    assert not hasattr(without, "descriptor") and without.model.encoder == "resnet18"
+
+
+def test_untrained_weights_build_a_fresh_seeded_net():
+    plugins = load_plugins()
+    before = torch.get_rng_state()
+    a = build_feature(plugins.features, "weerasekera", {"weights": "untrained:3"}, FeatureContext())
+    assert torch.equal(torch.get_rng_state(), before)  # the global RNG is left as it was
+    torch.manual_seed(3)
+    want = WeerasekeraDescriptor()
+    assert all(torch.equal(v, want.state_dict()[k]) for k, v in a.state_dict().items())
+    assert not a.training and not any(p.requires_grad for p in a.parameters())
+    b = build_feature(plugins.features, "weerasekera_kitti", {"weights": "untrained"}, FeatureContext())
+    torch.manual_seed(0)
+    assert torch.equal(b.state_dict()["blocks.0.0.weight"], WeerasekeraDescriptor().state_dict()["blocks.0.0.weight"])
+    with pytest.raises(Exception, match=r"untrained:SEED \(an integer\)"):
+        build_feature(plugins.features, "weerasekera", {"weights": "untrained:x"}, FeatureContext())
+
+
+def test_match_untrained_goes_through_the_feature(tmp_path, capsys):
+    from featrecon.data.image_io import write_rgb
+
+    g = np.random.default_rng(0)
+    left = g.random((32, 96, 3)).astype(np.float32)
+    write_rgb(tmp_path / "L.png", left)
+    write_rgb(tmp_path / "R.png", np.roll(left, -5, axis=1))
+    base = ["match", "--left", str(tmp_path / "L.png"), "--right", str(tmp_path / "R.png"), "--max-disp", "8",
+            "--pixels", "40,10"]
+    assert main(base + ["--features", "a=weerasekera,b=weerasekera", "--weights", "a=untrained:1",
+                        "--weights", "b=untrained:1", "--out", str(tmp_path / "o")]) == 0
+    res = json.loads((tmp_path / "o" / "matching.json").read_text())
+    assert res["curves"]["a"] == res["curves"]["b"]  # the same seed: the same net
+    capsys.readouterr()
+    assert main(base + ["--features", "a=weerasekera", "--weights", "a=untrained:x", "--out", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --features a: ") and "untrained:SEED" in err and "\n" not in err

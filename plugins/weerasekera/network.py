@@ -1,4 +1,4 @@
-"""Weerasekera-style dense descriptor network (as used by the released code).
+"""The network: a Weerasekera-style dense descriptor (as used by the released code).
 
 ``levels`` levels (default 5) from full resolution down to 1/2^(levels-1). Level 0:
 three 3x3 convs (3 -> C -> C -> C), ReLU after the first two. Level l > 0 starts with a

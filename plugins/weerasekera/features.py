@@ -1,15 +1,18 @@
-"""``weerasekera`` (+ presets): the frozen Weerasekera-style dense descriptor.
+"""The feature registrations: ``weerasekera`` (+ presets), the frozen Weerasekera-style dense descriptor.
 
 images ``(B, 3, H, W)`` RGB in [0, 1] -> descriptors ``(B, 32, H, W)`` (stride 1): the
-full-resolution output of :class:`featrecon.models.WeerasekeraDescriptor`.
+full-resolution output of :class:`featrecon_plugins.weerasekera.network.WeerasekeraDescriptor`.
 
 ``feature.weights=PATH`` (required) is either
 
 * a checkpoint written by ``featrecon train-descriptor``
-  (:func:`featrecon.training.checkpoint.load_checkpoint` with ``kind="descriptor"``; the
+  (:func:`featrecon.checkpoint.load_checkpoint` with ``kind="descriptor"``; the
   weights are ``models["descriptor"]``), or
 * a bare state dict, ``torch.save(descriptor.state_dict(), PATH)`` (a ``module.`` prefix
-  is stripped).
+  is stripped), or
+* ``untrained`` / ``untrained:SEED``: a freshly initialised 32-ch net (torch seed SEED,
+  default 0; the global RNG is left as it was) -- the "untrained network" baseline, e.g.
+  ``featrecon match --weights LABEL=untrained:3``.
 
 The number of channels and levels is read from the state dict itself (``blocks.{l}.0``
 convs), so descriptors of any width load. Three names are registered, differing only
@@ -24,9 +27,8 @@ import os
 
 import torch
 
-from featrecon import hookimpl
 from featrecon.errors import CheckpointError, PluginError
-from featrecon.models.descriptor_net import WeerasekeraDescriptor
+from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 OPTIONS = ("weights",)
 PRESETS = {
@@ -40,7 +42,7 @@ PRESETS = {
 
 def _state_dict(path: str, name: str) -> dict:
     """The descriptor state dict in ``path`` (featrecon checkpoint or bare state dict)."""
-    from featrecon.training.checkpoint import FORMAT, load_checkpoint
+    from featrecon.checkpoint import FORMAT, load_checkpoint
 
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
@@ -67,7 +69,7 @@ def _state_dict(path: str, name: str) -> dict:
 
 def load_descriptor(path: str, name: str = "weerasekera") -> WeerasekeraDescriptor:
     """Build a :class:`WeerasekeraDescriptor` sized from, and loaded with, the weights in ``path``."""
-    from featrecon.training.checkpoint import load_state
+    from featrecon.checkpoint import load_state
 
     if not path:
         raise PluginError(f"feature {name!r} needs feature.weights=PATH: a checkpoint from "
@@ -92,16 +94,38 @@ def load_descriptor(path: str, name: str = "weerasekera") -> WeerasekeraDescript
     return model
 
 
+UNTRAINED = "untrained"
+
+
+def untrained_descriptor(weights: str, name: str = "weerasekera") -> WeerasekeraDescriptor:
+    """``weights`` = ``untrained`` or ``untrained:SEED`` -> a fresh, frozen 32-ch net (seeded, RNG state kept)."""
+    seed_text = weights.partition(":")[2] or "0"
+    try:
+        seed = int(seed_text)
+    except ValueError:
+        raise PluginError(f"feature.weights={weights}: expected {UNTRAINED} or {UNTRAINED}:SEED (an integer) "
+                          f"(feature {name!r})") from None
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = WeerasekeraDescriptor()
+    model.eval()
+    model.requires_grad_(False)
+    return model
+
+
 def _factory(name: str):
     def build(options: dict, context) -> WeerasekeraDescriptor:  # noqa: ARG001 - frozen: no context needed
         unknown = sorted(set(options) - set(OPTIONS))
         if unknown:
             raise PluginError(f"feature.{unknown[0]}: unknown option for feature {name!r} (options: weights)")
-        return load_descriptor(str(options.get("weights") or ""), name)
+        weights = str(options.get("weights") or "")
+        if weights.split(":")[0] == UNTRAINED:
+            return untrained_descriptor(weights, name)
+        return load_descriptor(weights, name)
     return build
 
 
-@hookimpl
-def featrecon_register_features(registry):
+def register(registry) -> None:
+    """The three feature names (same net, same metadata but their descriptions)."""
     for name, description in PRESETS.items():
         registry.add(name, _factory(name), channels=32, stride=1, trainable=False, description=description)

@@ -1,9 +1,12 @@
 """Checkpoints: written atomically, loaded safely, enough to rebuild the models alone.
 
+A low floor of the package: it needs only the config, the errors and atomic file writes, so
+trainers, evaluation, model loading (:mod:`featrecon.models.loading`) and plugins all build on it.
+
 A checkpoint is a dict of plain types and tensors only, so it loads with
 ``torch.load(weights_only=True)`` (a pickle that would execute code is refused):
 
-    {"format": "featrecon-checkpoint", "version": 1, "kind": "depth_vo" | "descriptor",
+    {"format": "featrecon-checkpoint", "version": 1, "kind": "depth_vo" (featrecon train) | a plugin trainer's,
      "step": int, "config": <featrecon.config.to_dict(cfg)>, "models": {name: state_dict},
      "optimizer": state_dict, "scheduler": state_dict, "rng": {...}, "sampler": {...},
      "metrics": {...}, "featrecon_version": str}
@@ -67,7 +70,7 @@ def _unpickling_reason(exc: Exception) -> str:
     named = [ln for ln in lines if "GLOBAL" in ln or "Unsupported" in ln]
     if named:  # e.g. "WeightsUnpickler error: Unsupported global: GLOBAL posix.system was not an allowed ..."
         return named[0].replace("WeightsUnpickler error: ", "").split(" Please use")[0]
-    boiler = ("Weights only load failed", "Please file an issue", "Check the documentation")
+    boiler = ("Weights only load failed", "Please file an", "Check the documentation")
     return next((ln for ln in lines if not ln.startswith(boiler)), lines[0] if lines else type(exc).__name__)
 
 

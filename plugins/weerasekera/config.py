@@ -1,0 +1,49 @@
+"""The ``descriptor:`` config section of descriptor training (``featrecon train-descriptor``).
+
+Registered through the ``featrecon_register_config_sections`` hook, so that YAML files,
+``--set descriptor.KEY=VALUE`` and ``cfg.descriptor`` work as for the core sections, and
+stored in every checkpoint's config. The trainer also reads ``train.log_every``,
+``train.ckpt_every``, ``train.val_every``, ``train.max_bad_steps``, ``train.device``,
+``train.deterministic``, ``train.flush_denormal`` and ``data.root``, ``data.num_workers``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from featrecon.errors import ConfigError
+
+SECTION = "descriptor"
+FORMATS = ("posed_rgbd", "tum", "kitti_pseudo")
+
+
+@dataclass
+class DescriptorConfig:
+    format: str = "posed_rgbd"  # posed_rgbd | tum | kitti_pseudo
+    steps: int = 2000  # training iterations
+    batch_size: int = 4
+    lr: float = 1e-3
+    width: int = 256  # training resolution
+    height: int = 80
+    hypotheses: int = 32  # depth hypotheses sampled along the epipolar line
+    pixels: int = 512  # reference pixels sampled per image
+    min_offset_px: float = 3.0  # negatives at least this far (pixels) from the true match
+    temperature: float = 0.1  # softmax temperature of the matching cost cross-entropy
+    levels: list[int] = field(default_factory=lambda: [0, 1, 2])  # supervised levels (0 = full res)
+    seed: int = 0
+
+
+CHOICES = {"format": FORMATS}
+POSITIVE = ("batch_size", "lr", "width", "height", "hypotheses", "pixels", "temperature")
+NON_NEGATIVE = ("steps",)
+
+
+def validate(section: DescriptorConfig) -> None:
+    for lvl in section.levels:
+        if not 0 <= lvl <= 4:
+            raise ConfigError(f"{SECTION}.levels: levels must be in 0..4, got {lvl}")
+
+
+def register(registry) -> None:
+    """``registry.add("descriptor", DescriptorConfig, ...)`` with the section's checks."""
+    registry.add(SECTION, DescriptorConfig, choices=CHOICES, positive=POSITIVE, non_negative=NON_NEGATIVE,
+                 validate=validate, description="descriptor training (train-descriptor)")
