@@ -538,6 +538,47 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+# ------------------------------------------------------------- packaged configs
+
+#: The configs that ship with the package (the repository's configs/ links here).
+PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"
+#: Where a bare name is looked up, per kind, in order.
+_NAME_DIRS = {"config": ("rows", "rows/plus", "descriptor", "."), "suite": ("ablation",)}
+
+
+def packaged_configs(kind: str = "config") -> dict[str, Path]:
+    """``{name: path}`` of the packaged configs of ``kind`` (``config``: rows, their deltas, the
+    descriptor's and the top-level files; ``suite``: the ablation suites); the first folder of
+    :data:`_NAME_DIRS` wins a name."""
+    out: dict[str, Path] = {}
+    for sub in _NAME_DIRS[kind]:
+        for f in sorted((PACKAGED_CONFIGS / sub).glob("*.yaml")):
+            out.setdefault(f.stem, f)
+    return out
+
+
+def resolve_config_path(path: str | os.PathLike, kind: str = "config") -> Path:
+    """A config (or suite) argument -> its file: an existing path; a packaged name (``baseline``,
+    ``synthetic_quick``); or a path of the repository's layout (``configs/rows/baseline.yaml``)
+    read from the package when it is not on disk (an installed wheel). ConfigError otherwise."""
+    p = Path(path).expanduser()
+    if p.exists():
+        return p
+    text = str(path)
+    if p.suffix == "" and "/" not in text and os.sep not in text:
+        found = packaged_configs(kind).get(text)
+        if found is not None:
+            return found
+    parts = p.parts
+    if len(parts) > 1 and parts[0] == "configs":
+        inside = PACKAGED_CONFIGS.joinpath(*parts[1:])
+        if inside.exists():
+            return inside
+    names = ", ".join(packaged_configs(kind))
+    raise ConfigError(f"{path}: {'suite' if kind == 'suite' else 'config'} file not found "
+                      f"(packaged names: {names}; featrecon config list)")
+
+
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None,
                 updates: dict | None = None, sections: Any = None) -> Config:
     """Defaults <- YAML file (and its bases) <- ``updates`` dict <- ``--set`` overrides.
@@ -550,7 +591,7 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
     cfg = Config(sections=sections)
     explicit: set = set()
     if path:
-        p = Path(path)
+        p = resolve_config_path(path)
         _merge(cfg, _read_yaml(p.resolve()), "", f"{p}: ", explicit)
     if updates:
         _merge(cfg, updates, "", "", explicit)

@@ -63,6 +63,7 @@ from typing import Any
 
 import yaml
 
+from featrecon.config import resolve_config_path
 from featrecon.errors import ConfigError
 
 __all__ = ["PAPER_ROWS", "ARTIFACT_KINDS", "RowSpec", "ArtifactSpec", "EvalSpec", "Suite", "load_suite",
@@ -360,7 +361,7 @@ def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) 
 
 def load_suite(path: str | Path, overrides: list[str] | None = None) -> Suite:
     """Read and validate a suite file; ``overrides``: ``--set`` strings on dotted suite keys."""
-    p = Path(path)
+    p = resolve_config_path(path, "suite")  # a file, or a packaged suite's name (synthetic_quick)
     try:
         doc = yaml.safe_load(p.read_text())
     except FileNotFoundError:
