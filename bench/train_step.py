@@ -48,7 +48,7 @@ def build(device, feature="rgb", channels_last=False, compile_nets=False, overri
     cfg = load_config(None, [f"feature.name={feature}", *overrides])
     depth_net, vo_net = build_networks(cfg)
     plugins = load_plugins(warn=False)
-    fx = build_feature(plugins.features, feature, {"weights": "", "detach": False}, FeatureContext(depth_net=depth_net))
+    fx = build_feature(plugins.features, feature, {"weights": ""}, FeatureContext(depth_net=depth_net))
     system = DepthVOSystem(cfg, depth_net, vo_net, fx).to(device)
     if channels_last:
         system.to(memory_format=torch.channels_last)

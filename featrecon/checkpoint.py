@@ -52,15 +52,21 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None, map_locati
             ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
         raise CheckpointError(f"{path}: refused to load: not a plain-data checkpoint "
-                              f"({_unpickling_reason(exc)[:160]})") from None
+                              f"({' '.join(_unpickling_reason(exc).split())}); {_expected(kind)}") from None
     except Exception as exc:  # truncated zip, garbage bytes, ...
-        detail = " ".join(str(exc).split())[:120]
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {detail})") from None
+        detail = " ".join(str(exc).split())
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {detail}); "
+                              f"{_expected(kind)}") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a featrecon checkpoint (no 'format: {FORMAT}' entry)")
+        raise CheckpointError(f"{path}: not a featrecon checkpoint (no 'format: {FORMAT}' entry); {_expected(kind)}")
     if kind is not None and ckpt.get("kind") != kind:
         raise CheckpointError(f"{path}: expected a {kind!r} checkpoint, got {ckpt.get('kind')!r}")
     return ckpt
+
+
+def _expected(kind: str | None) -> str:
+    what = f"a {kind!r} checkpoint" if kind else "a checkpoint"
+    return f"expected {what} written by featrecon (torch.save of a dict with 'format: {FORMAT}', e.g. latest.pt)"
 
 
 def _unpickling_reason(exc: Exception) -> str:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import importlib.util
 import os
 import sys
 import typing
@@ -31,6 +32,7 @@ from typing import Any
 import yaml
 
 from featrecon.errors import ConfigError
+from featrecon.plugins import load_plugins
 
 
 @dataclass
@@ -77,6 +79,9 @@ class ModelConfig:
     min_depth: float = 0.1  # sigmoid head: nearest depth (m)
     max_depth: float = 100.0  # sigmoid head: farthest depth (m)
     checkpoint_encoder: bool = False  # gradient checkpointing of encoder stages
+    # inverse depth at this many scales (1 = the paper's single scale; 2..4 add outputs at strides
+    # 2, 4, 8 of the learnable decoder, which the loss term multiscale reads)
+    scales: int = 1
 
 
 @dataclass
@@ -103,7 +108,8 @@ class LossConfig:
 class FeatureConfig:
     name: str = ""  # registered feature plugin for the feature loss; empty = none
     weights: str = ""  # checkpoint / weights file the feature needs
-    # trainable features (depth_decoder): stop the feature loss's gradients into the feature map.
+    # trainable features (a feature of the depth net under training): stop the feature loss's gradients into
+    # the feature map.
     # false lets the net shrink its own features to lower L_fr: measured, Depth Feat. collapsed
     # to a constant depth within 150 steps (featrecon/training/system.py)
     detach: bool = True
@@ -154,6 +160,10 @@ class EvalConfig:
     median_scaling: bool = False  # per-image median scaling (monocular models only)
     crop: str = "garg"  # garg | none
     grid_frames: int = 4  # frames shown in the depth PNG grid
+    # VO segment lengths (m) of the KITTI odometry metric; empty: KITTI's 100..800 m, or -- when
+    # a test sequence is too short for them -- lengths that fit it (featrecon/evaluation/vo_eval.py)
+    vo_lengths: list[float] = field(default_factory=list)
+    vo_step: int = 10  # start frames of the segments, every vo_step frames
 
 
 @dataclass(eq=False)
@@ -227,8 +237,6 @@ def plugin_sections(registry: Any = None) -> dict[str, SectionSpec]:
             return _default_sections
         if _loading:  # a Config built while the plugins themselves load: no plugin sections yet
             return {}
-        from featrecon.plugins import load_plugins
-
         _loading = True
         try:
             registry = load_plugins(warn=False).config_sections
@@ -275,7 +283,7 @@ _CHOICES = {
 }
 _POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train.eps", "train.lr_step",
              "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
-             "train.max_bad_steps", "train.val_batches", "model.min_depth", "model.max_depth",
+             "train.max_bad_steps", "train.val_batches", "eval.vo_step", "model.min_depth", "model.max_depth",
              "train.bias_lr_mult", "model.bilinear_gain")
 _NON_NEGATIVE = ("train.steps", "data.num_workers", "train.weight_decay",
                  "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
@@ -305,6 +313,10 @@ def validate(cfg: Config) -> Config:
             raise ConfigError(f"loss.terms.{name}: must be a non-negative weight, got {w!r}")
     if len(cfg.train.betas) != 2 or not all(0 <= b < 1 for b in cfg.train.betas):
         raise ConfigError(f"train.betas: expected two numbers in [0, 1), got {cfg.train.betas}")
+    if not 1 <= cfg.model.scales <= 4:
+        raise ConfigError(f"model.scales: must be 1..4, got {cfg.model.scales}")
+    if cfg.model.scales > 1 and cfg.model.decoder != "learnable":
+        raise ConfigError(f"model.scales={cfg.model.scales}: needs model.decoder=learnable (got {cfg.model.decoder})")
     if not cfg.model.min_depth < cfg.model.max_depth:
         raise ConfigError(f"model.min_depth: must be below model.max_depth ({cfg.model.max_depth}), "
                           f"got {cfg.model.min_depth}")
@@ -540,8 +552,8 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 # ------------------------------------------------------------- packaged configs
 
-#: The configs that ship with the package (the repository's configs/ links here).
-PACKAGED_CONFIGS = Path(__file__).resolve().parent / "configs"
+#: The configs that ship with featrecon: the repository's configs/, installed as package featrecon_configs.
+PACKAGED_CONFIGS = Path(importlib.util.find_spec("featrecon_configs").origin).resolve().parent
 #: Where a bare name is looked up, per kind, in order.
 _NAME_DIRS = {"config": ("rows", "rows/plus", "descriptor", "."), "suite": ("ablation",)}
 

@@ -2,7 +2,7 @@
 
 1. for each of the config's ``prerequisites`` (configs/demo.yaml): render the ground truth it
    trains on (the training sequences' posed RGB-D twin, cached), then run its command through
-   the command registry (:func:`featrecon.cli.run_command`) -- in the shipped config the
+   the command registry (:func:`featrecon.commands.run_command`) -- in the shipped config the
    descriptor training whose checkpoint the feature loss uses;
 2. train the main job (configs/demo.yaml: Temporal + feature loss);
 3. evaluate depth (both caps, no median scaling) and VO on the held-out sequences;
@@ -21,8 +21,16 @@ from pathlib import Path
 
 import yaml
 
-from featrecon.config import load_config
+from featrecon.commands import run_command
+from featrecon.config import load_config, set_value
+from featrecon.data.builtin import default_cache_dir
+from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 from featrecon.errors import ConfigError
+from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
+from featrecon.evaluation.depth_metrics import metrics_markdown
+from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
+from featrecon.evaluation.vo_report import vo_markdown
+from featrecon.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "demo.yaml"
@@ -59,9 +67,6 @@ def prerequisites(path: Path = CONFIG) -> list[dict]:
 
 def _render_ground_truth(cfg, layout: str) -> Path:
     """The training sequences of the synthetic config, rendered once (cached) in ``layout``."""
-    from featrecon.data.builtin import default_cache_dir
-    from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
-
     sc = cfg.data.synthetic
     return ensure_synthetic_dataset(default_cache_dir(cfg.data), sequences=sc.sequences - sc.test_sequences,
                                     frames=sc.frames, width=cfg.data.width, height=cfg.data.height, seed=sc.seed,
@@ -70,8 +75,6 @@ def _render_ground_truth(cfg, layout: str) -> Path:
 
 def _run_prerequisite(p: dict, run: Path, data: Path | None, overrides: list[str]) -> int:
     """``featrecon COMMAND ...`` for prerequisite ``p`` in ``run``; its exit status."""
-    from featrecon.cli import run_command
-
     argv = ["--config", str(CONFIG), "--out", str(run)]
     if data is not None:
         argv += ["--data-root", str(data)]
@@ -84,12 +87,6 @@ def _run_prerequisite(p: dict, run: Path, data: Path | None, overrides: list[str
 
 
 def main(argv=None) -> int:
-    from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
-    from featrecon.evaluation.depth_metrics import metrics_markdown
-    from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
-    from featrecon.evaluation.vo_report import vo_markdown
-    from featrecon.training.trainer import Trainer
-
     out = Path(os.environ.get("FEATRECON_DEMO_OUT", "runs/demo"))
     prereqs = prerequisites(CONFIG)
     overrides = []
@@ -124,8 +121,6 @@ def main(argv=None) -> int:
         else:
             print(f"done already: {run}")
         if p["into"]:
-            from featrecon.config import set_value
-
             set_value(cfg, p["into"], str(run / p["output"]))
 
     next_stage(f"Temporal + feature loss '{cfg.feature.name}' ({cfg.train.steps} steps, "

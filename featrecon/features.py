@@ -2,15 +2,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from torch import nn
 
+from featrecon.config import Config, get, set_value
 from featrecon.errors import ConfigError, PluginError
-
-if TYPE_CHECKING:
-    from featrecon.config import Config
 
 
 class FeatureExtractor(nn.Module):
@@ -89,8 +87,6 @@ def resolve_feature_requirements(cfg: Config, plugins) -> Config:
     A value the user set explicitly to something else is a ConfigError; a default is
     switched (e.g. ``--feature depth_decoder`` selects the learnable decoder).
     """
-    from featrecon.config import get, set_value
-
     if not cfg.feature.name:
         return cfg
     entry = plugins.features.get(cfg.feature.name)

@@ -61,7 +61,9 @@ class StepData:
     ``depth`` (B, 1, H, W), ``features`` with the learnable decoder) plus ``T_temporal``;
     views: the synthesised views; warp(source, depth, T, K_ref, K_src, fill=None) ->
     (warped, valid), the system's float32 inverse warp (:func:`featrecon.geometry.inverse_warp`);
-    out_of_view: ``loss.out_of_view``; feature: the run's feature extractor or None.
+    out_of_view: ``loss.out_of_view``; feature: the run's feature extractor or None;
+    image_fill: (1, 3, 1, 1) what an out-of-view tap of an image samples (``loss.fill_rgb``
+    under ``loss.out_of_view=mean``), else None.
     """
 
     batch: dict
@@ -71,6 +73,7 @@ class StepData:
     warp: Callable[..., tuple]
     out_of_view: str
     feature: Any = None
+    image_fill: torch.Tensor | None = None
     extra: dict = field(default_factory=dict)  # room for what one term computes for another
 
 

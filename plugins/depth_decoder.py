@@ -53,8 +53,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from featrecon import hookimpl
-from featrecon.errors import PluginError
+from featrecon.errors import FeatreconError, PluginError
 from featrecon.features import FeatureExtractor, flag_option
+from featrecon.models.loading import load_trained
 
 NAME = "depth_decoder"
 OPTIONS = ("weights", "normalize", "center", "center_momentum")
@@ -116,9 +117,6 @@ class DepthDecoderFeature(FeatureExtractor):
 
 def _checkpoint_depth_net(path: str, device) -> nn.Module:
     """The depth net (eval mode, on ``device``) of a ``featrecon train`` checkpoint."""
-    from featrecon.errors import FeatreconError
-    from featrecon.models.loading import load_trained
-
     try:
         depth_net = load_trained(path, device=device).depth_net
     except FeatreconError as exc:

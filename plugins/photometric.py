@@ -23,6 +23,9 @@ Terms:
   reprojection). Where not moving explains a pixel better than the warp (static scenes,
   objects moving with the camera), that pixel's loss is the identity error, which has no
   gradient: it is masked. Reports ``automask_frac``, the fraction of pixels masked.
+* ``multiscale``: the error (``combine``: ``min`` (default), ``sum`` or ``automask``) of the
+  depth net's coarser outputs (``model.scales`` 2..4), each upsampled to full resolution and
+  warped again, averaged over those scales (:class:`MultiScale`).
 
 Out-of-view taps follow ``loss.out_of_view`` as for ``ir`` (the synthesised views arrive
 with the rule applied); ``loss.out_of_view=ignore`` masks them out of every view's error
@@ -37,6 +40,7 @@ import torch.nn.functional as F
 
 from featrecon import hookimpl
 from featrecon.errors import ConfigError
+from featrecon.losses import fill_out_of_view
 from featrecon.objective import LossTerm, StepData
 
 ERRORS = ("ssim_l1", "l1")
@@ -108,13 +112,20 @@ class Photometric(LossTerm):
         return photometric_error(a, b, self.error, self.alpha, self.window)
 
     def forward(self, step: StepData) -> dict:
+        return self._parts(step)
+
+    def _combined(self, step: StepData) -> torch.Tensor:
+        return self._parts(step, "value")["value"]
+
+    def _parts(self, step: StepData, name: str | None = None) -> dict:
+        name = name or self.name
         ref = step.ref
         errs = [self._rho(ref, v.synth) for v in step.views]
         masks = [v.mask for v in step.views]
         if self.combine == "sum":
-            parts = {f"{self.name}_{v.name}": _reduce(e, m, self.reduction, ref.shape[1])
+            parts = {f"{name}_{v.name}": _reduce(e, m, self.reduction, ref.shape[1])
                      for v, e, m in zip(step.views, errs, masks)}
-            parts[self.name] = sum(parts.values(), ref.new_zeros(()))
+            parts[name] = sum(parts.values(), ref.new_zeros(()))
             return parts
         big = torch.finfo(ref.dtype).max
         # a masked-out tap (loss.out_of_view=ignore) never wins the minimum
@@ -124,19 +135,55 @@ class Photometric(LossTerm):
             candidates += [self._rho(ref, v.live) for v in step.views]
         best, which = torch.stack(candidates, 0).min(0)
         seen = best < big
-        parts = {self.name: _reduce(torch.where(seen, best, torch.zeros_like(best)), None if seen.all() else seen,
+        parts = {name: _reduce(torch.where(seen, best, torch.zeros_like(best)), None if seen.all() else seen,
                                     self.reduction, ref.shape[1])}
         if self.combine == "automask":
             parts["automask_frac"] = (which >= len(errs)).float().mean().detach()
         return parts
 
 
+class MultiScale(Photometric):
+    """``multiscale``: the photometric term of the depth net's coarser outputs.
+
+    Each coarser inverse depth of ``outputs["inv_depth_scales"]`` (``model.scales`` > 1) is
+    upsampled bilinearly to full resolution, every live view is warped again with it, and
+    the chosen error (``combine``: sum over views, min, or automask) is averaged over these
+    scales. The full-resolution output stays with the run's other image term (``ir``,
+    ``ssim_l1``, ...), so ``{ir: 0, min_reprojection: 1, multiscale: 1}`` is monodepth2-like
+    over scales 0-3 (there: the mean of all four). Reports ``multiscale_s<k>`` per scale.
+    """
+
+    def forward(self, step: StepData) -> dict:
+        scales = step.outputs.get("inv_depth_scales")
+        if not scales or len(scales) < 2:
+            raise ConfigError("loss term multiscale: the depth net has one output scale; set model.scales=2..4 "
+                              "(with model.decoder=learnable)")
+        size = step.ref.shape[-2:]
+        parts, values = {}, []
+        for k, inv in enumerate(scales[1:], start=1):
+            inv_full = F.interpolate(inv.float(), size=size, mode="bilinear", align_corners=False)
+            depth = 1.0 / (inv_full + 1e-4)
+            views = []
+            for v in step.views:
+                warped, valid = step.warp(v.live, depth, v.T, v.K_ref, v.K_live, step.image_fill)
+                synth, mask = fill_out_of_view(warped, valid, v.live, step.out_of_view)
+                views.append(type(v)(v.name, v.live, v.T, v.K_ref, v.K_live, warped, valid, synth, mask))
+            sub = StepData(batch=step.batch, ref=step.ref, outputs=step.outputs, views=views, warp=step.warp,
+                           out_of_view=step.out_of_view, feature=step.feature, image_fill=step.image_fill)
+            value = self._combined(sub)
+            parts[f"multiscale_s{k}"] = value
+            values.append(value)
+        parts["multiscale"] = sum(values) / len(values)
+        return parts
+
+
 def _factory(name: str, combine: str):
     def build(options: dict, context) -> Photometric:
-        allowed = {"error", "alpha", "window"}
+        allowed = {"error", "alpha", "window"} | ({"combine"} if name == "multiscale" else set())
         unknown = sorted(set(options) - allowed)
         if unknown:
-            raise ConfigError(f"loss.options.{name}.{unknown[0]}: unknown option (options: alpha, error, window)")
+            raise ConfigError(f"loss.options.{name}.{unknown[0]}: unknown option (options: "
+                              f"{', '.join(sorted(allowed))})")
         error = str(options.get("error", "ssim_l1"))
         window = str(options.get("window", "box"))
         try:
@@ -149,7 +196,17 @@ def _factory(name: str, combine: str):
             raise ConfigError(f"loss.options.{name}.window: expected one of {', '.join(WINDOWS)}, got {window!r}")
         if not 0.0 <= alpha <= 1.0:
             raise ConfigError(f"loss.options.{name}.alpha: expected a number in [0, 1], got {options.get('alpha')!r}")
-        return Photometric(name, combine, error, alpha, window, context.config.loss.reduction)
+        how = combine
+        if name == "multiscale":
+            how = {"sum": "sum", "min": "min", "automask": "automask"}.get(str(options.get("combine", "min")))
+            if how is None:
+                raise ConfigError(f"loss.options.multiscale.combine: expected one of sum, min, automask, "
+                                  f"got {options.get('combine')!r}")
+            if context.config.model.scales < 2:
+                raise ConfigError("loss.terms.multiscale: needs model.scales=2..4 (coarser outputs of the learnable "
+                                  f"decoder), got model.scales={context.config.model.scales}")
+            return MultiScale(name, how, error, alpha, window, context.config.loss.reduction)
+        return Photometric(name, how, error, alpha, window, context.config.loss.reduction)
 
     return build
 
@@ -162,3 +219,6 @@ def featrecon_register_loss_terms(registry) -> None:
                  description="per-pixel minimum photometric error over the views (occlusions)")
     registry.add("automask", _factory("automask", "automask"),
                  description="minimum reprojection that also competes with the unwarped views (masks static pixels)")
+    registry.add("multiscale", _factory("multiscale", "min"),
+                 description="photometric error of the coarser depth outputs upsampled to full resolution "
+                             "(model.scales=2..4)")

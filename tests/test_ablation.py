@@ -180,12 +180,12 @@ class _BuildPlugin:
 
 
 def test_command_artifact_runs_a_registered_command(tmp_path, monkeypatch, capsys):
-    import featrecon.cli as cli
+    import featrecon.commands as commands
     from featrecon.ablation.planner import artifact_output
     from featrecon.ablation.steps import execute_step
 
-    real = cli.load_plugins
-    monkeypatch.setattr(cli, "load_plugins", lambda warn=True: real(extra=[("build", _BuildPlugin())], warn=warn))
+    real = commands.load_plugins
+    monkeypatch.setattr(commands, "load_plugins", lambda warn=True: real(extra=[("build", _BuildPlugin())], warn=warn))
     (tmp_path / "c.yaml").write_text("{}\n")
     doc = {"rows": {"nyuv2_feat": {"weights": "thing", "config": "c.yaml"}},
            "artifacts": {"gdata": {"kind": "render_posed_rgbd", "sequences": 1, "frames": 2, "width": 32,

@@ -283,7 +283,11 @@ def test_traceback_only_with_debug_in_a_real_process(fx):
     plain, debug = _cli(*bad), _cli(*bad, "--debug")
     assert plain.returncode == 2 and "Traceback" not in plain.stderr
     assert [ln for ln in plain.stderr.splitlines() if ln.strip()] == _error_lines(plain.stderr)
-    assert _error_lines(plain.stderr)[0].startswith(f"error: {_p(fx, 'trunc.pt')}: not a readable checkpoint")
+    line = _error_lines(plain.stderr)[0]
+    assert line.startswith(f"error: {_p(fx, 'trunc.pt')}: not a readable checkpoint")
+    # the whole message (torch's reason uncut) and what was expected instead
+    assert line.endswith("expected a 'depth_vo' checkpoint written by featrecon (torch.save of a dict with "
+                         "'format: featrecon-checkpoint', e.g. latest.pt)"), line
     assert debug.returncode != 0 and "Traceback" in debug.stderr and "CheckpointError" in debug.stderr
     with pytest.raises(FeatreconError):  # the global flag, before the command name
         main(["--debug", *bad])

@@ -5,7 +5,6 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -19,6 +18,8 @@ from featrecon.data.kitti_files import read_poses
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, DataError, PluginError
 from featrecon.plugins import hookimpl, load_plugins
+
+from fake_distribution import fake_distribution as _fake_distribution
 
 FRAMES = 30  # ~5 m a frame: one 100 m KITTI segment fits, so eval-vo has something to evaluate
 TINY = ["data.width=128", "data.height=40", "train.batch_size=2", "data.num_workers=0", "train.log_every=1",
@@ -52,17 +53,6 @@ PLUGIN = """
                                                       layout="sequences/00/image_2"))
         registry.add("fake_plain", factory, description="test plugin: no capabilities declared")
 """
-
-
-def _fake_distribution(root, dist, version, entry_points, modules):
-    """Write an installed-looking distribution (dist-info + modules) under ``root`` (as tests/test_plugins.py)."""
-    info = root / f"{dist}-{version}.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n")
-    (info / "entry_points.txt").write_text(
-        "[featrecon]\n" + "".join(f"{k} = {v}\n" for k, v in entry_points.items()))
-    for name, src in modules.items():
-        (root / f"{name}.py").write_text(textwrap.dedent(src))
 
 
 def _sets(items):

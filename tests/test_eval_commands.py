@@ -169,7 +169,12 @@ def test_eval_vo_cli(setup, capsys):
     assert rep["t_err"] == pytest.approx(oracle["t_err"], rel=1e-6)
     assert rep["r_err"] == pytest.approx(oracle["r_err"], rel=1e-6, abs=1e-9)
     assert rep["ate"]["rmse"] == pytest.approx(np.sqrt(np.mean(np.sum((gt[:, :3, 3] - poses[:, :3, 3]) ** 2, 1))))
-    for png in ("00_trajectory.png", "00_errors_by_length.png"):
+    pngs = ["00_trajectory.png"]
+    if sum(1 for v in rep["per_length"].values() if v["n"]) >= 2:  # one length is a table row, not a plot
+        pngs.append("00_errors_by_length.png")
+    else:
+        assert not (out / "00_errors_by_length.png").exists()
+    for png in pngs:
         img = cv2.imread(str(out / png), cv2.IMREAD_COLOR)
         assert img is not None and img.size > 0
     line = next(ln for ln in captured.out.splitlines() if ln.startswith("00:"))
@@ -345,7 +350,7 @@ def test_trajectory_from_relative_matches_gt_with_camera_offset(setup, tmp_path)
 
 def test_synthetic_registry_defaults(setup, capsys):
     """--dataset synthetic renders into data.cache_dir: no crop by default, the held-out sequence for VO,
-    exit 1 when that trajectory is too short for a 100 m segment."""
+    segment lengths that fit its short trajectory; exit 1 when explicit lengths leave no segment."""
     base = setup["base"] / "syn"
     sets = [f"data.cache_dir={base / 'cache'}", "data.synthetic.sequences=2", "data.synthetic.frames=6",
             "data.synthetic.test_sequences=1"]
@@ -355,7 +360,59 @@ def test_synthetic_registry_defaults(setup, capsys):
     res = json.loads((base / "d" / "metrics.json").read_text())
     assert res["dataset"] == "synthetic" and res["crop"] == "none" and res["n_images"] == 5
     capsys.readouterr()
-    assert main(["eval-vo", "--checkpoint", ck, "--dataset", "synthetic", "--out", str(base / "v"), *over]) == 1
+    assert main(["eval-vo", "--checkpoint", ck, "--dataset", "synthetic", "--out", str(base / "v"), *over]) == 0
+    cap = capsys.readouterr()
+    assert "segments 0" not in cap.out
+    assert "chosen to fit the shortest test sequence" in (base / "v" / "vo_metrics.md").read_text()
+    assert len(read_poses(base / "v" / "01.txt")) == 6 and not (base / "v" / "00.txt").exists()
+    assert main(["eval-vo", "--checkpoint", ck, "--dataset", "synthetic", "--out", str(base / "v100"), *over,
+                 "--set", "eval.vo_lengths=[100]"]) == 1
     cap = capsys.readouterr()
     assert "01: no evaluation segment" in cap.err and "segments 0" in cap.out
-    assert len(read_poses(base / "v" / "01.txt")) == 6 and not (base / "v" / "00.txt").exists()
+
+
+def test_vo_lengths_fit_short_sequences(setup, tmp_path):
+    """A sequence shorter than KITTI's shortest segment gets lengths that fit, said in the report;
+    eval.vo_lengths is a config key; the report is headed by the dataset, not KITTI."""
+    from featrecon.evaluation.odometry import KITTI_LENGTHS
+    from featrecon.evaluation.vo_eval import fitting_lengths, path_length
+
+    assert fitting_lengths(150.0) == KITTI_LENGTHS
+    assert fitting_lengths(59.0) == (5.0, 10.0, 15.0, 20.0, 25.0)  # a round step <= 59 / 6
+    assert fitting_lengths(130.0 / 2) == (10.0, 20.0, 30.0, 40.0, 50.0)
+    assert max(fitting_lengths(7.0)) <= 7.0 * 5 / 6 + 1e-9
+    short = tmp_path / "short"
+    short_root = render_dataset(short, sequences=1, frames=12, width=160, height=48, seed=4)
+    gt = read_poses(short_root / "poses" / "00.txt")
+    assert path_length(gt) < 100
+    out = tmp_path / "vo"
+    rc = main(["eval-vo", "--checkpoint", str(setup["ckpt"]), "--data-root", str(short_root), "--out", str(out)])
+    assert rc == 0
+    rep = json.loads((out / "vo_metrics.json").read_text())["00"]
+    assert rep["n_segments"] > 0 and rep["t_err"] is not None
+    assert [float(x) for x in rep["per_length"]] == list(fitting_lengths(path_length(gt)))
+    md = (out / "vo_metrics.md").read_text()
+    assert md.startswith("### Odometry: kitti_odometry") and "chosen to fit the shortest test sequence" in md
+    out2 = tmp_path / "vo2"
+    assert main(["eval-vo", "--checkpoint", str(setup["ckpt"]), "--data-root", str(short_root), "--out", str(out2),
+                 "--set", "eval.vo_lengths=[4, 8]", "--set", "eval.vo_step=2"]) == 0
+    assert set(json.loads((out2 / "vo_metrics.json").read_text())["00"]["per_length"]) == {"4", "8"}
+
+
+def test_results_are_written_before_pictures(setup, tmp_path, monkeypatch, capsys):
+    """A picture that cannot be drawn costs nothing else: metrics.json is written, one line names it."""
+    import featrecon.evaluation.plots as plots
+    from featrecon.errors import FeatreconError
+
+    def broken(*a, **k):
+        raise FeatreconError("plotting needs matplotlib (a dependency of featrecon): pip install matplotlib")
+
+    monkeypatch.setattr(plots, "plot_depth_grid", broken)
+    monkeypatch.setattr(plots, "plot_trajectories", broken)
+    assert main(["eval-depth", "--checkpoint", str(setup["ckpt"]), "--out", str(tmp_path / "d")]) == 0
+    assert json.loads((tmp_path / "d" / "metrics.json").read_text())["cap50"]["abs_rel"] > 0
+    assert not (tmp_path / "d" / "depth_grid.png").exists()
+    assert main(["eval-vo", "--checkpoint", str(setup["ckpt"]), "--out", str(tmp_path / "v")]) == 0
+    assert (tmp_path / "v" / "vo_metrics.json").is_file()
+    err = capsys.readouterr().err
+    assert "picture skipped (results written): depth_grid.png" in err and "00_trajectory.png" in err

@@ -3,9 +3,10 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 
 import pytest
+
+from fake_distribution import fake_distribution
 
 W, H = 128, 40
 
@@ -40,11 +41,8 @@ def env_and_data(tmp_path_factory):
     from featrecon.data.synthetic import render_dataset
 
     root = tmp_path_factory.mktemp("termplugin")
-    info = root / "site" / "featrecon_meaninv-0.1.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: featrecon_meaninv\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[featrecon]\nmeaninv = featrecon_meaninv\n")
-    (root / "site" / "featrecon_meaninv.py").write_text(textwrap.dedent(TERM))
+    fake_distribution(root / "site", "featrecon_meaninv", "0.1", {"meaninv": "featrecon_meaninv"},
+                      {"featrecon_meaninv": TERM})
     data = render_dataset(root / "kitti", sequences=1, frames=4, width=W, height=H)
     env = dict(os.environ, PYTHONPATH=str(root / "site") + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("FEATRECON_DISABLE_PLUGIN_AUTOLOAD", None)

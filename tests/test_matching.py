@@ -149,13 +149,29 @@ def test_stereo_from_kitti_calibration_files(tmp_path):
                    "P_rect_02: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 "
                    "0 0 1 2.745884e-03\nP_rect_03: 7.215377e+02 0 6.095593e+02 -3.395242e+02 0 7.215377e+02 "
                    "1.728540e+02 2.199936e+00 0 0 1 2.729905e-03\n")
-    fx, b = stereo_from_calib(raw)
-    assert fx == pytest.approx(721.5377) and b == pytest.approx(0.5327, abs=1e-4)
+    fx, b, off = stereo_from_calib(raw)
+    assert fx == pytest.approx(721.5377) and b == pytest.approx(0.5327, abs=1e-4) and off == 0.0
     assert stereo_from_calib(raw, width=621)[0] == pytest.approx(721.5377 / 2)
     K = np.array([[100.0, 0, 32], [0, 100, 12], [0, 0, 1]])
     write_calib(tmp_path / "calib.txt", {"P2": np.hstack([K, np.zeros((3, 1))]),
                                          "P3": K @ np.hstack([np.eye(3), [[-0.5], [0], [0]]])})
-    assert stereo_from_calib(tmp_path / "calib.txt") == pytest.approx((100.0, 0.5))
+    assert stereo_from_calib(tmp_path / "calib.txt") == pytest.approx((100.0, 0.5, 0.0))
+
+
+def test_depth_to_disparity_with_different_principal_points(tmp_path):
+    """Right principal point 31 px to the right: a point's disparity u_L - u_R, projected
+    with P2 and P3, is fx b / Z + (cx_L - cx_R)."""
+    KL = np.array([[100.0, 0, 32], [0, 100, 12], [0, 0, 1]])
+    KR = np.array([[100.0, 0, 63], [0, 100, 12], [0, 0, 1]])
+    P2, P3 = np.hstack([KL, np.zeros((3, 1))]), KR @ np.hstack([np.eye(3), [[-0.5], [0], [0]]])
+    write_calib(tmp_path / "calib.txt", {"P2": P2, "P3": P3})
+    fx, b, off = stereo_from_calib(tmp_path / "calib.txt")
+    assert off == pytest.approx(-31.0)
+    X = np.array([1.2, 0.3, 8.0, 1.0])  # a point in the left camera frame
+    uL = (P2 @ X)[0] / (P2 @ X)[2]
+    uR = (P3 @ X)[0] / (P3 @ X)[2]
+    d = gt_disparity_from_depth(np.array([[8.0]]), fx, b, off)[0, 0]
+    assert d == pytest.approx(uL - uR, abs=1e-4)
 
 
 def _run(capsys, *argv):

@@ -1,6 +1,7 @@
 """The paper's rows and suites ship inside the package and are found by name."""
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -10,11 +11,13 @@ from featrecon.errors import ConfigError
 
 
 def test_rows_and_suites_are_inside_the_package():
-    assert PACKAGED_CONFIGS.parent.name == "featrecon"
+    import featrecon_configs
+
+    assert PACKAGED_CONFIGS == Path(featrecon_configs.__file__).resolve().parent
     rows = packaged_configs("config")
     for name in ("baseline", "temporal", "full_nyuv2", "baseline2", "depth_feat", "full_depth", "demo"):
         assert rows[name].is_file() and PACKAGED_CONFIGS in rows[name].parents
-    assert set(packaged_configs("suite")) == {"synthetic_quick", "synthetic_full", "kitti_eigen"}
+    assert set(packaged_configs("suite")) == {"synthetic_quick", "synthetic_full", "synthetic_beyond", "kitti_eigen"}
 
 
 def test_a_name_loads_like_the_file(tmp_path, monkeypatch):

@@ -129,3 +129,75 @@ def test_masked_taps_never_win_the_minimum(terms):
 def test_bad_options_name_the_key(terms, options, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
         _objective(terms, {"automask": 1.0}, {"automask": options})
+
+
+def test_learnable_decoder_gives_coarser_outputs():
+    from featrecon.models import DepthNet
+
+    net = DepthNet(encoder="resnet18", decoder="learnable", scales=4).eval()
+    with torch.no_grad():
+        out = net(torch.rand(1, 3, 64, 128))
+    shapes = [tuple(x.shape[-2:]) for x in out["inv_depth_scales"]]
+    assert shapes == [(64, 128), (32, 64), (16, 32), (8, 16)]
+    assert out["inv_depth_scales"][0] is out["inv_depth"]
+    assert "inv_depth_scales" not in DepthNet(encoder="resnet18", decoder="learnable")(torch.rand(1, 3, 64, 128))
+    with pytest.raises(ValueError, match="learnable"):
+        DepthNet(encoder="resnet18", decoder="bilinear", scales=2)
+    with pytest.raises(ConfigError, match="model.scales=2: needs model.decoder=learnable"):
+        load_config(overrides=["model.scales=2", "model.decoder=bilinear"])
+
+
+def test_multiscale_of_a_constant_depth_is_the_full_resolution_term(terms):
+    """A constant inverse depth is the same at every scale, so every coarser scale, upsampled and
+    warped again, gives exactly the full-resolution minimum-reprojection error."""
+    from featrecon.training.system import DepthVOSystem
+
+    torch.manual_seed(5)
+    B, H, W = 2, 24, 40
+    ref, live_a, live_b = torch.rand(B, 3, H, W), torch.rand(B, 3, H, W), torch.rand(B, 3, H, W)
+    K = torch.tensor([[30.0, 0, 20], [0, 30, 12], [0, 0, 1]]).expand(B, 3, 3)
+    T = torch.eye(4).repeat(B, 1, 1)
+    T[:, 0, 3] = -0.5
+    inv = torch.full((B, 1, H, W), 0.2)
+    depth = 1.0 / (inv + 1e-4)
+    warp = DepthVOSystem._warp
+    views = []
+    for name, live in (("stereo", live_a), ("temporal", live_b)):
+        warped, valid = warp(live, depth, T, K, K, None)
+        views.append(View(name, live, T, K, K, warped, valid, warped, None))
+    coarse = [inv] + [torch.full((B, 1, H // s, W // s), 0.2) for s in (2, 4, 8)]
+    step = StepData(batch={}, ref=ref, outputs={"inv_depth": inv, "depth": depth, "inv_depth_scales": coarse},
+                    views=views, warp=warp, out_of_view="zeros")
+    cfg_overrides = {"min_reprojection": {"error": "l1"}, "multiscale": {"error": "l1"}}
+    cfg = load_config(overrides=["model.decoder=learnable", "model.scales=4"])
+    cfg.loss.terms, cfg.loss.options = {"min_reprojection": 1.0, "multiscale": 1.0}, cfg_overrides
+    _, parts = Objective(terms, cfg)(step)
+    for k in (1, 2, 3):
+        torch.testing.assert_close(parts[f"multiscale_s{k}"], parts["min_reprojection"], rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(parts["multiscale"], parts["min_reprojection"], rtol=1e-5, atol=1e-4)
+    cfg1 = load_config()
+    cfg1.loss.terms, cfg1.loss.options = {"multiscale": 1.0}, {}
+    with pytest.raises(ConfigError, match="needs model.scales=2..4"):
+        Objective(terms, cfg1)
+
+
+def test_training_with_the_later_methods_objective(tmp_path):
+    """Two steps with {ir: 0, automask: 1, multiscale: 1} at 4 scales: every part logged and finite."""
+    import json
+
+    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.synthetic import render_dataset
+    from featrecon.training.trainer import Trainer
+
+    root = render_dataset(tmp_path / "kitti", sequences=1, frames=4, width=128, height=40)
+    cfg = load_config(overrides=["data.width=128", "data.height=40", "train.batch_size=1", "data.num_workers=0",
+                                 "train.log_every=1", "train.val_every=0", "train.panel_every=0",
+                                 "train.ckpt_every=1000", "model.encoder=resnet18", "train.steps=2",
+                                 "model.decoder=learnable", "model.scales=4", "loss.terms.ir=0",
+                                 "loss.terms.automask=1", "loss.terms.multiscale=1"])
+    Trainer(cfg, tmp_path / "run", quiet=True, datasets=(KittiOdometry(root, ["00"], 128, 40, depth_gt=False), None)).run()
+    recs = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    for r in recs:
+        for key in ("automask", "automask_frac", "multiscale", "multiscale_s1", "multiscale_s3", "ds"):
+            assert key in r and r[key] is not None and np.isfinite(r[key]), key
+        assert r["loss"] == pytest.approx(r["automask"] + r["multiscale"] + 10 * r["ds"], rel=1e-5)

@@ -2,7 +2,6 @@
 import os
 import subprocess
 import sys
-import textwrap
 
 import pytest
 import torch
@@ -12,16 +11,7 @@ from featrecon.errors import PluginError
 from featrecon.features import FeatureContext, FeatureExtractor, build_feature
 from featrecon.plugins import load_plugins
 
-
-def _fake_distribution(root, dist, version, entry_points, modules):
-    """Write an installed-looking distribution (dist-info + modules) under ``root``."""
-    info = root / f"{dist}-{version}.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n")
-    (info / "entry_points.txt").write_text(
-        "[featrecon]\n" + "".join(f"{k} = {v}\n" for k, v in entry_points.items()))
-    for name, src in modules.items():
-        (root / f"{name}.py").write_text(textwrap.dedent(src))
+from fake_distribution import fake_distribution as _fake_distribution
 
 
 GOOD = """

@@ -165,7 +165,7 @@ def test_resume_continues_exactly(posed, tmp_path):
 
 def test_pose_chain_of_a_camera_driving_forward_and_turning():
     """Camera t+1 is 1 m ahead of camera t (its +z) and yawed by 90 degrees: a square of side 1 m."""
-    from featrecon.training.pseudo_gt import chain_left_poses, right_pose
+    from featrecon.pseudo_gt import chain_left_poses, right_pose
 
     R = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # camera t+1 axes expressed in camera t
     step = np.eye(4)
@@ -273,7 +273,7 @@ def _old_config(**descriptor) -> dict:
 
 
 def test_train_descriptor_is_a_plugin_command(capsys):
-    from featrecon.cli import builtin_commands
+    from featrecon.commands import builtin_commands
 
     assert "train-descriptor" not in {m.NAME for m in builtin_commands()}
     entry = load_plugins().commands.get("train-descriptor")

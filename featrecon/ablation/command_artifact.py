@@ -1,7 +1,7 @@
 """Artefact kind ``command``: build an artefact by running a registered ``featrecon`` command.
 
 The suite names the command and what to pass it (:mod:`featrecon.ablation.suite`); the
-command runs in this process (the step's own, :func:`featrecon.cli.run_command`) with its run
+command runs in this process (the step's own, :func:`featrecon.commands.run_command`) with its run
 folder ``OUT/deps/<name>`` as ``--out``::
 
     featrecon COMMAND --out OUT/deps/<name> [--config CONFIG] [--data-root <output of DATA>] ARGS...
@@ -16,8 +16,10 @@ from __future__ import annotations
 import shlex
 import shutil
 
+from featrecon.ablation.log import log_event
 from featrecon.ablation.planner import artifact_output, dep_dir
 from featrecon.ablation.suite import Suite
+from featrecon.commands import run_command
 from featrecon.errors import FeatreconError
 
 __all__ = ["command_argv", "build_command_artifact"]
@@ -42,9 +44,6 @@ def command_argv(suite: Suite, out, name: str) -> list[str]:
 
 def build_command_artifact(suite: Suite, out, name: str) -> dict | None:
     """Run the artefact's command; its info for ``artifact.json``, or None when the command did not finish."""
-    from featrecon.ablation.steps import log_event
-    from featrecon.cli import run_command
-
     o = suite.artifacts[name].options
     folder = dep_dir(out, name)
     if not o["resume"] and folder.exists():

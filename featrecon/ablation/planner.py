@@ -15,6 +15,7 @@ Every step appears once however many rows/seeds need it.
 """
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from featrecon.ablation.suite import Suite
 from featrecon.errors import ConfigError
 
 __all__ = ["Step", "Plan", "plan", "run_id", "dep_id", "run_dir", "dep_dir", "artifact_output", "file_reason",
-           "select_rows", "select_seeds"]
+           "select_rows", "select_seeds", "suite_set_args", "row_command"]
 
 
 @dataclass
@@ -187,3 +188,15 @@ def _file_needs(suite: Suite, step: Step) -> list[str]:
     elif step.kind == "command" and suite.artifacts[step.artifact].options["data"]:
         names.append(suite.artifacts[step.artifact].options["data"])
     return [n for n in names if suite.artifacts[n].kind == "file"]
+
+
+def suite_set_args(suite: Suite) -> list[str]:
+    """The suite's ``--set`` strings as ``featrecon ablate`` arguments."""
+    return [a for s in suite.overrides for a in ("--set", s)]
+
+
+def row_command(suite: Suite, out, row: str, seed: int) -> str:
+    """The shell command that runs (row, seed) on its own (its missing dependencies first)."""
+    argv = ["featrecon", "ablate", "--suite", str(suite.path), "--out", str(out), "--rows", row,
+            "--seeds", str(seed)] + suite_set_args(suite)
+    return shlex.join(argv)

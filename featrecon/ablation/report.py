@@ -21,9 +21,11 @@ import json
 import math
 from pathlib import Path
 
+from featrecon.ablation.log import read_log
 from featrecon.ablation.paper import PAPER_DEPTH, PAPER_LABEL, PAPER_VO
-from featrecon.ablation.planner import Plan, plan, run_dir, run_id
+from featrecon.ablation.planner import Plan, plan, row_command, run_dir, run_id
 from featrecon.ablation.suite import Suite
+from featrecon.evaluation.plots import _figure, _save
 from featrecon.io import atomic_write_text
 
 __all__ = ["mean_std", "mean_ci", "t975", "paired_difference", "collect", "aggregate", "write_report",
@@ -160,8 +162,6 @@ def aggregate(per_seed: dict, caps) -> dict:
 
 def _reasons(suite: Suite, out, agg: dict) -> dict:
     """row -> why it has no result: a blocked step, a failed step in the log, or not run yet."""
-    from featrecon.ablation.runner import read_log, row_command
-
     full = plan(suite)
     blocked = {s.id: s.blocked for s in full.steps if s.blocked}
     last: dict = {}
@@ -230,16 +230,17 @@ def _per_seed_lines(suite: Suite, per: dict, agg: dict) -> list[str]:
 
 
 def _reference_of(suite: Suite, row: str) -> str:
-    """The row ``row`` is compared with: ``eval.reference`` when set, else the row it fine-tunes
-    from (``init_from``), else the first row."""
-    return suite.eval.reference or suite.rows[row].init_from or next(iter(suite.rows))
+    """The row ``row`` is compared with: its own ``reference``, else ``eval.reference``, else the
+    row it fine-tunes from (``init_from``), else the first row."""
+    spec = suite.rows[row]
+    return spec.reference or suite.eval.reference or spec.init_from or next(iter(suite.rows))
 
 
 def _paired_lines(suite: Suite, per: dict) -> list[str]:
     """Every row against its reference row, seed by seed (paired differences of abs rel)."""
     cap = suite.eval.caps[0]
-    against = (f"{suite.rows[suite.eval.reference].label} (`eval.reference`)" if suite.eval.reference else
-               "the row it fine-tunes from (`init_from`; the first row for the others)")
+    against = ("the row named in the table (a row's `reference`, else `eval.reference`, else the row it "
+               "fine-tunes from, else the first row)")
     lines = ["## Paired differences", "",
              f"abs rel ({cap}) of the row minus that of its reference, {against}, in the same seed, over the seeds "
              "where neither run collapsed; negative = better than the reference. The 95 % interval is Student's t "
@@ -363,8 +364,6 @@ def _q(text: str) -> str:
 
 
 def _plot(suite: Suite, agg: dict, path: Path) -> None:
-    from featrecon.evaluation.plots import _figure, _save
-
     cap = "cap50" if "cap50" in suite.eval.caps else suite.eval.caps[0]
     rows = list(suite.rows)
     means = [agg[r][cap]["abs_rel"][0] for r in rows]

@@ -15,40 +15,30 @@ from __future__ import annotations
 
 import json
 import os
-import shlex
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from featrecon.ablation.planner import Plan, dep_dir, plan, run_dir
-from featrecon.ablation.steps import LOG_NAME, log_event, step_complete
+from featrecon.ablation.log import log_event, read_log
+from featrecon.ablation.planner import Plan, dep_dir, plan, row_command, run_dir, suite_set_args
+from featrecon.ablation.report import write_report
+from featrecon.ablation.steps import step_complete
 from featrecon.ablation.suite import Suite
 from featrecon.io import atomic_write_text
 
-__all__ = ["run_suite", "step_command", "row_command", "threads_per_job"]
+__all__ = ["run_suite", "step_command", "row_command", "threads_per_job", "read_log"]
 
 
 def threads_per_job(jobs: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(int(jobs), 1))
 
 
-def _set_args(suite: Suite) -> list[str]:
-    return [a for s in suite.overrides for a in ("--set", s)]
-
-
 def step_command(suite: Suite, out, sid: str, threads: int) -> list[str]:
     """argv of the subprocess that executes step ``sid`` only."""
     return [sys.executable, "-m", "featrecon", "ablate", "--suite", str(suite.path), "--out", str(out),
-            "--step", sid, "--threads", str(threads)] + _set_args(suite)
-
-
-def row_command(suite: Suite, out, row: str, seed: int) -> str:
-    """The shell command that runs (row, seed) on its own (its missing dependencies first)."""
-    argv = ["featrecon", "ablate", "--suite", str(suite.path), "--out", str(out), "--rows", row,
-            "--seeds", str(seed)] + _set_args(suite)
-    return shlex.join(argv)
+            "--step", sid, "--threads", str(threads)] + suite_set_args(suite)
 
 
 def _fmt_time(s: float) -> str:
@@ -235,24 +225,9 @@ def run_suite(suite: Suite, out, rows=None, seeds=None, jobs: int = 1, progress_
         why = f": {reason[st.id]}" if st.id in reason and s != "done" else ""
         echo(f"  {st.id:<32} {s}{extra}{why}")
     if report:
-        from featrecon.ablation.report import write_report
-
         for f in write_report(suite, out, p):
             echo(f"wrote {f}")
     log_event(out, "suite", "suite_end", status=status)
     if stop:
         return 128 + stop[0]
     return 1 if any(v == "failed" for v in status.values()) else 0
-
-
-def read_log(out) -> list[dict]:
-    """The events of ``OUT/ablation_log.jsonl`` (lines cut by a kill are dropped)."""
-    path = Path(out) / LOG_NAME
-    events = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                events.append(json.loads(line))
-            except ValueError:
-                continue
-    return events

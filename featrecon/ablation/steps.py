@@ -31,45 +31,39 @@ import shutil
 import time
 from pathlib import Path
 
+import torch
+
 from featrecon.ablation.command_artifact import build_command_artifact
+from featrecon.ablation.log import LOG_NAME, log_event
 from featrecon.ablation.planner import artifact_output, dep_dir, run_dir
 from featrecon.ablation.suite import Suite
+from featrecon.config import load_config
+from featrecon.data.capabilities import capabilities
+from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, FeatreconError
+from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
+from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
+from featrecon.evaluation.vo_report import to_json
 from featrecon.io import atomic_write_text
+from featrecon.plugins import load_plugins
+from featrecon.pseudo_gt import export_pseudo_gt
+from featrecon.training.trainer import Trainer
 
 __all__ = ["run_config", "run_overrides", "needs_vo", "run_state", "step_complete", "execute_step", "log_event",
            "LOG_NAME"]
-
-LOG_NAME = "ablation_log.jsonl"
 
 
 def _capabilities(name: str):
     """The registered capabilities of dataset ``name``, or None for an unknown name (the training
     step then reports it)."""
-    from featrecon.data.capabilities import capabilities
-    from featrecon.plugins import load_plugins
-
     try:
         return capabilities(load_plugins(warn=False).datasets, name)
     except FeatreconError:
         return None
 
 
-def log_event(out, step: str, event: str, **extra) -> None:
-    """Append one JSON line to ``OUT/ablation_log.jsonl`` (a single O_APPEND write)."""
-    rec = {"time": time.time(), "pid": os.getpid(), "step": step, "event": event, **extra}
-    Path(out).mkdir(parents=True, exist_ok=True)
-    fd = os.open(Path(out) / LOG_NAME, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        os.write(fd, (json.dumps(rec, default=str) + "\n").encode())
-    finally:
-        os.close(fd)
-
-
 def run_overrides(suite: Suite, out, row: str, seed: int) -> list[str]:
     """The ``--set`` strings of run ``row``/``seed`` on top of the row's config file."""
-    from featrecon.config import load_config
-
     spec = suite.rows[row]
     over = list(suite.set)
     if suite.data_root:
@@ -87,8 +81,6 @@ def run_overrides(suite: Suite, out, row: str, seed: int) -> list[str]:
 
 
 def run_config(suite: Suite, out, row: str, seed: int):
-    from featrecon.config import load_config
-
     return load_config(suite.rows[row].config, run_overrides(suite, out, row, seed))
 
 
@@ -146,8 +138,6 @@ def _step_lock(out, sid: str):
 
 def execute_step(suite: Suite, out, step, threads: int | None = None) -> int:
     """Do ``step`` (a :class:`~featrecon.ablation.planner.Step`) here; 0 on success."""
-    import torch
-
     if threads:
         torch.set_num_threads(int(threads))
     if step.blocked:
@@ -171,8 +161,6 @@ def execute_step(suite: Suite, out, step, threads: int | None = None) -> int:
 
 
 def _run(suite: Suite, out, step) -> int:
-    from featrecon.training.trainer import Trainer
-
     rdir = run_dir(out, step.row, step.seed)
     cfg = run_config(suite, out, step.row, step.seed)
     vo = needs_vo(suite, cfg)
@@ -194,17 +182,12 @@ def _run(suite: Suite, out, step) -> int:
     ckpt = rdir / "latest.pt"
     dev = "cpu" if suite.device == "cpu" else suite.device
     if suite.eval.depth and not (rdir / "eval_depth" / "metrics.json").exists():
-        from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
-
         t0 = time.time()
         evaluate_depth_checkpoint(ckpt, out_dir=rdir / "eval_depth", device=dev, overrides=_eval_overrides(suite),
                                   split_file=suite.eval.split_file or None, batch_size=suite.eval.batch_size,
                                   progress=False)
         log_event(out, step.id, "eval_depth", seconds=time.time() - t0)
     if vo and not (rdir / "eval_vo" / "result.json").exists():
-        from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
-        from featrecon.evaluation.vo_report import to_json
-
         t0 = time.time()
         res = evaluate_vo_checkpoint(ckpt, out_dir=rdir / "eval_vo", device=dev,
                                      overrides=[s for s in suite.eval.set if s.startswith(("data.", "eval."))],
@@ -233,8 +216,6 @@ def _fresh(folder: Path) -> Path:
 
 
 def _build_render(suite: Suite, out, name: str) -> dict:
-    from featrecon.data.synthetic import SynthConfig, render_dataset
-
     o = suite.artifacts[name].options
     final = artifact_output(suite, out, name)
     tmp = _fresh(final.parent / "data.tmp")
@@ -247,8 +228,6 @@ def _build_render(suite: Suite, out, name: str) -> dict:
 
 
 def _build_pseudo_gt(suite: Suite, out, name: str) -> dict:
-    from featrecon.training.pseudo_gt import export_pseudo_gt
-
     o = suite.artifacts[name].options
     seed = o["seed"] if o["seed"] is not None else suite.seeds[0]
     ckpt = run_dir(out, o["row"], int(seed)) / "latest.pt"

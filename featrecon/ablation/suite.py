@@ -19,6 +19,8 @@ evaluation settings. Schema (every key optional unless marked)::
         set: [train.steps=100]          # this row only (after the suite's `set`)
         init_from: baseline             # fine-tune from that row's run of the same seed
         weights: gt_features            # feature.weights = that artefact's output
+        reference: baseline             # paired differences against this row (default: eval.reference,
+                                        # else init_from, else the first row)
     artifacts:                       # name -> spec; `kind` selects the builder
       imagenet: {kind: file, path: "", missing: "needs ImageNet weights (feature.weights)"}
       gt_data: {kind: render_posed_rgbd, sequences: 2, frames: 20, width: 256, height: 80, seed: 1}
@@ -42,7 +44,7 @@ evaluation settings. Schema (every key optional unless marked)::
                                      # (init_from), else the first row)
 
 Artefact kind ``command`` runs a registered ``featrecon`` command (built-in or a plugin's,
-:func:`featrecon.cli.run_command`) in ``OUT/deps/<name>``: ``featrecon NAME --out OUT/deps/<name>
+:func:`featrecon.commands.run_command`) in ``OUT/deps/<name>``: ``featrecon NAME --out OUT/deps/<name>
 [--config CONFIG] [--data-root <output of artefact DATA>] ARGS... --set train.device=<device>
 [--set S ...] [--resume]``; ``--resume`` when ``resume`` (default true) and the folder already
 holds ``output`` (an interrupted run continues), else the folder is rebuilt. Its users get
@@ -64,7 +66,8 @@ from typing import Any
 import yaml
 
 from featrecon.config import resolve_config_path
-from featrecon.errors import ConfigError
+from featrecon.commands import find_command
+from featrecon.errors import ConfigError, PluginError
 
 __all__ = ["PAPER_ROWS", "ARTIFACT_KINDS", "RowSpec", "ArtifactSpec", "EvalSpec", "Suite", "load_suite",
            "parse_suite"]
@@ -87,7 +90,7 @@ ARTIFACT_KINDS = {
 }
 
 _TOP = ("suite", "description", "dataset", "device", "data_root", "seeds", "set", "rows", "artifacts", "eval")
-_ROW = ("config", "label", "set", "init_from", "weights")
+_ROW = ("config", "label", "set", "init_from", "weights", "reference")
 _EVAL = {"depth": True, "caps": ["cap50", "cap80"], "set": [], "split_file": "", "batch_size": 4, "vo": "auto",
          "vo_lengths": [], "vo_step": 10, "vo_sequences": [], "collapse_abs_rel": 1.0, "reference": ""}
 
@@ -100,6 +103,7 @@ class RowSpec:
     set: list[str] = field(default_factory=list)
     init_from: str = ""
     weights: str = ""
+    reference: str = ""  # the row the report's paired differences compare it with
 
 
 @dataclass
@@ -221,7 +225,8 @@ def _row(path: Path, name: str, spec) -> RowSpec:
         raise _err(path, f"{where}.config", f"config file not found: {config}")
     return RowSpec(name=name, config=config, label=str(spec.get("label") or PAPER_ROWS.get(name, name)),
                    set=_strlist(path, f"{where}.set", spec.get("set")),
-                   init_from=str(spec.get("init_from") or ""), weights=str(spec.get("weights") or ""))
+                   init_from=str(spec.get("init_from") or ""), weights=str(spec.get("weights") or ""),
+                   reference=str(spec.get("reference") or ""))
 
 
 #: artefact kinds that no longer exist -> what to write instead (one line)
@@ -235,9 +240,6 @@ _REPLACED_KINDS = {
 
 def _check_command(path, key: str, name: str) -> None:
     """The command must be a built-in or registered one (PluginErrors of a broken plugin surface when run)."""
-    from featrecon.cli import find_command
-    from featrecon.errors import PluginError
-
     try:
         find_command(name)
     except PluginError:
@@ -335,6 +337,8 @@ def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) 
     for r in rows.values():
         if r.init_from and r.init_from not in rows:
             raise _err(path, f"rows.{r.name}.init_from", f"unknown row {r.init_from!r} (rows: {', '.join(rows)})")
+        if r.reference and r.reference not in rows:
+            raise _err(path, f"rows.{r.name}.reference", f"unknown row {r.reference!r} (rows: {', '.join(rows)})")
         if r.weights and r.weights not in artifacts:
             raise _err(path, f"rows.{r.name}.weights", f"unknown artefact {r.weights!r} "
                                                        f"(artifacts: {', '.join(artifacts) or 'none'})")

@@ -1,6 +1,7 @@
 """``featrecon <command>``: one module per built-in command in this package, plus plugin commands.
 
-Each built-in command module (listed in :data:`COMMANDS`) defines ``NAME``, ``HELP``,
+Each built-in command module (listed in :data:`featrecon.commands.COMMANDS`, where the command
+lookup shared with the ablation and the demo lives) defines ``NAME``, ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``. After them come the commands that plugins
 register through the ``featrecon_register_commands`` hook (:mod:`featrecon.plugins`): the
 registry holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)``
@@ -16,55 +17,14 @@ output, disk full) print one line ``error: ...`` and exit with status 2; a close
 from __future__ import annotations
 
 import argparse
-import difflib
-import importlib
 import os
-import shlex
 import sys
 
 from featrecon import __version__
+from featrecon.commands import add_common_arguments, builtin_commands, help_epilog, resolve_plugin_command
 from featrecon.errors import FeatreconError
 from featrecon.plugins import load_plugins
-
-# Module names under featrecon.cli, in the order shown by --help.
-COMMANDS = [
-    "config_cmd",
-    "plugins_cmd",
-    "synth",
-    "train",
-    "eval_depth",
-    "eval_vo",
-    "export_pseudo_gt",
-    "match",
-    "ablate",
-    "prepare",
-]
-
-
-def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set train.steps=1000 (repeatable)")
-    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                   help="show full tracebacks on errors")
-
-
-def _example(command) -> str | None:
-    """The ``--help`` epilog: the command's ``EXAMPLE`` line, if it has one."""
-    example = getattr(command, "EXAMPLE", "")
-    return f"example:\n  {example}" if example else None
-
-
-def builtin_commands() -> list:
-    """The built-in command modules of :data:`COMMANDS` that this build has, in order."""
-    mods = []
-    for mod_name in COMMANDS:
-        try:
-            mods.append(importlib.import_module(f"featrecon.cli.{mod_name}"))
-        except ModuleNotFoundError as exc:
-            if exc.name == f"featrecon.cli.{mod_name}":
-                continue  # command not part of this build
-            raise
-    return mods
+from featrecon.runtime import configure_cpu
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,83 +36,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"featrecon {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in builtin_commands():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP, epilog=_example(mod),
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP, epilog=help_epilog(mod),
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         mod.add_arguments(p)
-        _add_common(p)
+        add_common_arguments(p)
         p.set_defaults(_run=mod.run)
     _add_plugin_commands(sub)
     return parser
-
-
-_COMMAND_ATTRS = ("HELP", "add_arguments", "run")
-
-
-def resolve_plugin_command(entry, taken) -> tuple[object | None, str | None]:
-    """``(command object, None)`` for a registered command entry, or ``(None, why it is skipped)``.
-
-    ``taken``: the names already in use (the built-in commands). Calls ``entry.factory()``.
-    """
-    if entry.name in taken:
-        return None, "name already used by a built-in command"
-    try:
-        obj = entry.factory()
-    except Exception as exc:  # a broken plugin must not break the other commands
-        return None, f"factory raised {type(exc).__name__}: {' '.join(str(exc).split())}"
-    missing = [a for a in _COMMAND_ATTRS if not hasattr(obj, a)]
-    if missing:
-        return None, f"factory returned {type(obj).__name__} without {', '.join(missing)}"
-    not_callable = [a for a in ("add_arguments", "run") if not callable(getattr(obj, a))]
-    if not_callable:
-        return None, f"factory returned {type(obj).__name__} whose {', '.join(not_callable)} is not callable"
-    return obj, None
-
-
-def find_command(name: str):
-    """The command called ``name``: a built-in command module, or the object a plugin registered.
-
-    ConfigError for an unknown name, PluginError for a registered command that is unusable.
-    """
-    from featrecon.errors import ConfigError, PluginError
-
-    builtin = builtin_commands()
-    for mod in builtin:
-        if mod.NAME == name:
-            return mod
-    registry = load_plugins(warn=False).commands
-    if name not in registry:
-        known = sorted([m.NAME for m in builtin] + registry.names())
-        close = difflib.get_close_matches(name, known, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ConfigError(f"unknown command {name!r}{hint}; known: {', '.join(known)}")
-    entry = registry.get(name)
-    obj, problem = resolve_plugin_command(entry, {m.NAME for m in builtin})
-    if problem:
-        raise PluginError(f"command {name!r} ({entry.source}): {problem}")
-    return obj
-
-
-def run_command(name: str, argv: list[str]) -> int:
-    """Run ``featrecon NAME ARGV...`` in this process and return its status.
-
-    Unlike :func:`main`, errors propagate to the caller (e.g. a pipeline step that runs a
-    registered command to build an artefact); bad arguments are a one-line ConfigError after
-    argparse's own message on stderr.
-    """
-    from featrecon.errors import ConfigError
-
-    obj = find_command(name)
-    p = argparse.ArgumentParser(prog=f"featrecon {name}", description=str(obj.HELP))
-    obj.add_arguments(p)
-    _add_common(p)
-    argv = [str(a) for a in argv]
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        if exc.code:
-            raise ConfigError(f"featrecon {name} {shlex.join(argv)}: invalid arguments") from None
-        return 0
-    return int(obj.run(args) or 0)
 
 
 def _add_plugin_commands(sub) -> None:
@@ -167,11 +57,11 @@ def _add_plugin_commands(sub) -> None:
             skip(problem)
             continue
         help_text = str(obj.HELP)
-        p = sub.add_parser(entry.name, help=help_text, description=help_text, epilog=_example(obj),
+        p = sub.add_parser(entry.name, help=help_text, description=help_text, epilog=help_epilog(obj),
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         try:
             obj.add_arguments(p)
-            _add_common(p)
+            add_common_arguments(p)
         except Exception as exc:  # e.g. an option clashing with --set/--debug: drop the half-built command
             sub._name_parser_map.pop(entry.name, None)
             sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != entry.name]
@@ -229,8 +119,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     debug = bool(getattr(args, "debug", False))
-    from featrecon.runtime import configure_cpu
-
     configure_cpu()  # CPU speed: denormals flushed, no page faults per step (featrecon/runtime.py)
     saved_argv = sys.argv
     sys.argv = ["featrecon", *argv]  # what run directories record as the command line

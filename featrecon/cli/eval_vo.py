@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import sys
 
+from featrecon.errors import ConfigError
+from featrecon.io import atomic_write_text
+
 NAME = "eval-vo"
 HELP = "evaluate visual odometry: KITTI t_err/r_err and ATE of a pose file or of a checkpoint's VO net"
 
@@ -78,9 +81,9 @@ def _print_checkpoint_result(res: dict) -> int:
 def _run_checkpoint(args) -> int:
     from pathlib import Path
 
+    # lazy: keeps featrecon --help / plugins fast (torch, the networks)
     from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
     from featrecon.evaluation.vo_report import to_json
-    from featrecon.io import atomic_write_text
 
     out = Path(args.out) if args.out else Path(args.checkpoint).resolve().parent / "eval_vo"
     res = evaluate_vo_checkpoint(args.checkpoint, data_root=args.data_root, sequences=args.sequences, out_dir=out,
@@ -94,9 +97,8 @@ def _run_checkpoint(args) -> int:
 
 
 def run(args) -> int:
-    from featrecon.errors import ConfigError
+    # lazy: keeps featrecon --help / plugins fast (numpy, the report plots)
     from featrecon.evaluation.vo_report import evaluate_pose_files, to_json
-    from featrecon.io import atomic_write_text
 
     pose_mode = bool(args.pred or args.gt)
     if args.checkpoint and pose_mode:

@@ -4,7 +4,7 @@
 [--max-frames N]``; ``--dataset``: any registered dataset whose capabilities declare the triplet schema with
 stereo (kitti_raw, kitti_odometry, synthetic, ...). The output is a posed RGB-D folder
 (:mod:`featrecon.data.posed_rgbd`) for a command that trains on posed pairs to read with
-``--data-root PSEUDO_DIR`` (see :mod:`featrecon.training.pseudo_gt`).
+``--data-root PSEUDO_DIR`` (see :mod:`featrecon.pseudo_gt`).
 """
 from __future__ import annotations
 
@@ -30,7 +30,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from featrecon.training.pseudo_gt import export_pseudo_gt
+    # lazy: keeps featrecon --help / plugins fast (torch, the networks, evaluation)
+    from featrecon.pseudo_gt import export_pseudo_gt
 
     info = export_pseudo_gt(args.checkpoint, args.out, data_root=args.data_root, dataset=args.dataset,
                             max_frames=args.max_frames, device=args.device, batch_size=args.batch_size,

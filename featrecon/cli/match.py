@@ -40,6 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from featrecon.errors import ConfigError, DataError, PluginError
+from featrecon.io import atomic_write_text
+from featrecon.plugins import load_plugins
 
 NAME = "match"
 HELP = "stereo matching analysis: cost curves and winner-take-all disparity quality of dense features"
@@ -106,8 +108,8 @@ def build_extractors(specs, options: dict, device: str) -> dict:
 
     Each factory gets its options as given and a context without a depth net.
     """
+    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.features import FeatureContext, build_feature
-    from featrecon.plugins import load_plugins
 
     registry = load_plugins(warn=False).features
     for label, name in specs:
@@ -132,6 +134,7 @@ def build_extractors(specs, options: dict, device: str) -> dict:
 # ------------------------------------------------------------------ inputs
 
 def _rgb(path, what: str) -> np.ndarray:
+    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.data.image_io import read_rgb
 
     if not path:
@@ -147,6 +150,7 @@ def _check_size(arr, ref, path, what: str) -> None:
 
 def load_pair(args) -> dict:
     """Pair mode inputs: {"left", "right", "gt" (or None), "valid" (or None), "name"}."""
+    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.data.image_io import read_depth_png
     from featrecon.evaluation.matching import gt_disparity_from_depth, read_disparity, stereo_from_calib
 
@@ -170,10 +174,11 @@ def load_pair(args) -> dict:
 
 
 def dataset_frames(root, sequences: str | None, frames: int) -> list[tuple[Path, str, float, float]]:
-    """(sequence folder, frame id, fx, baseline) of ``frames`` evenly spaced frames per sequence.
+    """(sequence folder, frame id, fx, baseline, cx_L - cx_R) of ``frames`` evenly spaced frames per sequence.
 
     ``sequences``: comma list, default the last sequence (held out by the synthetic split).
     """
+    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.data.kitti_odometry import find_sequences
     from featrecon.evaluation.matching import stereo_from_calib
 
@@ -187,17 +192,18 @@ def dataset_frames(root, sequences: str | None, frames: int) -> list[tuple[Path,
         d = root / "sequences" / s
         if s not in found:
             raise DataError(f"{d}: sequence not found (found: {', '.join(found) or 'none'})")
-        fx, b = stereo_from_calib(d / "calib.txt")
+        fx, b, offset = stereo_from_calib(d / "calib.txt")
         ids = sorted(p.stem for p in (d / "image_2").glob("*.png"))
         picks = sorted(set(np.linspace(0, len(ids) - 1, min(frames, len(ids))).round().astype(int))) if ids else []
-        items += [(d, ids[i], fx, b) for i in picks]
+        items += [(d, ids[i], fx, b, offset) for i in picks]
     if not items:
         raise DataError(f"{root}: no stereo pairs found in sequence(s) {', '.join(names) or 'none'}")
     return items
 
 
-def load_dataset_pair(d: Path, f: str, fx: float, b: float) -> dict:
+def load_dataset_pair(d: Path, f: str, fx: float, b: float, offset: float = 0.0) -> dict:
     """One dataset pair (as :func:`load_pair`) plus "visible" (right-view visibility from depth_3, or None)."""
+    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.data.image_io import read_depth_png, read_rgb
     from featrecon.evaluation.matching import gt_disparity_from_depth, occlusion_mask
 
@@ -209,12 +215,12 @@ def load_dataset_pair(d: Path, f: str, fx: float, b: float) -> dict:
                         "or depth_2 maps)")
     depth = read_depth_png(dpath)
     _check_size(depth, left, dpath, "depth map")
-    gt = gt_disparity_from_depth(depth, fx, b)
+    gt = gt_disparity_from_depth(depth, fx, b, offset)
     visible, rpath = None, d / "depth_3" / f"{f}.png"
     if rpath.is_file():
         right_depth = read_depth_png(rpath)
         _check_size(right_depth, left, rpath, "depth map")
-        visible = occlusion_mask(gt, gt_disparity_from_depth(right_depth, fx, b))
+        visible = occlusion_mask(gt, gt_disparity_from_depth(right_depth, fx, b, offset))
     return {"left": left, "right": right, "gt": gt, "visible": visible, "name": f"{d.name}/{f}"}
 
 
@@ -250,9 +256,9 @@ def markdown(table: dict, specs, header: str) -> str:
 
 
 def run(args) -> int:
+    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.evaluation.matching import (QUALITY_KEYS, match_features, matchable_mask, plot_cost_curves,
                                                plot_disparity_maps)
-    from featrecon.io import atomic_write_text
 
     if args.max_disp < 1:
         raise ConfigError(f"--max-disp: must be >= 1, got {args.max_disp}")

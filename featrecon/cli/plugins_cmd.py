@@ -1,5 +1,6 @@
 """``featrecon plugins``: list registered features, datasets, loss terms, commands and config sections with their
 origin."""
+from featrecon.commands import builtin_commands, resolve_plugin_command
 from featrecon.features import FeatureContext, FeatureExtractor
 from featrecon.plugins import load_plugins
 
@@ -29,8 +30,6 @@ def _describe(entry) -> tuple:
 
 def _command_row(entry, builtin: set) -> tuple[tuple, bool]:
     """((name, distribution, help text or why the command line skips it), skipped)."""
-    from featrecon.cli import resolve_plugin_command
-
     obj, problem = resolve_plugin_command(entry, builtin)
     text = f"(skipped: {problem})" if problem else str(entry.metadata.get("help", obj.HELP))
     return (entry.name, entry.source, " ".join(text.split())), problem is not None
@@ -64,8 +63,6 @@ def run(args) -> int:
     commands = plugins.commands.entries()
     skipped = False
     if commands:
-        from featrecon.cli import builtin_commands
-
         builtin = {mod.NAME for mod in builtin_commands()}
         cmd_rows, flags = zip(*(_command_row(e, builtin) for e in commands))
         skipped = any(flags)  # the command line skips it (and warns): as worth a non-zero status as a failure

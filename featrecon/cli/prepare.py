@@ -19,6 +19,9 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from featrecon.errors import ConfigError, DataError
+from featrecon.io import atomic_write_bytes, atomic_write_text
+
 NAME = "prepare"
 HELP = "write pre-resized KITTI images and scaled calibration into a cache the loaders read without resizing"
 
@@ -37,6 +40,7 @@ def add_arguments(parser) -> None:
 
 def _scaled_raw_calib(path: Path, width: int, height: int) -> tuple[dict, dict]:
     """calib_cam_to_cam.txt -> (scaled entries, {cam: (W0, H0)})."""
+    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
     from featrecon.data.kitti_files import calib_matrix, read_calib
     from featrecon.data.schema import scale_K
 
@@ -53,9 +57,9 @@ def _scaled_raw_calib(path: Path, width: int, height: int) -> tuple[dict, dict]:
 
 
 def _raw_plan(src: Path, out: Path, width: int, height: int):
+    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
     from featrecon.data.kitti_files import write_calib
     from featrecon.data.kitti_raw import CAMERAS, find_drives
-    from featrecon.errors import DataError
 
     jobs, sizes = [], {}
     drives = find_drives(src)
@@ -83,10 +87,10 @@ def _raw_plan(src: Path, out: Path, width: int, height: int):
 
 
 def _odometry_plan(src: Path, out: Path, width: int, height: int):
+    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
     from featrecon.data.kitti_files import calib_matrix, read_calib, write_calib
     from featrecon.data.kitti_odometry import find_sequences, image_size
     from featrecon.data.schema import scale_K
-    from featrecon.errors import DataError
 
     jobs, sizes = [], {}
     seqs = find_sequences(src)
@@ -118,13 +122,12 @@ def _odometry_plan(src: Path, out: Path, width: int, height: int):
 
 
 def _copy(a: Path, b: Path) -> None:
-    from featrecon.io import atomic_write_bytes
-
     atomic_write_bytes(b, a.read_bytes())
 
 
 def _resize_one(job, width: int, height: int) -> bool:
     """Write one resized image; False when it was already there (resume)."""
+    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
     from featrecon.data.image_io import write_rgb
     from featrecon.data.schema import load_resized
 
@@ -139,9 +142,8 @@ def prepare(data_root, dataset: str, width: int, height: int, out, workers: int 
     """Build (or resume) the cache; returns a summary dict (also the manifest's content)."""
     from tqdm import tqdm
 
+    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
     from featrecon.data.schema import PREPARED_MANIFEST
-    from featrecon.errors import ConfigError, DataError
-    from featrecon.io import atomic_write_text
 
     src, out = Path(data_root).resolve(), Path(out).resolve()
     if width < 1 or height < 1:

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import time
 
+from featrecon.errors import ConfigError
+
 NAME = "synth"
 HELP = "render synthetic stereo driving sequences (KITTI odometry layout or posed RGB-D)"
 
@@ -22,8 +24,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    # lazy: keeps featrecon --help / plugins fast (the renderer: numpy, cv2)
     from featrecon.data.synthetic import SynthConfig, render_dataset
-    from featrecon.errors import ConfigError
 
     if args.overrides:
         raise ConfigError("synth: --set is not used by this command; use its own options (see --help)")

@@ -16,17 +16,20 @@ import os
 import sys
 from pathlib import Path
 
-from featrecon.config import DataConfig, load_config, parse_override
+from featrecon.config import DataConfig, load_config, parse_override, PACKAGED_CONFIGS
+from featrecon.data.capabilities import require
+from featrecon.data.detect import resolve_dataset
+from featrecon.plugins import load_plugins
 
 NAME = "train"
 HELP = "train the depth and VO networks (Baseline / Temporal / + any feature loss)"
 EXAMPLE = "featrecon train --config configs/rows/baseline.yaml --out runs/baseline --set train.steps=200"
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "rows" / "temporal.yaml"
+DEFAULT_CONFIG = PACKAGED_CONFIGS / "rows" / "temporal.yaml"  # the Temporal row, shipped with the package
 
 
 def add_arguments(p):
     p.add_argument("--config", default=None,
-                   help="YAML config (default: configs/rows/temporal.yaml when present, else built-in defaults)")
+                   help="YAML config or packaged name, e.g. baseline (default: temporal, configs/rows/temporal.yaml)")
     p.add_argument("--feature", default=None, help="feature plugin for the feature reconstruction loss")
     p.add_argument("--data-root", default=None,
                    help="dataset root; without --set data.dataset=NAME the layout found there picks the dataset "
@@ -57,12 +60,7 @@ def resolve_data(cfg, overrides, plugins=None, quiet: bool = False) -> str | Non
 
     Returns the dataset name when the data root's layout chose it (a note goes to stderr).
     """
-    from featrecon.data.capabilities import require
-    from featrecon.data.detect import resolve_dataset
-
     if plugins is None:
-        from featrecon.plugins import load_plugins
-
         plugins = load_plugins(warn=False)  # the Trainer loads (and warns about) plugins itself
     dataset_explicit, root_explicit = dataset_choice(cfg, overrides)
     chosen = resolve_dataset(plugins.datasets, cfg.data, dataset_explicit, root_explicit)
@@ -90,11 +88,24 @@ def config_from_args(args):
     return cfg
 
 
+def startup_line(cfg, args) -> str:
+    """One line: what this run trains, on what, at which size, into which folder."""
+    row = args.config or (str(DEFAULT_CONFIG) if DEFAULT_CONFIG.exists() else "built-in defaults")
+    terms = " + ".join(f"{w:g} {n}" for n, w in cfg.loss.terms.items() if w and (n != "fr" or cfg.feature.name))
+    data = cfg.data.root or "the rendered cache"
+    return (f"train: {row}; feature {cfg.feature.name or 'none'}; dataset {cfg.data.dataset} ({data}); "
+            f"{cfg.data.width}x{cfg.data.height}, batch {cfg.train.batch_size}, {cfg.train.steps} steps; "
+            f"loss {terms} (sums over pixels, so its scale grows with the image size) -> {args.out}")
+
+
 def run(args) -> int:
+    # lazy: keeps featrecon --help / plugins fast (torch, the trainer)
     from featrecon.training.trainer import Trainer
 
     cfg = config_from_args(args)
     trainer = Trainer(cfg, args.out, resume=args.resume)
+    if trainer.is_main:
+        print(startup_line(cfg, args), file=sys.stderr)
     summary = trainer.run()
     if trainer.is_main:
         print(json.dumps({k: summary[k] for k in ("step", "finished", "bad_steps", "checkpoint")}))

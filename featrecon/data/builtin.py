@@ -63,6 +63,7 @@ def default_cache_dir(cfg) -> Path:
 
 def synthetic_factory(cfg, split: str, **kwargs):
     _check_split(split)
+    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
     from featrecon.data.kitti_odometry import KittiOdometry, find_sequences
     from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 
@@ -84,6 +85,7 @@ def synthetic_factory(cfg, split: str, **kwargs):
 
 def kitti_odometry_factory(cfg, split: str, **kwargs):
     _check_split(split)
+    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
     from featrecon.data.kitti_odometry import DEFAULT_TEST_SEQUENCES, DEFAULT_TRAIN_SEQUENCES, KittiOdometry
 
     if split == "train":
@@ -96,6 +98,7 @@ def kitti_odometry_factory(cfg, split: str, **kwargs):
 
 def kitti_raw_factory(cfg, split: str, **kwargs):
     _check_split(split)
+    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
     from featrecon.data.kitti_raw import KittiRaw
 
     kwargs.setdefault("split_file", cfg.split)
@@ -104,6 +107,7 @@ def kitti_raw_factory(cfg, split: str, **kwargs):
 
 def posed_rgbd_factory(cfg, split: str, **kwargs):
     _check_split(split)
+    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
     from featrecon.data.posed_rgbd import PosedRGBDPairs
 
     kwargs.setdefault("width", cfg.width)
@@ -113,6 +117,7 @@ def posed_rgbd_factory(cfg, split: str, **kwargs):
 
 def tum_factory(cfg, split: str, **kwargs):
     _check_split(split)
+    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
     from featrecon.data.tum import TumRGBDPairs
 
     kwargs.setdefault("width", cfg.width)

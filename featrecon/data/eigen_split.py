@@ -17,31 +17,25 @@ is given and the data root holds every frame of it (:class:`~featrecon.data.kitt
 """
 from __future__ import annotations
 
-from functools import lru_cache
 from pathlib import Path
+
+from featrecon.data.kitti_raw import EIGEN_TEST_FILES, FrameRef, _frames_of, eigen_test_frames, find_drives
 
 __all__ = ["TEST_FILES", "test_files", "test_drives", "training_files", "split_lines"]
 
 #: the packaged Eigen test list (697 lines)
-TEST_FILES = Path(__file__).resolve().parent / "splits" / "eigen_test_files.txt"
-
-
-@lru_cache(maxsize=1)
-def _test_frames() -> tuple:
-    from featrecon.data.kitti_raw import parse_split_file
-
-    return tuple(parse_split_file(TEST_FILES))
+TEST_FILES = EIGEN_TEST_FILES
 
 
 def test_files() -> list:
     """The 697 frames of the Eigen test split, in file order, as
     :class:`~featrecon.data.kitti_raw.FrameRef` (drive ``<date>_drive_NNNN``, frame, camera ``02``)."""
-    return list(_test_frames())
+    return list(eigen_test_frames())
 
 
 def test_drives() -> list[str]:
     """The 28 drives of the Eigen test split (``<date>_drive_NNNN``, sorted)."""
-    return sorted({fr.drive for fr in _test_frames()})
+    return sorted({fr.drive for fr in eigen_test_frames()})
 
 
 def training_files(kitti_raw_root: str | Path) -> list:
@@ -53,8 +47,6 @@ def training_files(kitti_raw_root: str | Path) -> list:
     drive and frame; the right image of a frame is ``fr.image(root, "03")``. Raises
     :class:`~featrecon.errors.DataError` when the root does not exist.
     """
-    from featrecon.data.kitti_raw import FrameRef, _frames_of, find_drives
-
     root = Path(kitti_raw_root)
     test = set(test_drives())
     return [FrameRef(d, f) for d in find_drives(root) if d not in test for f in _frames_of(root, d)]

@@ -25,6 +25,7 @@ from __future__ import annotations
 import re
 import sys
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +36,9 @@ from featrecon.data.kitti_files import calib_matrix, read_calib
 from featrecon.errors import DataError
 
 __all__ = [
-    "EIGEN_TEST_DRIVES", "EIGEN_TRAIN_DRIVE_COUNT", "VAL_EVERY", "VAL_OFFSET", "FrameRef", "RawCalib",
-    "parse_split_file", "find_drives", "read_raw_calib", "stereo_extrinsics", "read_velodyne",
-    "velodyne_depth", "KittiRaw",
+    "EIGEN_TEST_DRIVES", "EIGEN_TRAIN_DRIVE_COUNT", "EIGEN_TEST_FILES", "VAL_EVERY", "VAL_OFFSET", "FrameRef",
+    "RawCalib", "parse_split_file", "eigen_test_frames", "find_drives", "read_raw_calib", "stereo_extrinsics",
+    "read_velodyne", "velodyne_depth", "KittiRaw",
 ]
 
 _D26 = ("0002", "0009", "0013", "0020", "0023", "0027", "0029", "0036", "0046", "0048", "0052", "0056",
@@ -48,6 +49,8 @@ EIGEN_TEST_DRIVES = tuple(f"2011_09_26_drive_{d}" for d in _D26) + (
     "2011_09_28_drive_0002", "2011_09_29_drive_0071", "2011_09_30_drive_0016", "2011_09_30_drive_0018",
     "2011_09_30_drive_0027", "2011_10_03_drive_0027", "2011_10_03_drive_0047")
 EIGEN_TRAIN_DRIVE_COUNT = 33
+#: the packaged Eigen test list (697 frames; :mod:`featrecon.data.eigen_split` builds on it)
+EIGEN_TEST_FILES = Path(__file__).resolve().parent / "splits" / "eigen_test_files.txt"
 VAL_EVERY = 50  # val = reference frames f with f % VAL_EVERY == VAL_OFFSET (not in train)
 VAL_OFFSET = 25
 CAMERAS = ("02", "03")  # left, right colour camera
@@ -108,6 +111,12 @@ def parse_split_file(path: str | Path) -> list[FrameRef]:
     if not out:
         raise DataError(f"{path}: split file lists no frames")
     return out
+
+
+@lru_cache(maxsize=1)
+def eigen_test_frames() -> tuple[FrameRef, ...]:
+    """The frames of the packaged Eigen test list :data:`EIGEN_TEST_FILES`, in file order (read once)."""
+    return tuple(parse_split_file(EIGEN_TEST_FILES))
 
 
 def find_drives(root: str | Path) -> list[str]:
@@ -270,10 +279,8 @@ class KittiRaw(Dataset):
 
     def _eval_frames(self, drives: list[str], split_file) -> list[FrameRef]:
         if not split_file:  # default: the packaged Eigen list, when every frame of it is here
-            from featrecon.data import eigen_split
-
-            if all(fr.image(self.root).is_file() for fr in eigen_split.test_files()):
-                split_file = eigen_split.TEST_FILES
+            if all(fr.image(self.root).is_file() for fr in eigen_test_frames()):
+                split_file = EIGEN_TEST_FILES
         if not split_file:
             test = [d for d in drives if d in set(EIGEN_TEST_DRIVES)]
             print(f"warning: {self.root}: no Eigen split file given; testing on every frame of the "

@@ -19,6 +19,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from featrecon.errors import ConfigError
+from featrecon.plugins import load_plugins
 
 __all__ = ["SPLITS", "build_dataset", "make_dataloader", "seed_worker"]
 
@@ -36,8 +37,6 @@ def build_dataset(cfg, split: str, plugins=None, **kwargs) -> Dataset:
     if split not in SPLITS:
         raise ConfigError(f"dataset split must be one of {', '.join(SPLITS)}, got {split!r}")
     if plugins is None:
-        from featrecon.plugins import load_plugins
-
         plugins = load_plugins()
     entry = plugins.datasets.get(data_cfg.dataset)  # PluginError naming known datasets
     return entry.factory(data_cfg, split, **kwargs)

@@ -8,7 +8,7 @@ from. Protocol (the paper's Section 4; the released code's tools/eval_depth.py):
 1. the depth net runs on every test image at the network resolution (``data.height x
    data.width`` of the checkpoint);
 2. the predicted INVERSE depth is resized bilinearly to the ground truth's original
-   resolution and inverted (:func:`featrecon.training.validation.depth_to_gt_size`);
+   resolution and inverted (:func:`featrecon.evaluation.depth_metrics.depth_to_gt_size`);
 3. :func:`featrecon.evaluation.depth_metrics.evaluate_depth` per image, for every cap of
    ``eval.caps``, averaged over images.
 
@@ -39,7 +39,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from featrecon.errors import ConfigError, DataError
+from featrecon.config import parse_override, set_value, validate
+from featrecon.data.capabilities import capabilities, require
+from featrecon.data.detect import resolve_dataset
+from featrecon.data.loader import build_dataset
+from featrecon.errors import ConfigError, DataError, FeatreconError
+from featrecon.evaluation import plots
+from featrecon.evaluation.depth_metrics import CAPS, DEPTH_METRICS, depth_to_gt_size, evaluate_depth, metrics_markdown
+from featrecon.evaluation.vo_report import to_json
+from featrecon.io import atomic_write_bytes, atomic_write_text
+from featrecon.models.loading import load_trained
+from featrecon.plugins import load_plugins
 
 __all__ = ["evaluate_depth_checkpoint", "load_for_eval", "resolve_for_eval", "default_crop", "PER_IMAGE_FIELDS"]
 
@@ -55,9 +65,6 @@ def load_for_eval(ckpt, device="cpu", overrides=None, dataset=None, data_root=No
     ``data.*`` and ``eval.*`` keys (the networks are fixed by the checkpoint).
     Returns ``(cfg, depth_net, vo_net or None, explicit_keys)``.
     """
-    from featrecon.config import parse_override, set_value, validate
-    from featrecon.models.loading import load_trained
-
     trained = load_trained(ckpt, device=device)
     cfg, depth_net, vo_net = trained.cfg, trained.depth_net, trained.vo_net
     explicit: set = set()
@@ -88,12 +95,7 @@ def resolve_for_eval(cfg, explicit, command: str, needs=(), plugins=None):
     the folder looks like it); then every capability of ``needs`` is required
     (:func:`featrecon.data.capabilities.require`: one-line ConfigError naming the command).
     """
-    from featrecon.data.capabilities import require
-    from featrecon.data.detect import resolve_dataset
-
     if plugins is None:
-        from featrecon.plugins import load_plugins
-
         plugins = load_plugins()
     resolve_dataset(plugins.datasets, cfg.data, "data.dataset" in explicit, "data.root" in explicit,
                     choose="--dataset NAME")
@@ -108,20 +110,14 @@ def default_crop(cfg, explicit=frozenset(), registry=None) -> str:
 
     ``registry``: the DatasetRegistry (or Plugins) to ask (default: ``load_plugins()``).
     """
-    from featrecon.data.capabilities import capabilities
-
     if "eval.crop" in explicit:
         return cfg.eval.crop
     if registry is None:
-        from featrecon.plugins import load_plugins
-
         registry = load_plugins(warn=False)
     return "none" if capabilities(registry, cfg.data.dataset).eval_crop == "none" else cfg.eval.crop
 
 
 def _caps(cfg) -> dict:
-    from featrecon.evaluation.depth_metrics import CAPS
-
     unknown = [c for c in cfg.eval.caps if c not in CAPS]
     if unknown or not cfg.eval.caps:
         raise ConfigError(f"eval.caps: unknown or empty cap list {cfg.eval.caps} (known: {', '.join(CAPS)})")
@@ -137,8 +133,6 @@ def _collate(samples: list) -> dict:
 
 def _aggregate(per_image: list, caps: dict, median_scaling: bool) -> dict:
     """Per-image :func:`evaluate_depth` results -> the over-images means (same as one call)."""
-    from featrecon.evaluation.depth_metrics import DEPTH_METRICS
-
     out: dict = {}
     for cap in caps:
         rows = [r[cap] for r in per_image if r[cap]["n_images"]]
@@ -168,8 +162,6 @@ def _per_image_csv(per_image: list, metas: list, caps: dict) -> str:
 
 
 def _markdown(result: dict, title: str) -> str:
-    from featrecon.evaluation.depth_metrics import metrics_markdown
-
     text = metrics_markdown(result, title=title)
     notes = [f"- crop: {result['crop']}; median scaling: {'on' if result['median_scaling'] else 'off'}; "
              f"network input {result['network_size'][1]}x{result['network_size'][0]}; "
@@ -202,10 +194,6 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
     "checkpoint", "dataset", "data_root", "split", "crop", "median_scaling", "n_images",
     "network_size": [h, w][, "files": [...]]}``.
     """
-    from featrecon.data.loader import build_dataset
-    from featrecon.evaluation.depth_metrics import evaluate_depth
-    from featrecon.training.validation import depth_to_gt_size
-
     cfg, depth_net, _, explicit = load_for_eval(ckpt, device, overrides, dataset, data_root, split_file)
     plugins = resolve_for_eval(cfg, explicit, "eval-depth", needs=("triplet", "test", "depth_gt"))
     crop = default_crop(cfg, explicit, plugins) if crop is None else crop
@@ -257,16 +245,7 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
 
 
 def _write_outputs(out: Path, result: dict, per_image, metas, caps, grid, saved) -> list[str]:
-    from featrecon.evaluation.vo_report import to_json
-    from featrecon.io import atomic_write_bytes, atomic_write_text
-
     files = {name: out / name for name in ("metrics.json", "metrics.md", "per_image.csv")}
-    if grid:
-        from featrecon.evaluation.plots import plot_depth_grid
-
-        files["depth_grid.png"] = out / "depth_grid.png"
-        imgs, preds, gts = zip(*grid)
-        plot_depth_grid(list(imgs), list(preds), list(gts), files["depth_grid.png"])
     if saved:
         files["predictions.npz"] = out / "predictions.npz"
         buf = io.BytesIO()
@@ -279,4 +258,14 @@ def _write_outputs(out: Path, result: dict, per_image, metas, caps, grid, saved)
     atomic_write_text(files["per_image.csv"], _per_image_csv(per_image, metas, caps))
     paths = [str(p) for p in files.values()]
     atomic_write_text(files["metrics.json"], to_json({**result, "files": paths}))
+    if grid:  # results first: a picture that cannot be drawn costs nothing else
+        imgs, preds, gts = zip(*grid)
+        try:
+            plots.plot_depth_grid(list(imgs), list(preds), list(gts), out / "depth_grid.png")
+        except (FeatreconError, ImportError, OSError) as exc:
+            print(f"note: picture skipped (results written): depth_grid.png ({' '.join(str(exc).split())})",
+                  file=sys.stderr)
+        else:
+            paths.append(str(out / "depth_grid.png"))
+            atomic_write_text(files["metrics.json"], to_json({**result, "files": paths}))
     return paths

@@ -11,13 +11,18 @@ Depths are camera z in metres; 0 (or anything <= min) in gt means "no measuremen
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from featrecon.errors import ConfigError, DataError
 
+if TYPE_CHECKING:
+    import torch
+
 __all__ = [
     "DEPTH_METRICS", "METRIC_LABELS", "CAPS", "depth_errors", "garg_crop_mask",
-    "resize_prediction", "evaluate_depth", "metrics_markdown",
+    "resize_prediction", "depth_to_gt_size", "evaluate_depth", "metrics_markdown",
 ]
 
 #: Metric names in the paper's column order.
@@ -77,6 +82,21 @@ def resize_prediction(pred: np.ndarray, h: int, w: int) -> np.ndarray:
     if pred.ndim != 2:
         raise ValueError(f"resize_prediction: expected a (H, W) map, got shape {pred.shape}")
     return cv2.resize(pred, (int(w), int(h)), interpolation=cv2.INTER_LINEAR)
+
+
+def depth_to_gt_size(depth: torch.Tensor, gt) -> list[np.ndarray]:
+    """Predicted depth (B,1,H,W) tensor -> list of (Hg,Wg) numpy maps resized to each gt's size.
+
+    ``gt``: the ground-truth maps (tensors or arrays, ``(..., Hg, Wg)``; sizes may differ).
+    Resizing is done on inverse depth (bilinear) so that far depths are not blurred. Only the
+    tensor's own methods are used: this module still imports numpy only.
+    """
+    out = []
+    for d, g in zip(depth, gt):
+        inv = (1.0 / d[0].double().clamp_min(1e-6)).cpu().numpy()
+        inv_r = resize_prediction(inv, int(g.shape[-2]), int(g.shape[-1]))
+        out.append(1.0 / np.maximum(inv_r, 1e-6))
+    return out
 
 
 def _check_caps(caps: dict) -> None:

@@ -21,8 +21,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from featrecon.data.kitti_files import calib_matrix, read_calib
 from featrecon.errors import DataError
 from featrecon.evaluation.plots import _figure, _save
+from featrecon.io import atomic_write_bytes
 
 __all__ = [
     "cost_volume", "wta_disparity", "disparity_quality", "gt_disparity_from_depth", "matchable_mask",
@@ -77,11 +79,13 @@ def disparity_quality(pred, gt, valid) -> dict:
             "within_3px": float(100.0 * (err <= 3.0).mean()), "n": int(err.size)}
 
 
-def gt_disparity_from_depth(depth, fx: float, baseline: float) -> np.ndarray:
-    """(H, W) depth Z [m] (<= 0 or non-finite = invalid) -> disparity fx * b / Z [px], 0 where invalid."""
+def gt_disparity_from_depth(depth, fx: float, baseline: float, offset: float = 0.0) -> np.ndarray:
+    """(H, W) depth Z [m] (<= 0 or non-finite = invalid) -> disparity ``fx * b / Z + offset`` [px],
+    0 where invalid. ``offset = cx_L - cx_R``: with rectified cameras whose principal points
+    differ, a point at depth Z is seen at u_L - u_R = fx b / Z + (cx_L - cx_R)."""
     z = np.asarray(depth, dtype=np.float64)
     ok = np.isfinite(z) & (z > 0)
-    return np.where(ok, float(fx) * float(baseline) / np.where(ok, z, 1.0), 0.0).astype(np.float32)
+    return np.where(ok, float(fx) * float(baseline) / np.where(ok, z, 1.0) + float(offset), 0.0).astype(np.float32)
 
 
 def matchable_mask(gt_disp, max_disp: int) -> np.ndarray:
@@ -271,8 +275,6 @@ def read_pfm(path) -> np.ndarray:
 
 def write_pfm(path, array) -> None:
     """(H, W) or (H, W, 3) float -> PFM (little endian, scale -1, rows bottom to top), atomically."""
-    from featrecon.io import atomic_write_bytes
-
     a = np.asarray(array, dtype=np.float32)
     if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
         raise ValueError(f"write_pfm: need (H, W) or (H, W, 3), got {a.shape}")
@@ -310,14 +312,14 @@ def read_disparity(path) -> np.ndarray:
     return np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
 
 
-def stereo_from_calib(path, width: int | None = None) -> tuple[float, float]:
-    """(fx [px], baseline [m]) of the left colour camera from a KITTI calibration file.
+def stereo_from_calib(path, width: int | None = None) -> tuple[float, float, float]:
+    """(fx [px], baseline [m], principal-point offset cx_L - cx_R [px]) of the left colour camera
+    from a KITTI calibration file.
 
-    Odometry ``calib.txt``: P2, P3. Raw ``calib_cam_to_cam.txt``: P_rect_02/03, with fx
-    scaled by ``width / S_rect_02[0]`` when the image width differs from the calibrated one.
+    Odometry ``calib.txt``: P2, P3. Raw ``calib_cam_to_cam.txt``: P_rect_02/03, with fx and
+    the offset scaled by ``width / S_rect_02[0]`` when the image width differs from the
+    calibrated one. The offset enters the disparity (:func:`gt_disparity_from_depth`).
     """
-    from featrecon.data.kitti_files import calib_matrix, read_calib
-
     calib = read_calib(path)
     keys = ("P2", "P3") if "P2" in calib else ("P_rect_02", "P_rect_03")
     if keys[0] not in calib:
@@ -329,10 +331,12 @@ def stereo_from_calib(path, width: int | None = None) -> tuple[float, float]:
     baseline = float(P2[0, 3] - P3[0, 3]) / fx
     if baseline <= 0:
         raise DataError(f"{path}: stereo baseline (P2[0,3] - P3[0,3]) / fx = {baseline:.4g} m, expected > 0")
+    offset = float(P2[0, 2] - P3[0, 2])
     size = calib.get("S_rect_02")
     if width and keys[0] == "P_rect_02" and isinstance(size, np.ndarray) and size.size == 2 and size[0] != width:
         fx *= width / float(size[0])
-    return fx, baseline
+        offset *= width / float(size[0])
+    return fx, baseline, offset
 
 
 # ------------------------------------------------------------------ figures

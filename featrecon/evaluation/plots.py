@@ -88,15 +88,21 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
     ``images[i]``: (H, W, 3) float RGB in [0, 1]; ``preds[i]``: (h, w) depth in metres;
     ``gts[i]``: (H', W') depth with 0 = invalid, or None (column left out). Sparse gt
     (under half the pixels valid, e.g. LiDAR) is drawn as points. Prediction and gt of
-    a row share one colour scale: 0 to the 95th percentile of the gt's inverse depth when
-    there is gt (so a wrong prediction looks wrong), else of the prediction's.
+    a row share one colour scale, shown by the row's colour bar (1/m): 0 to the 95th
+    percentile of the gt's inverse depth when there is gt (so a wrong prediction looks
+    wrong), else of the prediction's. Pixels without gt are grey ("no data"), a colour the
+    scale does not use.
     """
+    from matplotlib import colormaps
+
     n = len(images)
     if n == 0 or len(preds) != n or (gts is not None and len(gts) != n):
         raise ValueError("plot_depth_grid: need equally many (>= 1) images, predictions and gts")
     cols = 2 if gts is None else 3
+    no_data = "0.6"
+    cm = colormaps[cmap].with_extremes(bad=no_data)
     h0, w0 = np.asarray(images[0]).shape[:2]
-    fig = _figure(4.0 * cols, n * (4.0 * h0 / max(w0, 1) + 0.4))  # 4 in per panel
+    fig = _figure(4.0 * cols + 0.8, n * (4.0 * h0 / max(w0, 1) + 0.4))  # 4 in per panel + colour bars
     for r in range(n):
         inv_p = _inv(preds[r])
         g_valid = np.asarray(gts[r], dtype=np.float64) if gts is not None else None
@@ -106,22 +112,27 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
         ax.imshow(np.clip(np.asarray(images[r]), 0, 1))
         ax.set_title("image" if r == 0 else "", fontsize=9)
         ax = fig.add_subplot(n, cols, r * cols + 2)
-        ax.imshow(inv_p, cmap=cmap, vmin=0, vmax=vmax)
+        shown = ax.imshow(inv_p, cmap=cm, vmin=0, vmax=vmax)
         ax.set_title("prediction (1/depth)" if r == 0 else "", fontsize=9)
+        scaled = [ax]
         if gts is not None:
             g = np.asarray(gts[r], dtype=np.float64)
             ax = fig.add_subplot(n, cols, r * cols + 3)
             valid = g > 0
             if valid.mean() < 0.5:
-                ax.imshow(np.zeros(g.shape), cmap="gray", vmin=0, vmax=1)
+                ax.imshow(np.full(g.shape, 0.6), cmap="gray", vmin=0, vmax=1)  # no data: grey
                 ys, xs = np.nonzero(valid)
-                ax.scatter(xs, ys, c=1.0 / g[valid], s=0.5, cmap=cmap, vmin=0, vmax=vmax, linewidths=0)
+                ax.scatter(xs, ys, c=1.0 / g[valid], s=0.5, cmap=cm, vmin=0, vmax=vmax, linewidths=0)
                 ax.set_xlim(-0.5, g.shape[1] - 0.5)
                 ax.set_ylim(g.shape[0] - 0.5, -0.5)
             else:
-                ax.imshow(np.ma.masked_where(~valid, _inv(g)), cmap=cmap, vmin=0, vmax=vmax)
-            ax.set_title("ground truth (1/depth)" if r == 0 else "", fontsize=9)
-        for ax in fig.axes[r * cols:(r + 1) * cols]:
+                ax.imshow(np.ma.masked_where(~valid, _inv(g)), cmap=cm, vmin=0, vmax=vmax)
+            ax.set_title("ground truth (1/depth; grey: no data)" if r == 0 else "", fontsize=9)
+            scaled.append(ax)
+        bar = fig.colorbar(shown, ax=scaled, fraction=0.03, pad=0.01)
+        bar.set_label("1/depth (1/m)", fontsize=8)
+        bar.ax.tick_params(labelsize=7)
+        for ax in fig.axes[r * (cols + 1):r * (cols + 1) + cols]:
             ax.set_xticks([])
             ax.set_yticks([])
     _save(fig, path)

@@ -26,7 +26,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from featrecon.data.kitti_files import calib_matrix, read_calib, write_poses
+from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.kitti_raw import stereo_extrinsics
+from featrecon.data.loader import build_dataset
 from featrecon.errors import CheckpointError, ConfigError, DataError
+from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
+from featrecon.evaluation.odometry import (KITTI_LENGTHS, align_trajectory, ate, chain_relative_poses,
+                                           kitti_odometry_errors)
+from featrecon.evaluation.vo_report import write_vo_report
 
 __all__ = ["evaluate_vo_checkpoint", "predict_sequence", "camera_offset", "project_rotations",
            "trajectory_from_relative"]
@@ -45,9 +53,6 @@ def project_rotations(T: np.ndarray) -> np.ndarray:
 
 def camera_offset(root, seq: str) -> np.ndarray:
     """``C = T_cam0_to_cam2`` (4, 4) of an odometry-layout sequence (identity without P0)."""
-    from featrecon.data.kitti_files import calib_matrix, read_calib
-    from featrecon.data.kitti_raw import stereo_extrinsics
-
     path = Path(root) / "sequences" / seq / "calib.txt"
     c = read_calib(path)
     if "P0" not in c:
@@ -61,8 +66,6 @@ def trajectory_from_relative(rel, C=None) -> np.ndarray:
     Each pose is conjugated into camera 0 (``inv(C) T C``, ``C = T_cam0_to_cam2``; None =
     identity), its rotation projected onto SO(3), then chained (frame 0 the identity).
     """
-    from featrecon.evaluation.odometry import chain_relative_poses
-
     rel = np.asarray(rel, dtype=np.float64)
     if C is not None:
         rel = np.linalg.inv(C) @ rel @ np.asarray(C, dtype=np.float64)
@@ -90,10 +93,25 @@ def predict_sequence(vo_net, dataset, seq: str, device="cpu", batch_size: int = 
     return rel
 
 
+def path_length(poses: np.ndarray) -> float:
+    """(N, 4, 4) camera-to-world poses -> metres travelled by the camera centre."""
+    c = poses[:, :3, 3]
+    return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
+
+
+def fitting_lengths(shortest_path_m: float) -> tuple:
+    """KITTI's 100..800 m when a test sequence of ``shortest_path_m`` metres fits the shortest,
+    else five lengths of a round step (1, 2 or 5 x 10^k m) up to about 5/6 of that path."""
+    if shortest_path_m >= min(KITTI_LENGTHS):
+        return KITTI_LENGTHS
+    raw = max(shortest_path_m / 6.0, 1e-3)
+    k = 10.0 ** np.floor(np.log10(raw))
+    unit = next(m * k for m in (5, 2, 1) if m * k <= raw)
+    return tuple(round(unit * i, 6) for i in range(1, 6))
+
+
 def _trajectory_result(gt, pred, align, lengths, step) -> dict:
     """:func:`featrecon.evaluation.vo_report.evaluate_trajectory` with segment ``lengths``/``step``."""
-    from featrecon.evaluation.odometry import align_trajectory, ate, kitti_odometry_errors
-
     aligned, s, _, _ = align_trajectory(gt, pred, align)
     out = {"n_frames": int(len(gt)), "align": align, "scale": float(s)}
     out.update(kitti_odometry_errors(gt, aligned, lengths=lengths, step=step))
@@ -117,9 +135,6 @@ def _dataset_camera_offset(ds, seq: str) -> np.ndarray:
 
 
 def _test_dataset(cfg, sequences, plugins=None):
-    from featrecon.data.kitti_odometry import KittiOdometry
-    from featrecon.data.loader import build_dataset
-
     if sequences:
         cfg.data.test_sequences = [str(s) for s in sequences]
     ds = build_dataset(cfg, "test", plugins=plugins, depth_gt=False)
@@ -136,7 +151,7 @@ def _test_dataset(cfg, sequences, plugins=None):
 
 
 def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, device="cpu", overrides=None,
-                           dataset=None, align: str = "none", lengths=None, step: int = 10, batch_size: int = 8,
+                           dataset=None, align: str = "none", lengths=None, step: int | None = None, batch_size: int = 8,
                            num_workers=None, progress: bool = True) -> dict:
     """Run the VO net of ``ckpt`` over whole sequences, write pose files and reports to ``out_dir``.
 
@@ -144,17 +159,14 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     odometry, the held-out ones for synthetic); ``data_root`` without ``dataset`` is read
     as the checkpoint's dataset when the folder looks like it, else as the registered
     dataset whose layout it has (a synthetic checkpoint's root of odometry sequences:
-    ``kitti_odometry``); the dataset must declare ground-truth poses; ``lengths``:
-    KITTI segment lengths in metres (default 100..800), ``step``: start-frame step.
+    ``kitti_odometry``); the dataset must declare ground-truth poses; ``lengths``: segment
+    lengths in metres (default ``eval.vo_lengths``, else KITTI's 100..800, or lengths that fit
+    when a sequence is too short for them: :func:`fitting_lengths`, said in the report);
+    ``step``: start-frame step (default ``eval.vo_step``).
     Returns ``{"checkpoint", "dataset", "sequences": {seq: {"pose_file", "n_frames",
     "has_gt"[, evaluate_trajectory keys]}}, "files": [...]}``. Raises CheckpointError
     when the checkpoint has no VO net (a run without the temporal loss).
     """
-    from featrecon.data.kitti_files import write_poses
-    from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
-    from featrecon.evaluation.odometry import KITTI_LENGTHS
-    from featrecon.evaluation.vo_report import write_vo_report
-
     if out_dir is None:
         raise ConfigError("evaluate_vo_checkpoint: out_dir is required (pose files are written there)")
     cfg, _, vo_net, explicit = load_for_eval(ckpt, device, overrides, dataset, data_root)
@@ -164,14 +176,15 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     plugins = resolve_for_eval(cfg, explicit, "eval-vo", needs=("triplet", "test", "poses"))
     ds = _test_dataset(cfg, sequences, plugins)
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)
-    lengths = KITTI_LENGTHS if lengths is None else tuple(lengths)
+    lengths = tuple(lengths) if lengths else (tuple(cfg.eval.vo_lengths) or None)  # None: fit the data
+    step = int(step) if step else cfg.eval.vo_step
     out = Path(out_dir)
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=sum(ds.frame_count(s) - 1 for s in ds.sequences), desc="eval-vo", unit="pair",
                    file=sys.stderr, dynamic_ncols=True)
-    per_seq, entries, files = {}, [], []
+    per_seq, with_gt, files = {}, [], []
     try:
         for seq in ds.sequences:
             rel = predict_sequence(vo_net, ds, seq, device, batch_size, workers, bar)
@@ -183,14 +196,25 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
             gt = ds.poses(seq)
             res["has_gt"] = gt is not None
             if gt is not None:
-                gt = np.linalg.inv(gt[0]) @ gt
-                res.update(_trajectory_result(gt, poses, align, lengths, step))
-                entries.append((seq, res, gt, poses))
+                with_gt.append((seq, res, np.linalg.inv(gt[0]) @ gt, poses))
             per_seq[seq] = res
     finally:
         if bar is not None:
             bar.close()
+    note = None
+    if lengths is None and with_gt:
+        shortest = min(path_length(gt) for _, _, gt, _ in with_gt)
+        lengths = fitting_lengths(shortest)
+        if lengths != KITTI_LENGTHS:
+            note = (f"segment lengths {', '.join(f'{x:g}' for x in lengths)} m, chosen to fit the shortest test "
+                    f"sequence ({shortest:.0f} m; KITTI's 100-800 m segments need longer ones; set eval.vo_lengths)")
+    entries = []
+    for seq, res, gt, poses in with_gt:
+        res.update(_trajectory_result(gt, poses, align, lengths or KITTI_LENGTHS, step))
+        if note:
+            res["lengths_note"] = note
+        entries.append((seq, res, gt, poses))
     if entries:
-        files += write_vo_report(out, entries)
+        files += write_vo_report(out, entries, title=f"Odometry: {cfg.data.dataset}")
     return {"checkpoint": str(ckpt), "dataset": cfg.data.dataset, "data_root": cfg.data.root,
-            "sequences": per_seq, "files": files}
+            "sequences": per_seq, "files": files, "lengths": list(lengths or KITTI_LENGTHS), "lengths_note": note}

@@ -9,12 +9,14 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from featrecon.data.kitti_files import read_poses
-from featrecon.errors import DataError
+from featrecon.errors import DataError, FeatreconError
+from featrecon.evaluation import plots
 from featrecon.evaluation.odometry import align_trajectory, ate, kitti_odometry_errors
 from featrecon.io import atomic_write_text
 
@@ -66,31 +68,38 @@ def evaluate_pose_files(pred_path, gt_path, out_dir=None, align: str = "none") -
     return result
 
 
-def write_vo_report(out_dir, entries) -> list[str]:
+def write_vo_report(out_dir, entries, title: str = "Odometry") -> list[str]:
     """Write the report of one or more evaluated trajectories into ``out_dir``.
 
     ``entries``: list of ``(name, result, gt (N,4,4), pred (N,4,4))``. Writes, atomically,
-    ``vo_metrics.md`` (all entries), ``vo_metrics.json`` (``{name: result}``) and per
-    entry ``<name>_trajectory.png`` and (when segments exist) ``<name>_errors_by_length.png``.
-    Returns the written paths. Needs matplotlib for the PNGs.
+    ``vo_metrics.md`` (all entries, headed ``title``) and ``vo_metrics.json``
+    (``{name: result}``) first, then the pictures: per entry ``<name>_trajectory.png`` and,
+    when segments of two or more lengths exist, ``<name>_errors_by_length.png`` (one length
+    is a row of the table, not a plot). A picture that cannot be drawn is named in one line
+    on stderr; the results stay. Returns the written paths.
     """
-    from featrecon.evaluation.plots import plot_errors_by_length, plot_trajectories
-
     out_dir = Path(out_dir)
-    written = []
     md_path, json_path = out_dir / "vo_metrics.md", out_dir / "vo_metrics.json"
-    for name, result, gt, pred in entries:
-        p = out_dir / f"{name}_trajectory.png"
-        plot_trajectories(gt, pred, p, title=f"{name}: top view (x-z)")
-        written.append(str(p))
-        if result.get("n_segments"):
-            p = out_dir / f"{name}_errors_by_length.png"
-            plot_errors_by_length(result["per_length"], p, title=f"{name}: KITTI errors by segment length")
-            written.append(str(p))
-    written += [str(md_path), str(json_path)]
-    atomic_write_text(md_path, vo_markdown([(n, r) for n, r, _, _ in entries]))
+    atomic_write_text(md_path, vo_markdown([(n, r) for n, r, _, _ in entries], title=title))
     payload = {n: {k: v for k, v in r.items() if k != "files"} for n, r, _, _ in entries}
     atomic_write_text(json_path, to_json(payload))
+    written = [str(md_path), str(json_path)]
+    skipped = []
+    for name, result, gt, pred in entries:
+        pictures = [(out_dir / f"{name}_trajectory.png", plots.plot_trajectories, (gt, pred),
+                     f"{name}: top view (x-z)")]
+        if sum(1 for v in result.get("per_length", {}).values() if v.get("n")) >= 2:
+            pictures.append((out_dir / f"{name}_errors_by_length.png", plots.plot_errors_by_length,
+                             (result["per_length"],), f"{name}: errors by segment length"))
+        for path, draw, data, caption in pictures:
+            try:
+                draw(*data, path, title=caption)
+                written.append(str(path))
+            except (FeatreconError, ImportError, OSError) as exc:
+                skipped.append((path.name, " ".join(str(exc).split())))
+    if skipped:
+        print(f"note: pictures skipped (results written): {', '.join(n for n, _ in skipped)} ({skipped[0][1]})",
+              file=sys.stderr)
     return written
 
 
@@ -98,7 +107,7 @@ def _fmt(v, digits=3):
     return "-" if v is None else f"{v:.{digits}f}"
 
 
-def vo_markdown(rows, title: str | None = "KITTI odometry") -> str:
+def vo_markdown(rows, title: str | None = "Odometry") -> str:
     """Markdown tables for ``rows = [(name, evaluate_trajectory result)]``.
 
     A summary table (t_err %, r_err deg/100 m, ATE m, segments) and a per-length table.
@@ -111,6 +120,8 @@ def vo_markdown(rows, title: str | None = "KITTI odometry") -> str:
                      f"{_fmt(r['ate']['rmse'], 2)} | {r['align']} | {_fmt(r['scale'], 4)} | "
                      f"{r['n_segments']} | {r['n_frames']} |")
     notes = [f"- {name}: {r['message']}" for name, r in rows if r.get("message")]
+    lengths_notes = sorted({r["lengths_note"] for _, r in rows if r.get("lengths_note")})
+    notes += [f"- {n}" for n in lengths_notes]
     if notes:
         lines += [""] + notes
     lengths = sorted({L for _, r in rows for L in r["per_length"]}, key=float)

@@ -189,7 +189,9 @@ class LearnableDecoder(nn.Module):
     Five up-blocks (strides 16, 8, 4, 2 with encoder skips, then 1 without) with widths
     ``widths`` ending in ``feature_channels`` at full resolution; the head is a 3x3 conv
     to one channel. ``forward(blobs, size)`` -> ``{"inv_depth": (B,1,*size),
-    "features": (B, feature_channels, *size)}``.
+    "features": (B, feature_channels, *size)}``; with ``scales`` > 1 also
+    ``"inv_depth_scales"``: [full, stride 2, 4, 8][:scales] inverse depths, each at its own
+    resolution, from 3x3 heads on the coarser up-blocks (for multi-scale loss terms).
 
     ``activation`` turns the head's pre-activation ``x`` into inverse depth:
 
@@ -208,7 +210,8 @@ class LearnableDecoder(nn.Module):
     ACTIVATIONS = ("sigmoid", "relu")
 
     def __init__(self, channels: list[int], feature_channels: int = 32, widths=(256, 128, 64, 32),
-                 activation: str = "sigmoid", min_depth: float = 0.1, max_depth: float = 100.0) -> None:
+                 activation: str = "sigmoid", min_depth: float = 0.1, max_depth: float = 100.0,
+                 scales: int = 1) -> None:
         super().__init__()
         if activation not in self.ACTIVATIONS:
             raise ValueError(f"activation must be one of {self.ACTIVATIONS}, got {activation!r}")
@@ -221,8 +224,13 @@ class LearnableDecoder(nn.Module):
         ins = [channels[4]] + w[:-1]
         self.blocks = nn.ModuleList([_UpBlock(i, s, o) for i, s, o in zip(ins, skips, w)])
         self.head = nn.Conv2d(feature_channels, 1, 3, padding=1)
-        nn.init.normal_(self.head.weight, std=1e-3)
-        nn.init.constant_(self.head.bias, self.pre_activation_for(0.1))
+        if not 1 <= scales <= 4:
+            raise ValueError(f"scales must be 1..4, got {scales}")
+        # coarser heads on the up-blocks of strides 2, 4, 8 (scales - 1 of them), as later methods
+        self.coarse_heads = nn.ModuleList([nn.Conv2d(w[3 - i], 1, 3, padding=1) for i in range(scales - 1)])
+        for head in [self.head, *self.coarse_heads]:
+            nn.init.normal_(head.weight, std=1e-3)
+            nn.init.constant_(head.bias, self.pre_activation_for(0.1))
 
     def pre_activation_for(self, inv_depth: float) -> float:
         """The head pre-activation that gives ``inv_depth`` (1/m)."""
@@ -241,9 +249,15 @@ class LearnableDecoder(nn.Module):
         x = blobs[4]
         targets = [b.shape[-2:] for b in reversed(blobs[:4])] + [tuple(size)]
         skips = list(reversed(blobs[:4])) + [None]
+        stages = []
         for block, tgt, skip in zip(self.blocks, targets, skips):
             x = block(x, tgt, skip)
-        return {"inv_depth": self.head_to_inv_depth(self.head(x)), "features": x}
+            stages.append(x)
+        out = {"inv_depth": self.head_to_inv_depth(self.head(x)), "features": x}
+        if len(self.coarse_heads):  # strides 2, 4, 8: blocks 3, 2, 1
+            out["inv_depth_scales"] = [out["inv_depth"]] + [
+                self.head_to_inv_depth(head(stages[3 - i])) for i, head in enumerate(self.coarse_heads)]
+        return out
 
 
 class DepthNet(nn.Module):
@@ -259,6 +273,7 @@ class DepthNet(nn.Module):
         activation, min_depth, max_depth: the learnable decoder's output (:class:`LearnableDecoder`).
         bilinear_upsample, bilinear_activation, bilinear_gain: the bilinear decoder's upsampling,
             output and per-step gain (:class:`BilinearDecoder`).
+        scales: inverse depths at 1..4 scales (learnable decoder; ``"inv_depth_scales"``).
     """
 
     def __init__(
@@ -274,6 +289,7 @@ class DepthNet(nn.Module):
         bilinear_upsample: str = "interpolate",
         bilinear_activation: str = "relu_st",
         bilinear_gain: float = 2.0,
+        scales: int = 1,
     ) -> None:
         super().__init__()
         self.normalize = ImageNormalizer()
@@ -285,10 +301,12 @@ class DepthNet(nn.Module):
             self.feature_channels = 0
         elif decoder == "learnable":
             self.decoder = LearnableDecoder(self.encoder.channels, feature_channels, activation=activation,
-                                            min_depth=min_depth, max_depth=max_depth)
+                                            min_depth=min_depth, max_depth=max_depth, scales=scales)
             self.feature_channels = int(feature_channels)
         else:
             raise ValueError(f"decoder must be 'bilinear' or 'learnable', got {decoder!r}")
+        if scales > 1 and decoder != "learnable":
+            raise ValueError("scales > 1 needs the learnable decoder (its up-blocks give the coarser outputs)")
         self.encoder_name, self.decoder_name = encoder, decoder
 
     @property

@@ -78,7 +78,7 @@ class LossTermRegistry(_Registry):
 
 class CommandRegistry(_Registry):
     """``featrecon <name>`` sub-commands: ``factory()`` -> an object (or module) with ``HELP``,
-    ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.cli`)."""
+    ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.commands`)."""
 
     kind = "command"
 

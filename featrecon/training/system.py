@@ -26,6 +26,7 @@ from featrecon.geometry import inverse_warp
 from featrecon.losses import fill_out_of_view
 from featrecon.models import DepthNet, VONet
 from featrecon.objective import Objective, StepData, View
+from featrecon.plugins import load_plugins
 
 
 class DepthVOSystem(nn.Module):
@@ -48,8 +49,7 @@ class DepthVOSystem(nn.Module):
         self.temporal = cfg.loss.temporal
         self.out_of_view = cfg.loss.out_of_view
         self.register_buffer("fill_rgb", torch.tensor(cfg.loss.fill_rgb, dtype=torch.float32), persistent=False)
-        if loss_terms is None:
-            from featrecon.plugins import load_plugins  # the caller gave no registry: the installed terms
+        if loss_terms is None:  # the caller gave no registry: the installed terms
             loss_terms = load_plugins(warn=False).loss_terms
         self.objective = Objective(loss_terms, cfg, feature)
         if feature is not None and not feature.trainable:
@@ -97,7 +97,7 @@ class DepthVOSystem(nn.Module):
             out[f"warped_{name}"], out[f"valid_{name}"] = warped, valid
 
         step = StepData(batch=batch, ref=ref.float(), outputs=out, views=views, warp=self._warp,
-                        out_of_view=self.out_of_view, feature=self.feature)
+                        out_of_view=self.out_of_view, feature=self.feature, image_fill=self._image_fill(ref))
         total, terms = self.objective(step)
         return total, terms, out
 

@@ -28,6 +28,7 @@ from torch.utils.data import DataLoader
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
+from featrecon.data.loader import build_dataset
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
 from featrecon.io import atomic_write_text
@@ -214,8 +215,6 @@ class Trainer:
         self.saved_step = self.step
 
     def _data(self):
-        from featrecon.data.loader import build_dataset
-
         if self._datasets is not None:
             train_ds, val_ds = self._datasets
         else:

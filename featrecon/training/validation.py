@@ -4,20 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from featrecon.evaluation.depth_metrics import CAPS, evaluate_depth, resize_prediction
-
-
-def depth_to_gt_size(depth: torch.Tensor, gt: torch.Tensor) -> list[np.ndarray]:
-    """Predicted depth (B,1,H,W) -> list of (Hg,Wg) numpy maps resized to each gt's size.
-
-    Resizing is done on inverse depth (bilinear) so that far depths are not blurred.
-    """
-    out = []
-    for d, g in zip(depth, gt):
-        inv = (1.0 / d[0].double().clamp_min(1e-6)).cpu().numpy()
-        inv_r = resize_prediction(inv, int(g.shape[-2]), int(g.shape[-1]))
-        out.append(1.0 / np.maximum(inv_r, 1e-6))
-    return out
+from featrecon.evaluation.depth_metrics import CAPS, depth_to_gt_size, evaluate_depth
 
 
 @torch.no_grad()

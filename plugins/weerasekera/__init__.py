@@ -19,6 +19,7 @@ from featrecon import hookimpl
 
 @hookimpl
 def featrecon_register_features(registry):
+    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera import features
 
     features.register(registry)
@@ -26,12 +27,14 @@ def featrecon_register_features(registry):
 
 @hookimpl
 def featrecon_register_config_sections(registry):
+    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera import config
 
     config.register(registry)
 
 
 def _command():
+    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera import command
 
     return command
@@ -39,6 +42,7 @@ def _command():
 
 @hookimpl
 def featrecon_register_commands(registry):
+    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera.command import HELP, NAME  # a light module: its run() imports the trainer
 
     registry.add(NAME, _command, help=HELP)

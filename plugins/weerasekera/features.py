@@ -27,6 +27,7 @@ import os
 
 import torch
 
+from featrecon.checkpoint import FORMAT, load_checkpoint, load_state
 from featrecon.errors import CheckpointError, PluginError
 from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
@@ -42,8 +43,6 @@ PRESETS = {
 
 def _state_dict(path: str, name: str) -> dict:
     """The descriptor state dict in ``path`` (featrecon checkpoint or bare state dict)."""
-    from featrecon.checkpoint import FORMAT, load_checkpoint
-
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
@@ -69,8 +68,6 @@ def _state_dict(path: str, name: str) -> dict:
 
 def load_descriptor(path: str, name: str = "weerasekera") -> WeerasekeraDescriptor:
     """Build a :class:`WeerasekeraDescriptor` sized from, and loaded with, the weights in ``path``."""
-    from featrecon.checkpoint import load_state
-
     if not path:
         raise PluginError(f"feature {name!r} needs feature.weights=PATH: a checkpoint from "
                           "'featrecon train-descriptor' or a saved WeerasekeraDescriptor state dict")

@@ -50,6 +50,8 @@ from torch.utils.data import DataLoader, Subset
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
+from featrecon.data.posed_rgbd import PosedRGBDPairs
+from featrecon.data.tum import TumRGBDPairs
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
@@ -74,10 +76,8 @@ def _pair_dataset(fmt: str, root, width: int, height: int):
     if not root:
         raise ConfigError("data.root: set it to the descriptor training data (--data-root DIR)")
     if fmt == "tum":
-        from featrecon.data.tum import TumRGBDPairs
         return TumRGBDPairs(root, width=width, height=height)
-    from featrecon.data.posed_rgbd import PosedRGBDPairs  # posed_rgbd and kitti_pseudo (export-pseudo-gt)
-    return PosedRGBDPairs(root, width=width, height=height)
+    return PosedRGBDPairs(root, width=width, height=height)  # posed_rgbd and kitti_pseudo (export-pseudo-gt)
 
 
 def pair_datasets(cfg: Config, val_root=None) -> tuple:

@@ -33,7 +33,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from featrecon.data.loader import build_dataset
+from featrecon.data.posed_rgbd import View, write_format_marker, write_index, write_view_files
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
+from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
+from featrecon.evaluation.odometry import chain_relative_poses
+from featrecon.evaluation.vo_eval import project_rotations
 from featrecon.io import atomic_write_text
 
 __all__ = ["NEEDS", "chain_left_poses", "right_pose", "export_pseudo_gt"]
@@ -44,9 +49,6 @@ NEEDS = ("triplet", "stereo", "train")
 
 def chain_left_poses(rel) -> np.ndarray:
     """(N-1, 4, 4) ``T_{t+1 -> t}`` (VO output) -> (N, 4, 4) ``T_world<-cam_t``, frame 0 the identity."""
-    from featrecon.evaluation.odometry import chain_relative_poses
-    from featrecon.evaluation.vo_eval import project_rotations
-
     rel = np.asarray(rel, dtype=np.float64).reshape(-1, 4, 4)
     return chain_relative_poses(project_rotations(rel) if len(rel) else rel)
 
@@ -68,11 +70,9 @@ class _Segment:
         self.records, self.pairs, self.T = [], [], np.eye(4)
 
     def add(self, name, rgb, depth, K, T):
-        from featrecon.data.posed_rgbd import View, write_view_files
         self.records.append(write_view_files(self.dir, View(name, rgb, depth, K, T)))
 
     def close(self):
-        from featrecon.data.posed_rgbd import write_index
         write_index(self.dir, self.records, self.pairs)
 
 
@@ -90,11 +90,6 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
     ``overrides``: ``data.*`` / ``eval.*`` ``--set`` strings. A checkpoint without a VO net
     (the stereo-only Baseline) raises CheckpointError.
     """
-    from featrecon.data.loader import build_dataset
-    from featrecon.data.posed_rgbd import write_format_marker
-    from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
-    from featrecon.evaluation.vo_eval import project_rotations
-
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise FeatreconError(f"{out}: output folder exists and is not empty; choose a new --out "

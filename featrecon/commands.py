@@ -1,0 +1,135 @@
+"""The command registry: every ``featrecon`` command, built-in or a plugin's, found by name.
+
+A low module (stdlib, :mod:`featrecon.errors`, :mod:`featrecon.plugins`) so that the command
+line (:mod:`featrecon.cli`), the ablation (artefact kind ``command``) and the demo can all run
+a command without importing one another.
+
+Built-in commands: one module per command under ``featrecon.cli``, listed by module name in
+:data:`COMMANDS` and imported by that name (:func:`builtin_commands`); each defines ``NAME``,
+``HELP``, ``add_arguments(parser)`` and ``run(args) -> int`` (optionally ``EXAMPLE``, one line
+shown under ``--help``). Plugin commands: the ``featrecon_register_commands`` hook's registry
+holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)`` and
+``run(args) -> int`` (:func:`resolve_plugin_command` calls it and checks the result). Every
+command also gets ``--set key=value`` and ``--debug`` (:func:`add_common_arguments`).
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import importlib
+import shlex
+
+from featrecon.errors import ConfigError, PluginError
+from featrecon.plugins import load_plugins
+
+__all__ = ["COMMANDS", "CLI_PACKAGE", "builtin_commands", "resolve_plugin_command", "find_command", "run_command",
+           "add_common_arguments", "help_epilog"]
+
+#: the package that holds the built-in command modules
+CLI_PACKAGE = "featrecon.cli"
+
+#: Module names under :data:`CLI_PACKAGE`, in the order shown by ``featrecon --help``.
+COMMANDS = [
+    "config_cmd",
+    "plugins_cmd",
+    "synth",
+    "train",
+    "eval_depth",
+    "eval_vo",
+    "export_pseudo_gt",
+    "match",
+    "ablate",
+    "prepare",
+]
+
+_COMMAND_ATTRS = ("HELP", "add_arguments", "run")
+
+
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (config overrides) and ``--debug``, which every command has."""
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set train.steps=1000 (repeatable)")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show full tracebacks on errors")
+
+
+def help_epilog(command) -> str | None:
+    """The ``--help`` epilog: the command's ``EXAMPLE`` line, if it has one."""
+    example = getattr(command, "EXAMPLE", "")
+    return f"example:\n  {example}" if example else None
+
+
+def builtin_commands() -> list:
+    """The built-in command modules of :data:`COMMANDS` that this build has, in order."""
+    mods = []
+    for mod_name in COMMANDS:
+        try:
+            mods.append(importlib.import_module(f"{CLI_PACKAGE}.{mod_name}"))
+        except ModuleNotFoundError as exc:
+            if exc.name == f"{CLI_PACKAGE}.{mod_name}":
+                continue  # command not part of this build
+            raise
+    return mods
+
+
+def resolve_plugin_command(entry, taken) -> tuple[object | None, str | None]:
+    """``(command object, None)`` for a registered command entry, or ``(None, why it is skipped)``.
+
+    ``taken``: the names already in use (the built-in commands). Calls ``entry.factory()``.
+    """
+    if entry.name in taken:
+        return None, "name already used by a built-in command"
+    try:
+        obj = entry.factory()
+    except Exception as exc:  # a broken plugin must not break the other commands
+        return None, f"factory raised {type(exc).__name__}: {' '.join(str(exc).split())}"
+    missing = [a for a in _COMMAND_ATTRS if not hasattr(obj, a)]
+    if missing:
+        return None, f"factory returned {type(obj).__name__} without {', '.join(missing)}"
+    not_callable = [a for a in ("add_arguments", "run") if not callable(getattr(obj, a))]
+    if not_callable:
+        return None, f"factory returned {type(obj).__name__} whose {', '.join(not_callable)} is not callable"
+    return obj, None
+
+
+def find_command(name: str):
+    """The command called ``name``: a built-in command module, or the object a plugin registered.
+
+    ConfigError for an unknown name, PluginError for a registered command that is unusable.
+    """
+    builtin = builtin_commands()
+    for mod in builtin:
+        if mod.NAME == name:
+            return mod
+    registry = load_plugins(warn=False).commands
+    if name not in registry:
+        known = sorted([m.NAME for m in builtin] + registry.names())
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"unknown command {name!r}{hint}; known: {', '.join(known)}")
+    entry = registry.get(name)
+    obj, problem = resolve_plugin_command(entry, {m.NAME for m in builtin})
+    if problem:
+        raise PluginError(f"command {name!r} ({entry.source}): {problem}")
+    return obj
+
+
+def run_command(name: str, argv: list[str]) -> int:
+    """Run ``featrecon NAME ARGV...`` in this process and return its status.
+
+    Unlike :func:`featrecon.cli.main`, errors propagate to the caller (e.g. a pipeline step that
+    runs a registered command to build an artefact); bad arguments are a one-line ConfigError
+    after argparse's own message on stderr.
+    """
+    obj = find_command(name)
+    p = argparse.ArgumentParser(prog=f"featrecon {name}", description=str(obj.HELP))
+    obj.add_arguments(p)
+    add_common_arguments(p)
+    argv = [str(a) for a in argv]
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code:
+            raise ConfigError(f"featrecon {name} {shlex.join(argv)}: invalid arguments") from None
+        return 0
+    return int(obj.run(args) or 0)
