@@ -1,6 +1,6 @@
 """``featrecon config show [CONFIG]`` prints the resolved configuration as YAML;
 ``featrecon config list`` lists the configs and suites that ship with the package."""
-from featrecon.config import dump_yaml, load_config, packaged_configs, PACKAGED_CONFIGS
+from featrecon.config import PACKAGED_CONFIGS, dump_yaml, load_config, packaged_configs
 
 NAME = "config"
 HELP = "show the resolved configuration (defaults <- YAML <- --set), or list the packaged configs"

@@ -14,9 +14,8 @@ from __future__ import annotations
 import json
 import os
 import sys
-from pathlib import Path
 
-from featrecon.config import DataConfig, load_config, parse_override, PACKAGED_CONFIGS
+from featrecon.config import PACKAGED_CONFIGS, DataConfig, load_config, parse_override
 from featrecon.data.capabilities import require
 from featrecon.data.detect import resolve_dataset
 from featrecon.plugins import load_plugins
