@@ -7,19 +7,16 @@ decoder (``model.scales=4``), ``automask`` + ``multiscale`` against that decoder
 objective. Every row is measured in this one run and printed with its ratio to its reference
 row (best of ``--repeats`` steps after two warm-up steps).
 
-    python bench/objectives.py [--device cpu|cuda] [--batch 2] [--repeats 3]
+    python -m bench.objectives [--device cpu|cuda] [--batch 2] [--repeats 3]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import tempfile
-import time
 
 import torch
 
-from featrecon.config import load_config
-from featrecon.training.trainer import Trainer
+from bench.train_step import make_batch, time_fn, trainer_for
 
 PAPER = ["loss.terms.ir=1"]
 ROWS = [  # (name, overrides, reference row)
@@ -35,16 +32,10 @@ ROWS = [  # (name, overrides, reference row)
 
 
 def step_time(device: str, B: int, W: int, H: int, repeats: int, overrides) -> float:
-    cfg = load_config(None, ["feature.name=rgb", f"train.device={device}", f"data.width={W}", f"data.height={H}",
-                             *overrides])
-    tr = Trainer(cfg, tempfile.mkdtemp(prefix="featrecon_bench_"), datasets=(None, None), quiet=True)
+    """Best time of the trainer's own step (as bench/train_step.py times it) under ``overrides``."""
+    tr = trainer_for(device, overrides)
     tr.system.train()
-    g = torch.Generator().manual_seed(0)
-    K = torch.tensor([[0.58 * W, 0, 0.49 * W], [0, 1.92 * H, 0.46 * H], [0, 0, 1]]).expand(B, 3, 3).clone()
-    T = torch.eye(4).repeat(B, 1, 1)
-    T[:, 0, 3] = -0.54
-    batch = {k: torch.rand(B, 3, H, W, generator=g).to(device) for k in ("ref", "live_stereo", "live_temporal")}
-    batch.update(K=K.to(device), K_stereo=K.to(device), T_ref_to_stereo=T.to(device))
+    batch = make_batch(B, H, W, torch.device(device), tr.cfg.train.channels_last)
 
     def one():
         total, terms, _ = tr.model(batch)
@@ -52,17 +43,8 @@ def step_time(device: str, B: int, W: int, H: int, repeats: int, overrides) -> f
             tr._apply_step_sync_free(total)
         else:
             tr._apply_step(total, terms)
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
 
-    one()
-    one()
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        one()
-        best = min(best, time.perf_counter() - t0)
-    return best
+    return time_fn(one, torch.device(device), repeats)
 
 
 def main(argv=None) -> list[dict]:

@@ -33,6 +33,7 @@ with the rule applied); ``loss.out_of_view=ignore`` masks them out of every view
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -167,10 +168,8 @@ class MultiScale(Photometric):
             for v in step.views:
                 warped, valid = step.warp(v.live, depth, v.T, v.K_ref, v.K_live, step.image_fill)
                 synth, mask = fill_out_of_view(warped, valid, v.live, step.out_of_view)
-                views.append(type(v)(v.name, v.live, v.T, v.K_ref, v.K_live, warped, valid, synth, mask))
-            sub = StepData(batch=step.batch, ref=step.ref, outputs=step.outputs, views=views, warp=step.warp,
-                           out_of_view=step.out_of_view, feature=step.feature, image_fill=step.image_fill)
-            value = self._combined(sub)
+                views.append(dataclasses.replace(v, warped=warped, valid=valid, synth=synth, mask=mask))
+            value = self._combined(dataclasses.replace(step, views=views))
             parts[f"multiscale_s{k}"] = value
             values.append(value)
         parts["multiscale"] = sum(values) / len(values)

@@ -40,18 +40,10 @@ class EventLog:
             elif isinstance(value, (int, float)) and math.isfinite(float(value)):
                 self._writer.add_scalar(f"{prefix}{key}", float(value), int(step))
 
-    def image(self, tag: str, image, step: int) -> None:
-        """``image``: an (H, W, 3) uint8 array, or the path of a PNG/JPEG file."""
-        if self._writer is None:
-            return
-        if not isinstance(image, np.ndarray):
-            import cv2
-
-            bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
-            if bgr is None:
-                return
-            image = bgr[..., ::-1]
-        self._writer.add_image(tag, np.ascontiguousarray(image), int(step), dataformats="HWC")
+    def image(self, tag: str, image: np.ndarray, step: int) -> None:
+        """``image``: an (H, W, 3) uint8 RGB array (a training panel)."""
+        if self._writer is not None:
+            self._writer.add_image(tag, np.ascontiguousarray(image), int(step), dataformats="HWC")
 
     def flush(self) -> None:
         if self._writer is not None:
