@@ -107,8 +107,13 @@ def checkpoint_config(ckpt: dict, path: str | os.PathLike = "checkpoint") -> Con
         raise CheckpointError(f"{path}: stored config is unusable ({exc})") from None
 
 
-def load_state(module: torch.nn.Module, state: dict, what: str, path: str | os.PathLike) -> None:
-    """Strict ``load_state_dict``; a mismatch names the checkpoint and the first keys."""
+def load_state(module: torch.nn.Module, state: dict, what: str, path: str | os.PathLike,
+               may_lack: tuple = ()) -> list[str]:
+    """Strict ``load_state_dict``; a mismatch names the checkpoint and the first keys.
+
+    ``may_lack``: key prefixes the state may lack (those parameters keep their initialisation,
+    as Caffe's ``--weights`` copies layers by name); the keys that did are returned.
+    """
     state = {k[7:] if k.startswith("module.") else k: v for k, v in state.items()}
     try:
         result = module.load_state_dict(state, strict=False)
@@ -116,12 +121,15 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | os.P
         msg = " ".join(str(exc).split())
         raise CheckpointError(f"{path}: {what} weights do not fit this model ({msg[:200]})") from None
     parts = []
-    if result.missing_keys:
-        parts.append(f"missing {', '.join(result.missing_keys[:3])}")
+    lacking = [k for k in result.missing_keys if k.startswith(tuple(may_lack))] if may_lack else []
+    missing = [k for k in result.missing_keys if k not in lacking]
+    if missing:
+        parts.append(f"missing {', '.join(missing[:3])}")
     if result.unexpected_keys:
         parts.append(f"unexpected {', '.join(result.unexpected_keys[:3])}")
     if parts:
         raise CheckpointError(f"{path}: {what} weights do not fit this model ({'; '.join(parts)})")
+    return lacking
 
 
 # ------------------------------------------------------------------ RNG states

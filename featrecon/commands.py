@@ -45,10 +45,14 @@ COMMANDS = [
 _COMMAND_ATTRS = ("HELP", "add_arguments", "run")
 
 
-def add_common_arguments(p: argparse.ArgumentParser) -> None:
-    """``--set KEY=VALUE`` (config overrides) and ``--debug``, which every command has."""
+SET_HELP = "override a config value, e.g. --set train.steps=1000 (repeatable)"
+
+
+def add_common_arguments(p: argparse.ArgumentParser, set_help: str | None = None) -> None:
+    """``--set KEY=VALUE`` (config overrides; ``set_help``: a command's own text for it) and ``--debug``,
+    which every command has."""
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set train.steps=1000 (repeatable)")
+                   help=set_help or SET_HELP)
     p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help="show full tracebacks on errors")
 

@@ -401,7 +401,7 @@ def test_quick_suite_end_to_end_killed_and_resumed(tmp_path):
     ours50 = [r for r in rows if r["table"] == "cap50" and r["source"] == "ours"]
     assert [r["row"] for r in ours50] == list(PAPER_ROWS) and all(r["n"] == "1" and r["abs_rel"] for r in ours50)
     md = (out / "report.md").read_text()
-    assert "| ImageNet Feat. | ours" in md and "## Not run" not in md
+    assert "| ImageNet Feat. | ours" in md and "## Rows without a result" not in md
     assert (out / "abs_rel.png").stat().st_size > 1000
     assert (out / "commands.txt").read_text().count("featrecon ablate") == len(PAPER_ROWS)
     report = {n: (out / n).read_text() for n in ("report.md", "report.csv")}

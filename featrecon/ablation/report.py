@@ -291,7 +291,8 @@ def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -
                 cells = [_fmt(a[cap][m], best[m] is not None and a[cap][m][0] == best[m]) for m in METRICS]
                 lines.append(f"| {spec.label} | {src} | {a['n']} | " + " | ".join(cells) + " |")
             else:
-                lines.append(f"| {spec.label} | {src} | 0 | not run | " + " | ".join([""] * (len(METRICS) - 1)) + " |")
+                status = f"all {len(a['collapsed'])} collapsed" if a["collapsed"] else "not run"
+                lines.append(f"| {spec.label} | {src} | 0 | {status} | " + " | ".join([""] * (len(METRICS) - 1)) + " |")
             paper = PAPER_DEPTH.get(cap, {}).get(row)
             if paper:
                 lines.append(f"| | *{PAPER_LABEL[cap]}* | | " + " | ".join(f"*{v:.3f}*" for v in paper) + " |")
@@ -325,7 +326,9 @@ def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -
         lines += ["## Collapsed runs", "", "Kept out of the means and standard deviations above:", ""]
         lines += [f"- {suite.rows[r].label} (`{r}`), seed {seed}: {why}" for r, seed, why in collapsed] + [""]
     if reasons:
-        lines += ["## Not run", ""] + [f"- {suite.rows[r].label} (`{r}`): not run: {why}" for r, why in reasons.items()]
+        lines += ["## Rows without a result", ""]
+        lines += [f"- {suite.rows[r].label} (`{r}`): " + ("" if agg[r]["collapsed"] else "not run: ") + why
+                  for r, why in reasons.items()]
         lines.append("")
     lines += ["![abs rel per row](abs_rel.png)", ""]
     return "\n".join(lines)

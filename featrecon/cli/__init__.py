@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP, epilog=help_epilog(mod),
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         mod.add_arguments(p)
-        add_common_arguments(p)
+        add_common_arguments(p, getattr(mod, "SET_HELP", None))
         p.set_defaults(_run=mod.run)
     _add_plugin_commands(sub)
     return parser

@@ -21,6 +21,10 @@ HELP = "run an ablation suite (rows x seeds + dependencies), evaluate every run,
 
 
 EXAMPLE = "featrecon ablate --suite configs/ablation/synthetic_quick.yaml --out runs/ablation_quick --jobs 2"
+SET_HELP = ("override a key of the SUITE file, e.g. --set seeds=[0] or --set set+=train.steps=20 (a run config "
+            "value for every row); repeatable")
+
+
 def add_arguments(p) -> None:
     p.add_argument("--suite", required=True, metavar="SUITE.yaml", help="suite file (configs/ablation/*.yaml)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (runs, deps, logs, report)")

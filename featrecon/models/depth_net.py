@@ -208,6 +208,8 @@ class LearnableDecoder(nn.Module):
     """
 
     ACTIVATIONS = ("sigmoid", "relu")
+    #: parameters a fine-tuning source may lack (a model.scales=1 checkpoint has no coarse heads)
+    NEW_ON_FINE_TUNE = ("coarse_heads.",)
 
     def __init__(self, channels: list[int], feature_channels: int = 32, widths=(256, 128, 64, 32),
                  activation: str = "sigmoid", min_depth: float = 0.1, max_depth: float = 100.0,
@@ -308,6 +310,11 @@ class DepthNet(nn.Module):
         if scales > 1 and decoder != "learnable":
             raise ValueError("scales > 1 needs the learnable decoder (its up-blocks give the coarser outputs)")
         self.encoder_name, self.decoder_name = encoder, decoder
+
+    @property
+    def new_on_fine_tune(self) -> tuple[str, ...]:
+        """State-dict key prefixes that a checkpoint this net fine-tunes from may lack (new layers)."""
+        return tuple(f"decoder.{p}" for p in getattr(self.decoder, "NEW_ON_FINE_TUNE", ()))
 
     @property
     def gradient_everywhere(self) -> bool:

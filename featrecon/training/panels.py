@@ -21,11 +21,13 @@ def colorize(x: np.ndarray, lo: float | None = None, hi: float | None = None,
     return cv2.cvtColor(cv2.applyColorMap(u8, cmap), cv2.COLOR_BGR2RGB)
 
 
-def _rgb(img: torch.Tensor) -> np.ndarray:
+def rgb_u8(img: torch.Tensor) -> np.ndarray:
+    """(3, H, W) float in [0, 1] -> (H, W, 3) uint8."""
     return (img.detach().float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8)
 
 
-def _label(tile: np.ndarray, text: str) -> np.ndarray:
+def label_tile(tile: np.ndarray, text: str) -> np.ndarray:
+    """A copy of an (H, W, 3) uint8 tile with ``text`` written in its top-left corner."""
     tile = tile.copy()
     cv2.putText(tile, text, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
     return tile
@@ -35,16 +37,16 @@ def training_panel(batch: dict, out: dict, step: int) -> np.ndarray:
     """Rows: [reference | inverse depth], then per synthesised view [warped | |error|]."""
     ref = batch["ref"][0]
     inv = out["inv_depth"][0, 0].detach().float().cpu().numpy()
-    rows = [np.concatenate([_label(_rgb(ref), f"reference (step {step})"),
-                            _label(colorize(inv), "predicted inverse depth")], 1)]
+    rows = [np.concatenate([label_tile(rgb_u8(ref), f"reference (step {step})"),
+                            label_tile(colorize(inv), "predicted inverse depth")], 1)]
     for name in ("stereo", "temporal"):
         if f"warped_{name}" not in out:
             continue
         warped = out[f"warped_{name}"][0]
         err = (warped.detach().float() - ref.float()).abs().mean(0)
         err = err * out[f"valid_{name}"][0, 0].float()
-        rows.append(np.concatenate([_label(_rgb(warped), f"synthesised from {name}"),
-                                    _label(colorize(err.cpu().numpy(), 0.0, 0.3, cv2.COLORMAP_INFERNO),
+        rows.append(np.concatenate([label_tile(rgb_u8(warped), f"synthesised from {name}"),
+                                    label_tile(colorize(err.cpu().numpy(), 0.0, 0.3, cv2.COLORMAP_INFERNO),
                                            f"|error| {name}")], 1))
     return np.concatenate(rows, 0)
 

@@ -176,7 +176,11 @@ class Trainer:
 
     def _init_from(self, path: str) -> None:
         ckpt = load_checkpoint(path, kind="depth_vo")
-        load_state(self.system.depth_net, ckpt["models"]["depth_net"], "depth network", path)
+        net = _plain(self.system.depth_net)
+        fresh = load_state(net, ckpt["models"]["depth_net"], "depth network", path, may_lack=net.new_on_fine_tune)
+        if fresh and self.is_main:
+            print(f"train.init_from={path}: {len(fresh)} depth-network tensors it lacks keep their initialisation "
+                  f"({', '.join(sorted({k.rsplit('.', 2)[0] for k in fresh}))})", file=sys.stderr)
         if self.system.vo_net is not None and "vo_net" in ckpt["models"]:
             load_state(self.system.vo_net, ckpt["models"]["vo_net"], "VO network", path)
 
