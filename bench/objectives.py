@@ -4,10 +4,13 @@ The trainer's own step (forward, backward, Adam) on a Temporal + rgb-feature mod
 608x160 by default, with the image term ``ir`` (the paper's) replaced by each option of the
 photometric plugin: ``ssim_l1``, ``min_reprojection``, ``automask``; and, on the learnable
 decoder (``model.scales=4``), ``automask`` + ``multiscale`` against that decoder's paper
-objective. Every row is measured in this one run and printed with its ratio to its reference
+objective; and the feature of ``L_fr``: the FeatDepth auto-encoder's encoder (``featdepth``)
+against the Weerasekera descriptor of Full-NYUv2 (untrained weights: the cost does not depend
+on them). Every row is measured in this one run and printed with its ratio to its reference
 row (best of ``--repeats`` steps after two warm-up steps).
 
     python -m bench.objectives [--device cpu|cuda] [--batch 2] [--repeats 3]
+    python -m bench.train_step --objectives   (the same table)
 """
 from __future__ import annotations
 
@@ -28,6 +31,9 @@ ROWS = [  # (name, overrides, reference row)
     ("learnable, automask + multiscale x4", ["model.decoder=learnable", "model.scales=4", "loss.terms.ir=0",
                                              "loss.terms.automask=1", "loss.terms.multiscale=1"],
      "learnable, paper (ir)"),
+    ("feature weerasekera_nyuv2 (Full-NYUv2)", ["feature.name=weerasekera_nyuv2", "feature.weights=untrained"], None),
+    ("feature featdepth", ["feature.name=featdepth", "feature.weights=untrained"],
+     "feature weerasekera_nyuv2 (Full-NYUv2)"),
 ]
 
 
@@ -58,7 +64,7 @@ def main(argv=None) -> list[dict]:
     times, rows = {}, []
     print(f"loss-term options, {args.width}x{args.height}, batch {args.batch}, {args.device}; "
           f"best of {args.repeats} steps")
-    print(f"{'objective':<40} {'step (s)':>9} {'x reference':>12}")
+    print(f"{'objective':<40} {'step (s)':>9} {'x reference':>12}")  # a reference row reads 1.00x
     for name, overrides, ref in ROWS:
         t = step_time(args.device, args.batch, args.width, args.height, args.repeats, overrides)
         times[name] = t

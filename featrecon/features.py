@@ -64,6 +64,23 @@ def flag_option(options: dict, key: str, default: bool, feature: str) -> bool:
     raise PluginError(f"feature.{key}: expected true or false for feature {feature!r}, got {v!r}")
 
 
+UNTRAINED = "untrained"
+
+
+def untrained_seed(weights: str, feature: str) -> int | None:
+    """``feature.weights`` = ``untrained`` / ``untrained:SEED`` -> SEED (default 0), the seed of a freshly
+    initialised network (a feature's "untrained network" control); None for any other value (a path).
+    ``untrained:`` followed by a non-integer is a PluginError."""
+    head, _, seed_text = str(weights).partition(":")
+    if head != UNTRAINED:
+        return None
+    try:
+        return int(seed_text or "0")
+    except ValueError:
+        raise PluginError(f"feature.weights={weights}: expected {UNTRAINED} or {UNTRAINED}:SEED (an integer) "
+                          f"(feature {feature!r})") from None
+
+
 def build_feature(registry, name: str, options: dict, context: FeatureContext) -> FeatureExtractor:
     """Build feature ``name`` from a registry and check that it honours the contract."""
     entry = registry.get(name)

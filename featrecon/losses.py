@@ -147,13 +147,23 @@ class FeatureReconstruction(LossTerm):
     trains depth and pose through the warp only. Out-of-view taps of a feature map follow
     ``loss.out_of_view``; ``mean`` fills with each live map's per-channel mean.
     -> ``{"fr": sum, "fr_<view>": each}``.
+
+    ``combine="min"`` (``loss.options.fr.combine=min``, later methods' minimum reprojection on
+    the features): per pixel the smaller channel-summed error of the views instead of their
+    sum (a pixel occluded in one live view is explained by the other) -> ``{"fr": value}``.
+    (An SSIM error is not offered for features: its constants assume values in [0, 1].)
     """
 
-    def __init__(self, feature, detach: bool, reduction: str = "sum") -> None:
+    COMBINES = ("sum", "min")
+
+    def __init__(self, feature, detach: bool, reduction: str = "sum", combine: str = "sum") -> None:
         super().__init__()
         object.__setattr__(self, "_feature", feature)  # the system owns it: not a submodule here
+        if combine not in self.COMBINES:
+            raise ValueError(f"combine must be one of {self.COMBINES}, got {combine!r}")
         self.detach = bool(detach)
         self.reduction = reduction
+        self.combine = combine
 
     def _features(self, images: torch.Tensor) -> torch.Tensor:
         fx = self._feature
@@ -183,14 +193,34 @@ class FeatureReconstruction(LossTerm):
         else:  # depth at the feature map's resolution: resample inverse depth
             inv_f = F.interpolate(out["inv_depth"].float(), size=(h, w), mode="bilinear", align_corners=False)
             depth_f = 1.0 / (inv_f + 1e-4)
-        parts = {}
+        parts, errors = {}, []
         for v, f_src in zip(step.views, f_live):
             warped, valid = step.warp(f_src, depth_f, v.T, scale_intrinsics(v.K_ref, sx, sy),
                                       scale_intrinsics(v.K_live, sx, sy), self._fill(f_src, step.out_of_view))
             synth, mask = fill_out_of_view(warped, valid, f_src, step.out_of_view)
-            parts[f"fr_{v.name}"] = reconstruction_l1(f_ref, synth, mask, self.reduction)
+            if self.combine == "min":
+                errors.append((f_ref - synth).abs().sum(1, keepdim=True) if mask is None else
+                              torch.where(mask.bool(), (f_ref - synth).abs().sum(1, keepdim=True), torch.inf))
+            else:
+                parts[f"fr_{v.name}"] = reconstruction_l1(f_ref, synth, mask, self.reduction)
+        if self.combine == "min":
+            return {"fr": min_over_views(errors, f_ref.shape[1], self.reduction)}
         parts["fr"] = sum(parts.values(), ref.new_zeros(()))
         return parts
+
+
+def min_over_views(errors: list, channels: int, reduction: str = "sum") -> torch.Tensor:
+    """Per-pixel minimum of channel-summed errors (B, 1, H, W) over views (inf = not seen) -> scalar.
+
+    Reduced as :func:`reconstruction_l1` reduces a ``channels``-channel error: ``sum`` over pixels
+    (per image, averaged over the batch), ``mean`` per element over the pixels some view sees.
+    """
+    best = torch.stack(errors, 0).min(0).values
+    seen = torch.isfinite(best)
+    best = torch.where(seen, best, torch.zeros_like(best))
+    if reduction == "sum":
+        return best.sum() / best.shape[0]
+    return best.sum() / (channels * seen.sum()).clamp_min(1)
 
 
 class DepthSmoothness(LossTerm):
@@ -216,10 +246,16 @@ def _build_ir(options: dict, context: TermContext) -> ImageReconstruction:
 
 
 def _build_fr(options: dict, context: TermContext) -> FeatureReconstruction | None:
-    _no_options("fr", options)
+    unknown = sorted(set(options) - {"combine"})
+    if unknown:
+        raise ConfigError(f"loss.options.fr.{unknown[0]}: unknown option (options: combine)")
+    combine = str(options.get("combine", "sum"))
+    if combine not in FeatureReconstruction.COMBINES:
+        raise ConfigError(f"loss.options.fr.combine: expected one of sum, min, got {options['combine']!r}")
     if context.feature is None:
         return None  # no feature in this run: no feature term
-    return FeatureReconstruction(context.feature, context.config.feature.detach, context.config.loss.reduction)
+    return FeatureReconstruction(context.feature, context.config.feature.detach, context.config.loss.reduction,
+                                 combine)
 
 
 def _build_ds(options: dict, context: TermContext) -> DepthSmoothness:
@@ -231,5 +267,6 @@ def _build_ds(options: dict, context: TermContext) -> DepthSmoothness:
 def featrecon_register_loss_terms(registry) -> None:
     registry.add("ir", _build_ir, description="L1 image reconstruction over the synthesised views (paper L_ir)")
     registry.add("fr", _build_fr, description="L1 feature reconstruction with the run's feature (paper L_fr; "
-                                              "only when a feature is set)")
+                                              "only when a feature is set; loss.options.fr.combine=min: "
+                                              "minimum over the views)")
     registry.add("ds", _build_ds, description="edge-aware smoothness of inverse depth (paper L_ds)")

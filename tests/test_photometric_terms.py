@@ -201,3 +201,41 @@ def test_training_with_the_later_methods_objective(tmp_path):
         for key in ("automask", "automask_frac", "multiscale", "multiscale_s1", "multiscale_s3", "ds"):
             assert key in r and r[key] is not None and np.isfinite(r[key]), key
         assert r["loss"] == pytest.approx(r["automask"] + r["multiscale"] + 10 * r["ds"], rel=1e-5)
+
+
+def test_feature_term_minimum_takes_the_view_that_explains_each_pixel(terms):
+    """``loss.options.fr.combine=min`` on the rgb feature, identity poses (the warp returns the live
+    view): view 0 is right on the left half, view 1 on the right half -> minimum 0, sum > 0; with
+    one view the minimum is that view's L1, in both reductions."""
+    from featrecon.geometry import inverse_warp
+    from featrecon.objective import TermContext
+    from featrecon_plugins.rgb import RGBFeature
+
+    torch.manual_seed(5)
+    B, H, W = 1, 6, 8
+    ref, wrong = torch.rand(B, 3, H, W), torch.rand(B, 3, H, W)
+    v0, v1 = ref.clone(), ref.clone()
+    v0[..., 4:] = wrong[..., 4:]
+    v1[..., :4] = wrong[..., :4]
+    K = torch.tensor([[8.0, 0, 3.5], [0, 8.0, 2.5], [0, 0, 1]])[None].repeat(B, 1, 1)
+    depth = torch.full((B, 1, H, W), 5.0)
+
+    def step(lives):
+        views = [View(f"v{i}", live, torch.eye(4)[None].repeat(B, 1, 1), K, K, live, None, live, None)
+                 for i, live in enumerate(lives)]
+        return StepData(batch={}, ref=ref, outputs={"depth": depth, "inv_depth": 1 / depth}, views=views,
+                        warp=lambda src, d, T, Kr, Ks, fill=None: inverse_warp(src, d, T, Kr, Ks, fill=fill),
+                        out_of_view="mean")
+
+    def fr(combine, lives, reduction="sum"):
+        cfg = load_config(overrides=[f"loss.reduction={reduction}"])
+        term = terms.get("fr").factory({"combine": combine}, TermContext(config=cfg, feature=RGBFeature()))
+        return term(step(lives))
+
+    assert float(fr("min", [v0, v1])["fr"]) == pytest.approx(0.0, abs=1e-5)
+    both = fr("sum", [v0, v1])
+    assert float(both["fr"]) > 1.0 and set(both) == {"fr", "fr_v0", "fr_v1"}
+    for reduction, want in (("sum", (ref - v0).abs().sum()), ("mean", (ref - v0).abs().mean())):
+        torch.testing.assert_close(fr("min", [v0], reduction)["fr"], want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ConfigError, match="loss.options.fr.combine: expected one of sum, min"):
+        terms.get("fr").factory({"combine": "max"}, TermContext(config=load_config(), feature=RGBFeature()))

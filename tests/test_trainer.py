@@ -9,11 +9,11 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from featrecon.checkpoint import load_checkpoint
+from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.config import load_config
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
-from featrecon.errors import ConfigError, FeatreconError
+from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.geometry import inverse_warp
 from featrecon.losses import reconstruction_l1
 from featrecon.training.trainer import Trainer
@@ -223,3 +223,29 @@ def test_steps_read_nothing_back_between_logging_steps(tmp_path, monkeypatch, ti
         assert reads == [] and len(checks) == 3  # steps 3 and 6, and once after the loop
     else:
         assert len(reads) >= 6 and checks == []  # at least one read per step
+
+
+def test_multi_scale_model_fine_tunes_from_a_single_scale_checkpoint(tmp_path, capsys):
+    """The coarse heads a model.scales=1 checkpoint lacks keep their initialisation; every other
+    tensor comes from the checkpoint; a tensor outside the new layers is still required."""
+    base = TINY + ["model.decoder=learnable"]
+    src = Trainer(load_config(None, base), tmp_path / "src", datasets=(None, None), quiet=True)
+    src.save()
+    ckpt = tmp_path / "src" / "latest.pt"
+    torch.manual_seed(123)
+    fresh = Trainer(load_config(None, base + ["model.scales=4"]), tmp_path / "fresh", datasets=(None, None),
+                    quiet=True).system.depth_net.state_dict()
+    torch.manual_seed(123)
+    tr = Trainer(load_config(None, base + ["model.scales=4", f"train.init_from={ckpt}"]), tmp_path / "ft",
+                 datasets=(None, None), quiet=True)
+    assert "keep their initialisation (decoder.coarse_heads" in capsys.readouterr().err
+    got, stored = tr.system.depth_net.state_dict(), load_checkpoint(ckpt)["models"]["depth_net"]
+    heads = [k for k in got if k.startswith("decoder.coarse_heads.")]
+    assert len(heads) == 6 and all(torch.equal(got[k], fresh[k]) for k in heads)
+    assert all(torch.equal(got[k], stored[k]) for k in stored)
+    state = load_checkpoint(ckpt)
+    del state["models"]["depth_net"]["decoder.head.weight"]
+    save_checkpoint(tmp_path / "broken.pt", state)
+    with pytest.raises(CheckpointError, match="missing decoder.head.weight"):
+        Trainer(load_config(None, base + ["model.scales=4", f"train.init_from={tmp_path / 'broken.pt'}"]),
+                tmp_path / "ft2", datasets=(None, None), quiet=True)

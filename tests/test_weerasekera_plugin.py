@@ -289,7 +289,8 @@ def test_train_descriptor_is_a_plugin_command(capsys):
         main(["--help"])
     assert "train-descriptor" in capsys.readouterr().out
     sections = load_plugins().config_sections
-    assert sections.names() == ["descriptor"] and sections.get("descriptor").factory is DescriptorConfig
+    assert "descriptor" in sections.names() and sections.get("descriptor").factory is DescriptorConfig
+    assert sections.get("descriptor").plugin == "weerasekera" and sections.get("featdepth").plugin == "featdepth"
 
 
 def test_old_checkpoints_load_through_the_new_paths(posed, tmp_path):

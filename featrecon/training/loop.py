@@ -2,7 +2,7 @@
 and plugin trainers alike).
 
 * :func:`guard_run_dir` -- a run directory holding a checkpoint is continued only with
-  ``resume``; :func:`start_run` -- creates it, cleans what a killed process left
+  ``resume`` (:func:`open_run`: that, the device and determinism, for a plugin trainer); :func:`start_run` -- creates it, cleans what a killed process left
   (:func:`~featrecon.training.run_dir.prepare_run_dir`) and records ``config.yaml`` and
   ``run.json`` (the invocation with ``resumed_at_step`` and ``total_steps``, which progress
   reporting such as ``featrecon ablate`` reads);
@@ -14,7 +14,9 @@ and plugin trainers alike).
 * :class:`BadSteps` -- the policy for non-finite steps: a skipped step is counted, and
   ``limit`` consecutive ones stop the run;
 * :class:`Throughput` and the cadence helpers :func:`every`, :func:`is_log_step`,
-  :func:`is_ckpt_step`.
+  :func:`is_ckpt_step`;
+* :func:`optimizer_step` and :func:`run_step_loop` -- the whole step loop of a plugin trainer
+  (progress bar, logs, non-finite steps, checkpoints, signals).
 """
 from __future__ import annotations
 
@@ -26,13 +28,16 @@ import threading
 import time
 from pathlib import Path
 
+import torch
+
 from featrecon.checkpoint import LATEST
-from featrecon.errors import FeatreconError
+from featrecon.errors import ConfigError, FeatreconError
 from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
+from featrecon.training.tensorboard import EventLog
 
-__all__ = ["guard_run_dir", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl", "BadSteps",
-           "Throughput", "every", "is_log_step", "is_ckpt_step"]
+__all__ = ["guard_run_dir", "open_run", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl", "BadSteps",
+           "Throughput", "every", "is_log_step", "is_ckpt_step", "optimizer_step", "run_step_loop"]
 
 
 # ------------------------------------------------------------------ run directory
@@ -47,6 +52,22 @@ def guard_run_dir(out: str | os.PathLike, resume: bool) -> Path | None:
         raise FeatreconError(f"{out}: run directory already holds a checkpoint; "
                              "pass --resume to continue it or choose another --out")
     return latest if (resume and latest.exists()) else None
+
+
+def open_run(cfg, out: str | os.PathLike, resume: bool) -> tuple[torch.device, Path | None]:
+    """A single-process plugin trainer's first checks: ``(device, checkpoint to resume or None)``.
+
+    ``train.device`` must exist (CUDA asked for but absent is a ConfigError), ``out`` may hold a
+    checkpoint only with ``resume`` (:func:`guard_run_dir`), and ``train.deterministic`` switches
+    torch to deterministic algorithms.
+    """
+    dev = cfg.train.device
+    if dev.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"train.device={dev}: CUDA is not available (torch.cuda.is_available() is false)")
+    resume_from = guard_run_dir(out, resume)
+    if cfg.train.deterministic:
+        torch.use_deterministic_algorithms(True)
+    return torch.device(dev), resume_from
 
 
 def start_run(out: str | os.PathLike, cfg, command: str, step: int, total_steps: int,
@@ -188,3 +209,70 @@ def is_log_step(step: int, log_every: int, total: int) -> bool:
 def is_ckpt_step(step: int, ckpt_every: int, total: int) -> bool:
     """An intermediate checkpoint every ``ckpt_every`` steps (the final one is written after the loop)."""
     return step % ckpt_every == 0 and step < total
+
+
+# ------------------------------------------------------------------ a plugin trainer's loop
+
+def optimizer_step(loss, optimizer, params) -> bool:
+    """``backward`` and ``optimizer.step()`` when the loss and every gradient are finite; False (no step) otherwise."""
+    optimizer.zero_grad(set_to_none=True)
+    ok = bool(torch.isfinite(loss))
+    if ok:
+        loss.backward()
+        ok = all(bool(torch.isfinite(p.grad).all()) for p in params if p.grad is not None)
+    if ok:
+        optimizer.step()
+    return ok
+
+
+def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step: int, log_every: int,
+                  ckpt_every: int, step_fn, record_fn, postfix_fn=None, after_step=None,
+                  what: str = "loss") -> bool:
+    """Run ``step_fn`` on every batch of ``loader``; True when a signal stopped it before ``total``.
+
+    ``trainer`` has ``step`` and ``samples`` (advanced here), ``bad`` (:class:`BadSteps`),
+    ``stop`` (:class:`StopSignals`), ``out``, ``quiet`` and ``save()``; ``trainer.events`` is the
+    run's :class:`~featrecon.training.tensorboard.EventLog` while the loop runs (None after).
+    ``step_fn(batch) -> (ok, stats)``: one optimisation step, ``ok`` False when it was skipped
+    for a non-finite loss or gradient (:func:`optimizer_step`); ``limit`` consecutive ones stop
+    the run with an error naming ``what``. At log steps ``record_fn(stats, rate)`` gives the
+    ``metrics.jsonl`` record (``step`` and ``bad_steps`` are added; ``rate``: samples/s) and
+    ``postfix_fn(record)`` the progress bar's postfix. ``after_step()`` runs after every step
+    (e.g. validation), then the checkpoint cadence ``ckpt_every``.
+    """
+    out = Path(trainer.out)
+    speed = Throughput(trainer.step, samples_per_step)
+    bar = log = None
+    with trainer.stop:
+        try:
+            bar = progress_bar(total, trainer.step, command, enabled=not trainer.quiet)
+            log = JsonlLog(out / "metrics.jsonl", events=EventLog(out))
+            trainer.events = log.events
+            for batch in loader:
+                ok, stats = step_fn(batch)
+                if trainer.bad.record(ok, trainer.step + 1):
+                    raise FeatreconError(f"{trainer.bad.streak} consecutive steps with a non-finite {what} or gradient "
+                                         f"(step {trainer.step + 1}); last checkpoint: {out / LATEST}")
+                trainer.step += 1
+                trainer.samples += samples_per_step
+                if is_log_step(trainer.step, log_every, total):
+                    rate = speed.rate(trainer.step)
+                    record = {"step": trainer.step, **record_fn(stats, rate), "bad_steps": trainer.bad.total}
+                    log.write(record)
+                    if bar is not None and postfix_fn is not None:
+                        bar.set_postfix(**postfix_fn(record))
+                if bar is not None:
+                    bar.update(1)
+                if after_step is not None:
+                    after_step()
+                if is_ckpt_step(trainer.step, ckpt_every, total):
+                    trainer.save()
+                if trainer.stop.requested:
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+            if log is not None:
+                log.close()
+            trainer.events = None
+    return trainer.stop.requested and trainer.step < total

@@ -18,12 +18,11 @@ import torch
 
 from featrecon.checkpoint import load_checkpoint, load_state
 from featrecon.errors import CheckpointError, PluginError
-from featrecon.features import FeatureExtractor
+from featrecon.features import FeatureExtractor, untrained_seed
 from featrecon_plugins.featdepth.network import FeatDepthAutoencoder
 
 NAME = "featdepth"
 OPTIONS = ("weights",)
-UNTRAINED = "untrained"
 LAST_CONV = "encoder.6.weight"  # the feature layer of FeatDepthAutoencoder.encoder
 
 
@@ -67,14 +66,8 @@ def load_autoencoder(weights: str) -> FeatDepthAutoencoder:
     return net
 
 
-def untrained_autoencoder(weights: str) -> FeatDepthAutoencoder:
-    """``untrained`` or ``untrained:SEED`` -> a fresh 32-channel net (seeded; the RNG state is kept)."""
-    seed_text = weights.partition(":")[2] or "0"
-    try:
-        seed = int(seed_text)
-    except ValueError:
-        raise PluginError(f"feature.weights={weights}: expected {UNTRAINED} or {UNTRAINED}:SEED (an integer) "
-                          f"(feature {NAME!r})") from None
+def untrained_autoencoder(seed: int) -> FeatDepthAutoencoder:
+    """A fresh 32-channel net, initialised under torch seed ``seed`` (the global RNG state is kept)."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return FeatDepthAutoencoder()
@@ -85,8 +78,9 @@ def build(options: dict, context) -> FeatDepthFeature:  # noqa: ARG001 - frozen:
     if unknown:
         raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: weights)")
     weights = str(options.get("weights") or "")
-    if weights.split(":")[0] == UNTRAINED:
-        return FeatDepthFeature(untrained_autoencoder(weights))
+    seed = untrained_seed(weights, NAME)
+    if seed is not None:
+        return FeatDepthFeature(untrained_autoencoder(seed))
     return FeatDepthFeature(load_autoencoder(weights))
 
 

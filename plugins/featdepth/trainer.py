@@ -25,15 +25,13 @@ from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, lo
                                   save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
 from featrecon.data.loader import build_dataset
-from featrecon.errors import ConfigError, FeatreconError
+from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
-from featrecon.training.loop import (BadSteps, JsonlLog, StopSignals, Throughput, guard_run_dir, is_ckpt_step,
-                                     is_log_step, progress_bar, start_run)
+from featrecon.training.loop import BadSteps, StopSignals, open_run, optimizer_step, run_step_loop, start_run
 from featrecon.training.panels import colorize, label_tile, rgb_u8, write_png
 from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
-from featrecon.training.tensorboard import EventLog
 from featrecon_plugins.featdepth.loss import autoencoder_loss
 from featrecon_plugins.featdepth.network import FeatDepthAutoencoder
 
@@ -50,13 +48,7 @@ class FeatDepthTrainer:
 
     def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False):
         self.cfg, self.out, self.quiet = cfg, Path(out_dir), quiet
-        dev = cfg.train.device
-        if dev.startswith("cuda") and not torch.cuda.is_available():
-            raise ConfigError(f"train.device={dev}: CUDA is not available (torch.cuda.is_available() is false)")
-        self.device = torch.device(dev)
-        resume_from = guard_run_dir(self.out, resume)
-        if cfg.train.deterministic:
-            torch.use_deterministic_algorithms(True)
+        self.device, resume_from = open_run(cfg, self.out, resume)
         self.dataset = build_dataset(cfg, "train") if dataset is None else dataset
         if len(self.dataset) == 0:
             raise ConfigError(f"data.dataset={cfg.data.dataset}: the training split has no samples")
@@ -68,6 +60,7 @@ class FeatDepthTrainer:
         self.step, self.samples, self.last = 0, 0, {}
         self.bad = BadSteps(cfg.train.max_bad_steps)
         self.stop = StopSignals()
+        self.events = None  # the run's EventLog while the step loop runs
         if resume_from is not None:
             self._load_resume(resume_from)
 
@@ -102,14 +95,7 @@ class FeatDepthTrainer:
         images = self._images(batch)
         features, recon = self.net(images)
         loss, stats = autoencoder_loss(features, recon, images, self.cfg.featdepth)
-        self.optimizer.zero_grad(set_to_none=True)
-        ok = bool(torch.isfinite(loss))
-        if ok:
-            loss.backward()
-            ok = all(torch.isfinite(p.grad).all() for p in self.net.parameters() if p.grad is not None)
-        if ok:
-            self.optimizer.step()
-        return ok, float(loss.detach()), stats
+        return optimizer_step(loss, self.optimizer, self.net.parameters()), float(loss.detach()), stats
 
     def run(self) -> dict:
         cfg, f = self.cfg, self.cfg.featdepth
@@ -118,42 +104,21 @@ class FeatDepthTrainer:
                                         num_steps=max(f.steps - self.step, 0))
         loader = DataLoader(self.dataset, batch_sampler=sampler, num_workers=cfg.data.num_workers,
                             pin_memory=self.device.type == "cuda")
-        bar = log = None
-        speed = Throughput(self.step, f.batch_size)
         self.net.train()
-        with self.stop:
-            try:
-                bar = progress_bar(f.steps, self.step, COMMAND, enabled=not self.quiet)
-                log = JsonlLog(self.out / "metrics.jsonl", events=EventLog(self.out))
-                for batch in loader:
-                    ok, loss, stats = self._train_step(batch)
-                    if self.bad.record(ok, self.step + 1):
-                        raise FeatreconError(f"{self.bad.streak} consecutive steps with a non-finite auto-encoder "
-                                             f"loss or gradient (step {self.step + 1}); last checkpoint: "
-                                             f"{self.out / LATEST}")
-                    self.step += 1
-                    self.samples += f.batch_size
-                    if ok:
-                        self.last = {"loss": loss, **stats}
-                    if is_log_step(self.step, cfg.train.log_every, f.steps):
-                        rate = speed.rate(self.step)
-                        log.write({"step": self.step, "loss": loss, **stats, "lr": f.lr, "samples_per_s": rate,
-                                   "bad_steps": self.bad.total})
-                        if bar is not None:
-                            bar.set_postfix(rec=f"{stats['rec']:.4f}", dis=f"{stats['dis']:.3f}",
-                                            cvt=f"{stats['cvt']:.3f}", s=f"{rate:.1f}")
-                    if bar is not None:
-                        bar.update(1)
-                    if is_ckpt_step(self.step, cfg.train.ckpt_every, f.steps):
-                        self.save()
-                    if self.stop.requested:
-                        break
-            finally:
-                if bar is not None:
-                    bar.close()
-                if log is not None:
-                    log.close()
-        interrupted = self.stop.requested and self.step < f.steps
+
+        def step_fn(batch):
+            ok, loss, stats = self._train_step(batch)
+            if ok:
+                self.last = {"loss": loss, **stats}
+            return ok, {"loss": loss, **stats}
+
+        interrupted = run_step_loop(
+            self, loader, total=f.steps, command=COMMAND, samples_per_step=f.batch_size,
+            log_every=cfg.train.log_every, ckpt_every=cfg.train.ckpt_every, step_fn=step_fn,
+            record_fn=lambda stats, rate: {**stats, "lr": f.lr, "samples_per_s": rate},
+            postfix_fn=lambda r: {"rec": f"{r['rec']:.4f}", "dis": f"{r['dis']:.3f}", "cvt": f"{r['cvt']:.3f}",
+                                  "s": f"{r['samples_per_s']:.1f}"},
+            what="auto-encoder loss")
         path = self.save()
         summary = {"step": self.step, "steps": f.steps, "finished": self.step >= f.steps and not interrupted,
                    "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.bad.total,

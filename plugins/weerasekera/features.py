@@ -29,6 +29,7 @@ import torch
 
 from featrecon.checkpoint import FORMAT, load_checkpoint, load_state
 from featrecon.errors import CheckpointError, PluginError
+from featrecon.features import untrained_seed
 from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 OPTIONS = ("weights",)
@@ -91,17 +92,8 @@ def load_descriptor(path: str, name: str = "weerasekera") -> WeerasekeraDescript
     return model
 
 
-UNTRAINED = "untrained"
-
-
-def untrained_descriptor(weights: str, name: str = "weerasekera") -> WeerasekeraDescriptor:
-    """``weights`` = ``untrained`` or ``untrained:SEED`` -> a fresh, frozen 32-ch net (seeded, RNG state kept)."""
-    seed_text = weights.partition(":")[2] or "0"
-    try:
-        seed = int(seed_text)
-    except ValueError:
-        raise PluginError(f"feature.weights={weights}: expected {UNTRAINED} or {UNTRAINED}:SEED (an integer) "
-                          f"(feature {name!r})") from None
+def untrained_descriptor(seed: int) -> WeerasekeraDescriptor:
+    """A fresh, frozen 32-ch net initialised under torch seed ``seed`` (the global RNG state is kept)."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = WeerasekeraDescriptor()
@@ -116,8 +108,9 @@ def _factory(name: str):
         if unknown:
             raise PluginError(f"feature.{unknown[0]}: unknown option for feature {name!r} (options: weights)")
         weights = str(options.get("weights") or "")
-        if weights.split(":")[0] == UNTRAINED:
-            return untrained_descriptor(weights, name)
+        seed = untrained_seed(weights, name)
+        if seed is not None:
+            return untrained_descriptor(seed)
         return load_descriptor(weights, name)
     return build
 

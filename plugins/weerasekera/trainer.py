@@ -52,12 +52,11 @@ from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, lo
 from featrecon.config import Config, to_dict
 from featrecon.data.posed_rgbd import PosedRGBDPairs
 from featrecon.data.tum import TumRGBDPairs
-from featrecon.errors import ConfigError, FeatreconError
+from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
-from featrecon.training.loop import (BadSteps, JsonlLog, StopSignals, Throughput, append_jsonl, every, guard_run_dir,
-                                     is_ckpt_step, is_log_step, progress_bar, start_run)
-from featrecon.training.tensorboard import EventLog
+from featrecon.training.loop import (BadSteps, StopSignals, append_jsonl, every, open_run, optimizer_step,
+                                     run_step_loop, start_run)
 from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon_plugins.weerasekera.loss import (COSTS, descriptor_loss, inverse_depth_hypotheses, matching_loss,
@@ -117,13 +116,7 @@ class DescriptorTrainer:
         if cost not in COSTS:
             raise ConfigError(f"descriptor cost must be one of {', '.join(COSTS)}, got {cost!r}")
         self.cfg, self.out, self.quiet, self.cost = cfg, Path(out_dir), quiet, cost
-        dev = cfg.train.device
-        if dev.startswith("cuda") and not torch.cuda.is_available():
-            raise ConfigError(f"train.device={dev}: CUDA is not available (torch.cuda.is_available() is false)")
-        self.device = torch.device(dev)
-        resume_from = guard_run_dir(self.out, resume)
-        if cfg.train.deterministic:
-            torch.use_deterministic_algorithms(True)
+        self.device, resume_from = open_run(cfg, self.out, resume)
         if dataset is None:
             dataset = pair_datasets(cfg, val_root)
         self.train_ds, self.val_ds = dataset if isinstance(dataset, (tuple, list)) else (dataset, None)
@@ -139,6 +132,7 @@ class DescriptorTrainer:
         self.step, self.samples, self.metrics = 0, 0, {}
         self.bad = BadSteps(cfg.train.max_bad_steps)
         self.stop = StopSignals()
+        self.events = None  # the run's EventLog while the step loop runs
         if resume_from is not None:
             self._load_resume(resume_from)
 
@@ -215,8 +209,8 @@ class DescriptorTrainer:
             self.metrics["val_initial"] = res
         self.metrics["val"] = res
         append_jsonl(self.out / "val.jsonl", res)
-        if getattr(self, "_events", None) is not None:
-            self._events.scalars(self.step, res, prefix="val/")
+        if self.events is not None:
+            self.events.scalars(self.step, res, prefix="val/")
         if not self.quiet:
             print(f"\n[val step {self.step}] loss {_fmt(res['loss'])} acc {_fmt(res['acc'])}", file=sys.stderr)
 
@@ -231,52 +225,24 @@ class DescriptorTrainer:
         workers = cfg.data.num_workers
         loader = DataLoader(self.train_ds, batch_sampler=sampler, num_workers=workers,
                             pin_memory=self.device.type == "cuda")
-        bar = None
-        log = None
-        speed = Throughput(self.step, d.batch_size)
         self.net.train()
-        with self.stop:
-            try:
-                bar = progress_bar(d.steps, self.step, COMMAND, enabled=not self.quiet)
-                log = JsonlLog(self.out / "metrics.jsonl", events=EventLog(self.out))
-                self._events = log.events
-                for batch in loader:
-                    loss, st = self._loss(batch, self.gen)
-                    self.optimizer.zero_grad(set_to_none=True)
-                    ok = bool(torch.isfinite(loss))
-                    if ok:
-                        loss.backward()
-                        ok = all(torch.isfinite(p.grad).all() for p in self.net.parameters() if p.grad is not None)
-                    if ok:
-                        self.optimizer.step()
-                    if self.bad.record(ok, self.step + 1):
-                        raise FeatreconError(f"{self.bad.streak} consecutive steps with a non-finite descriptor "
-                                             f"loss or gradient (step {self.step + 1}); last checkpoint: "
-                                             f"{self.out / LATEST}")
-                    self.step += 1
-                    self.samples += d.batch_size
-                    if is_log_step(self.step, cfg.train.log_every, d.steps):
-                        rate = speed.rate(self.step)
-                        rec = {"step": self.step, "loss": float(loss.detach()), **st, "lr": d.lr,
-                               "pairs_per_s": rate, "bad_steps": self.bad_steps}
-                        log.write(rec)
-                        if bar is not None:
-                            bar.set_postfix(loss=f"{rec['loss']:.4g}", acc=_fmt(st[f"acc_l{d.levels[0]}"]),
-                                            pairs_s=f"{rate:.1f}")
-                    if bar is not None:
-                        bar.update(1)
-                    if val_on and every(self.step, cfg.train.val_every):
-                        self._validate()
-                    if is_ckpt_step(self.step, cfg.train.ckpt_every, d.steps):
-                        self.save()
-                    if self.stop.requested:
-                        break
-            finally:
-                if bar is not None:
-                    bar.close()
-                if log is not None:
-                    log.close()
-        interrupted = self.stop.requested and self.step < d.steps
+
+        def step_fn(batch):
+            loss, st = self._loss(batch, self.gen)
+            ok = optimizer_step(loss, self.optimizer, self.net.parameters())
+            return ok, {"loss": float(loss.detach()), **st}
+
+        def after_step():
+            if val_on and every(self.step, cfg.train.val_every):
+                self._validate()
+
+        interrupted = run_step_loop(
+            self, loader, total=d.steps, command=COMMAND, samples_per_step=d.batch_size,
+            log_every=cfg.train.log_every, ckpt_every=cfg.train.ckpt_every, step_fn=step_fn,
+            record_fn=lambda st, rate: {**st, "lr": d.lr, "pairs_per_s": rate}, after_step=after_step,
+            postfix_fn=lambda r: {"loss": f"{r['loss']:.4g}", "acc": _fmt(r[f"acc_l{d.levels[0]}"]),
+                                  "pairs_s": f"{r['pairs_per_s']:.1f}"},
+            what="descriptor loss")
         if val_on and not interrupted and self.step % cfg.train.val_every != 0:
             self._validate()
         path = self.save()
