@@ -2,7 +2,8 @@
 and plugin trainers alike).
 
 * :func:`guard_run_dir` -- a run directory holding a checkpoint is continued only with
-  ``resume`` (:func:`open_run`: that, the device and determinism, for a plugin trainer); :func:`start_run` -- creates it, cleans what a killed process left
+  ``resume`` (:func:`open_run`: that, the device and determinism, for a plugin trainer);
+  :func:`start_run` -- creates it, cleans what a killed process left
   (:func:`~featrecon.training.run_dir.prepare_run_dir`) and records ``config.yaml`` and
   ``run.json`` (the invocation with ``resumed_at_step`` and ``total_steps``, which progress
   reporting such as ``featrecon ablate`` reads);
@@ -36,8 +37,8 @@ from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 from featrecon.training.tensorboard import EventLog
 
-__all__ = ["guard_run_dir", "open_run", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl", "BadSteps",
-           "Throughput", "every", "is_log_step", "is_ckpt_step", "optimizer_step", "run_step_loop"]
+__all__ = ["guard_run_dir", "open_run", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl",
+           "BadSteps", "Throughput", "every", "is_log_step", "is_ckpt_step", "optimizer_step", "run_step_loop"]
 
 
 # ------------------------------------------------------------------ run directory
@@ -234,8 +235,8 @@ def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step
     ``stop`` (:class:`StopSignals`), ``out``, ``quiet`` and ``save()``; ``trainer.events`` is the
     run's :class:`~featrecon.training.tensorboard.EventLog` while the loop runs (None after).
     ``step_fn(batch) -> (ok, stats)``: one optimisation step, ``ok`` False when it was skipped
-    for a non-finite loss or gradient (:func:`optimizer_step`); ``limit`` consecutive ones stop
-    the run with an error naming ``what``. At log steps ``record_fn(stats, rate)`` gives the
+    for a non-finite loss or gradient (:func:`optimizer_step`); ``trainer.bad.limit`` consecutive
+    ones stop the run with an error naming ``what``. At log steps ``record_fn(stats, rate)`` gives the
     ``metrics.jsonl`` record (``step`` and ``bad_steps`` are added; ``rate``: samples/s) and
     ``postfix_fn(record)`` the progress bar's postfix. ``after_step()`` runs after every step
     (e.g. validation), then the checkpoint cadence ``ckpt_every``.

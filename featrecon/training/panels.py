@@ -47,7 +47,7 @@ def training_panel(batch: dict, out: dict, step: int) -> np.ndarray:
         err = err * out[f"valid_{name}"][0, 0].float()
         rows.append(np.concatenate([label_tile(rgb_u8(warped), f"synthesised from {name}"),
                                     label_tile(colorize(err.cpu().numpy(), 0.0, 0.3, cv2.COLORMAP_INFERNO),
-                                           f"|error| {name}")], 1))
+                                               f"|error| {name}")], 1))
     return np.concatenate(rows, 0)
 
 

@@ -178,6 +178,7 @@ def _summary_md(summary: dict) -> str:
 
     return "\n".join([
         f"# FeatDepth auto-encoder ({summary['step']} steps)", "", f"checkpoint: `{summary['checkpoint']}`", "",
-        "Last training batch:", "", "| reconstruction L1 | discriminative | convergent | log(mean abs F)^2 | mean abs F |",
-        "|---|---|---|---|---|", f"| {fmt('rec')} | {fmt('dis')} | {fmt('cvt')} | {fmt('scale')} | {fmt('feature_abs')} |",
+        "Last training batch:", "",
+        "| reconstruction L1 | discriminative | convergent | log(mean abs F)^2 | mean abs F |", "|---|---|---|---|---|",
+        f"| {fmt('rec')} | {fmt('dis')} | {fmt('cvt')} | {fmt('scale')} | {fmt('feature_abs')} |",
         "", "![panel](panel.png)", ""])
