@@ -7,7 +7,7 @@ a command without importing one another.
 Built-in commands: one module per command under ``featrecon.cli``, listed by module name in
 :data:`COMMANDS` and imported by that name (:func:`builtin_commands`); each defines ``NAME``,
 ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int`` (optionally ``EXAMPLE``, one line
-shown under ``--help``). Plugin commands: the ``featrecon_register_commands`` hook's registry
+shown under ``--help``, and ``SET_HELP``, the command's own help text for ``--set``). Plugin commands: the ``featrecon_register_commands`` hook's registry
 holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)`` and
 ``run(args) -> int`` (:func:`resolve_plugin_command` calls it and checks the result). Every
 command also gets ``--set key=value`` and ``--debug`` (:func:`add_common_arguments`).
@@ -128,7 +128,7 @@ def run_command(name: str, argv: list[str]) -> int:
     obj = find_command(name)
     p = argparse.ArgumentParser(prog=f"featrecon {name}", description=str(obj.HELP))
     obj.add_arguments(p)
-    add_common_arguments(p)
+    add_common_arguments(p, getattr(obj, "SET_HELP", None))
     argv = [str(a) for a in argv]
     try:
         args = p.parse_args(argv)

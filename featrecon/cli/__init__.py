@@ -61,7 +61,7 @@ def _add_plugin_commands(sub) -> None:
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         try:
             obj.add_arguments(p)
-            add_common_arguments(p)
+            add_common_arguments(p, getattr(obj, "SET_HELP", None))
         except Exception as exc:  # e.g. an option clashing with --set/--debug: drop the half-built command
             sub._name_parser_map.pop(entry.name, None)
             sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != entry.name]

@@ -18,6 +18,7 @@ from featrecon.config import load_config
 
 NAME = "train-featdepth"
 HELP = "train the FeatDepth auto-encoder feature (reconstruction + discriminative + convergent losses)"
+SET_HELP = "override a config value, e.g. --set featdepth.steps=500 or --set data.width=256 (repeatable)"
 EXAMPLE = ("featrecon train-featdepth --config baseline --out runs/featdepth --set featdepth.steps=500; "
            "featrecon train --feature featdepth --set feature.weights=runs/featdepth/latest.pt")
 
