@@ -360,7 +360,7 @@ def _alive(pid):
         return True
 
 
-def test_quick_suite_end_to_end_killed_and_resumed(tmp_path):
+def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
     import torch
     from featrecon.models.encoders import ResNet50Half
 
@@ -409,3 +409,10 @@ def test_quick_suite_end_to_end_killed_and_resumed(tmp_path):
         (out / n).unlink()
     assert main(args + ["--report-only"]) == 0
     assert {n: (out / n).read_text() for n in report} == report
+    # the suite edited since: its runs are not taken for the new config's, by the run or the report
+    capsys.readouterr()
+    for extra in ([], ["--report-only"]):
+        assert main(args + ["--set", "set+=train.lr=0.002", *extra]) == 2
+        err = capsys.readouterr().err
+        assert "train.lr: 0.001 in the run, 0.002 now" in err and "delete the folder" in err
+        assert {n: (out / n).read_text() for n in report} == report

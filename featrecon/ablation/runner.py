@@ -24,8 +24,9 @@ from pathlib import Path
 from featrecon.ablation.log import log_event, read_log
 from featrecon.ablation.planner import Plan, dep_dir, plan, row_command, run_dir, suite_set_args
 from featrecon.ablation.report import write_report
-from featrecon.ablation.steps import step_complete
+from featrecon.ablation.steps import stale_runs, step_complete
 from featrecon.ablation.suite import Suite
+from featrecon.errors import FeatreconError
 from featrecon.io import atomic_write_text
 
 __all__ = ["run_suite", "step_command", "row_command", "threads_per_job", "read_log"]
@@ -123,6 +124,15 @@ def _write_commands(suite: Suite, out, p: Plan) -> Path:
     return path
 
 
+def refuse_stale(suite: Suite, out, steps) -> None:
+    """FeatreconError when a run folder holds a run of another config than the suite now gives it."""
+    stale = stale_runs(suite, out, steps)
+    if stale:
+        more = f" (and {len(stale) - 1} more)" if len(stale) > 1 else ""
+        raise FeatreconError(f"{stale[0]}{more}: this folder holds a run of another config than the suite now "
+                             "gives it; delete the folder to train it again, or use another --out")
+
+
 def run_suite(suite: Suite, out, rows=None, seeds=None, jobs: int = 1, progress_every: float = 15.0,
               echo=print, report: bool = True) -> int:
     """Plan, skip finished steps, run the rest with ``jobs`` processes, write the report.
@@ -133,6 +143,7 @@ def run_suite(suite: Suite, out, rows=None, seeds=None, jobs: int = 1, progress_
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     p = plan(suite, rows, seeds)
+    refuse_stale(suite, out, p.steps)
     threads = threads_per_job(jobs)
     log_event(out, "suite", "suite_start", suite=str(suite.path), overrides=suite.overrides, rows=p.rows,
               seeds=p.seeds, jobs=jobs)

@@ -14,7 +14,10 @@ Run steps (``run/<row>/seed<k>``, folder ``OUT/runs/<row>/seed<k>``):
    the dataset has poses (``eval.vo: auto``: its registered capabilities declare ``poses``,
    e.g. synthetic, kitti_odometry), unless present.
 
-A run is complete when summary.json, metrics.jsonl and the evaluation results exist.
+A run is complete when summary.json, metrics.jsonl and the evaluation results exist. A run
+folder whose ``config.yaml`` differs from the config the suite now gives that run
+(:func:`stale_runs`: a row file or the suite edited since) is never taken for the suite's run:
+``featrecon ablate`` stops and names it.
 Artefact steps write into ``OUT/deps/<name>`` and finish with ``artifact.json`` (their
 completion marker); an interrupted export or render is redone from scratch, an
 interrupted command artefact (kind ``command``: a registered command such as a plugin's
@@ -32,12 +35,13 @@ import time
 from pathlib import Path
 
 import torch
+import yaml
 
 from featrecon.ablation.command_artifact import build_command_artifact
 from featrecon.ablation.log import LOG_NAME, log_event
 from featrecon.ablation.planner import artifact_output, dep_dir, run_dir
 from featrecon.ablation.suite import Suite
-from featrecon.config import load_config
+from featrecon.config import dump_yaml, load_config
 from featrecon.data.capabilities import capabilities
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, FeatreconError
@@ -109,6 +113,43 @@ def _finished(path: Path) -> bool:
         return bool(json.loads(path.read_text()).get("finished"))
     except (OSError, ValueError):
         return False
+
+
+def _first_difference(stored, planned, prefix: str = "") -> str | None:
+    """The first dotted key whose value differs between two config dicts (keys in both only), or None."""
+    if isinstance(stored, dict) and isinstance(planned, dict):
+        for key in planned:
+            if key in stored:
+                diff = _first_difference(stored[key], planned[key], f"{prefix}{key}.")
+                if diff:
+                    return diff
+        return None
+    if stored != planned:
+        return f"{prefix[:-1]}: {stored!r} in the run, {planned!r} now"
+    return None
+
+
+def stale_runs(suite: Suite, out, steps) -> list[str]:
+    """For each run step whose folder holds a run of another config: ``"<folder>: <first difference>"``.
+
+    Compared: the folder's ``config.yaml`` and the config the suite gives the run now, key by key
+    (a key only one side has, e.g. a section added to featrecon since, is not a difference).
+    """
+    found = []
+    for step in steps:
+        if step.kind != "run" or step.blocked:
+            continue
+        path = run_dir(out, step.row, step.seed) / "config.yaml"
+        if not path.exists():
+            continue
+        try:
+            planned = yaml.safe_load(dump_yaml(run_config(suite, out, step.row, step.seed)))
+        except FeatreconError:
+            continue  # not runnable now: reported as such
+        diff = _first_difference(yaml.safe_load(path.read_text()) or {}, planned)
+        if diff:
+            found.append(f"{path.parent}: {diff}")
+    return found
 
 
 def step_complete(suite: Suite, out, step) -> bool:

@@ -73,7 +73,9 @@ def run(args) -> int:
     if args.report_only:
         from featrecon.ablation.report import write_report
 
-        plan(suite, rows, seeds)  # validates --rows/--seeds
+        from featrecon.ablation.runner import refuse_stale
+
+        refuse_stale(suite, args.out, plan(suite, rows, seeds).steps)  # plan() also validates --rows/--seeds
         for f in write_report(suite, args.out):
             print(f"wrote {f}")
         return 0
