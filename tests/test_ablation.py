@@ -416,3 +416,16 @@ def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "train.lr: 0.001 in the run, 0.002 now" in err and "delete the folder" in err
         assert {n: (out / n).read_text() for n in report} == report
+
+
+def test_stale_comparison_counts_a_missing_key_as_its_default():
+    from featrecon.ablation.steps import _first_difference
+
+    defaults = {"loss": {"terms": {"ir": 1}, "options": {}}, "featdepth": {"steps": 1000}}
+    stored = {"loss": {"terms": {"ir": 1}, "options": {}}}  # written before the featdepth section existed
+    assert _first_difference(stored, {**defaults}, defaults) is None
+    planned = {"loss": {"terms": {"ir": 0, "automask": 1}, "options": {}}, "featdepth": {"steps": 1000}}
+    assert _first_difference(stored, planned, defaults) == "loss.terms.ir: 1 in the run, 0 now"
+    planned = {"loss": {"terms": {"ir": 1, "automask": 1}, "options": {}}}
+    assert _first_difference(stored, planned, defaults) == "loss.terms.automask: absent in the run, 1 now"
+    assert _first_difference({**stored, "gone": 3}, stored, defaults) is None  # a field removed since

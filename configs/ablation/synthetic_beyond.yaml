@@ -35,13 +35,17 @@ set:
 rows:
   baseline: {}
   full_nyuv2: {weights: gt_descriptor, init_from: baseline, set: [train.steps=300]}
-  full_nyuv2_ssim: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_ssim.yaml, label: Full-NYUv2 + SSIM, weights: gt_descriptor,
-                    init_from: baseline, set: [train.steps=300]}
-  full_nyuv2_min_reprojection: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_min_reprojection.yaml, label: Full-NYUv2 + min. reproj.,
-                                weights: gt_descriptor, init_from: baseline, set: [train.steps=300]}
-  full_nyuv2_automask: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_automask.yaml, label: Full-NYUv2 + automask,
-                        weights: gt_descriptor, init_from: baseline, set: [train.steps=300]}
-  full_nyuv2_all: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_all.yaml, label: Full-NYUv2 + all, weights: gt_descriptor,
+  # each option alone (min. reproj. and automask with the paper's L1 error), then all of them
+  full_nyuv2_ssim: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_ssim.yaml, label: Full-NYUv2 + SSIM,
+                    weights: gt_descriptor, init_from: baseline, set: [train.steps=300]}
+  full_nyuv2_min_reprojection: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_min_reprojection.yaml,
+                                label: Full-NYUv2 + min. reproj. (L1), weights: gt_descriptor, init_from: baseline,
+                                set: [train.steps=300]}
+  full_nyuv2_automask: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_automask.yaml,
+                        label: Full-NYUv2 + automask (L1), weights: gt_descriptor, init_from: baseline,
+                        set: [train.steps=300]}
+  full_nyuv2_all: {reference: full_nyuv2, config: ../rows/plus/full_nyuv2_all.yaml,
+                   label: Full-NYUv2 + all (SSIM + min. reproj. + automask), weights: gt_descriptor,
                    init_from: baseline, set: [train.steps=300]}
   full_featdepth: {reference: full_nyuv2, config: ../rows/plus/full_featdepth.yaml, label: Full-FeatDepth,
                    weights: featdepth_ae, init_from: baseline, set: [train.steps=300]}

@@ -115,17 +115,27 @@ def _finished(path: Path) -> bool:
         return False
 
 
-def _first_difference(stored, planned, prefix: str = "") -> str | None:
-    """The first dotted key whose value differs between two config dicts (keys in both only), or None."""
+_MISSING = object()
+
+
+def _first_difference(stored, planned, defaults, prefix: str = "") -> str | None:
+    """The first dotted key whose value differs between a stored and a planned config dict, or None.
+
+    A key the stored config lacks counts as its default (``defaults``, the same tree for a fresh
+    config): a field or section added to featrecon since is no difference, a loss term or option
+    added to the row is. A key only the stored config has (a field removed since) is ignored.
+    """
     if isinstance(stored, dict) and isinstance(planned, dict):
+        defaults = defaults if isinstance(defaults, dict) else {}
         for key in planned:
-            if key in stored:
-                diff = _first_difference(stored[key], planned[key], f"{prefix}{key}.")
-                if diff:
-                    return diff
+            was = stored.get(key, defaults.get(key, _MISSING))
+            diff = _first_difference(was, planned[key], defaults.get(key, _MISSING), f"{prefix}{key}.")
+            if diff:
+                return diff
         return None
-    if stored != planned:
-        return f"{prefix[:-1]}: {stored!r} in the run, {planned!r} now"
+    if stored is _MISSING or stored != planned:
+        shown = "absent" if stored is _MISSING else repr(stored)
+        return f"{prefix[:-1]}: {shown} in the run, {planned!r} now"
     return None
 
 
@@ -133,9 +143,9 @@ def stale_runs(suite: Suite, out, steps) -> list[str]:
     """For each run step whose folder holds a run of another config: ``"<folder>: <first difference>"``.
 
     Compared: the folder's ``config.yaml`` and the config the suite gives the run now, key by key
-    (a key only one side has, e.g. a section added to featrecon since, is not a difference).
+    (a key the run lacks counts as its default: a section added to featrecon since is no difference).
     """
-    found = []
+    found, defaults = [], yaml.safe_load(dump_yaml(load_config(None)))
     for step in steps:
         if step.kind != "run" or step.blocked:
             continue
@@ -146,7 +156,7 @@ def stale_runs(suite: Suite, out, steps) -> list[str]:
             planned = yaml.safe_load(dump_yaml(run_config(suite, out, step.row, step.seed)))
         except FeatreconError:
             continue  # not runnable now: reported as such
-        diff = _first_difference(yaml.safe_load(path.read_text()) or {}, planned)
+        diff = _first_difference(yaml.safe_load(path.read_text()) or {}, planned, defaults)
         if diff:
             found.append(f"{path.parent}: {diff}")
     return found
