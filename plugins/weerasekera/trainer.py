@@ -136,14 +136,6 @@ class DescriptorTrainer:
         if resume_from is not None:
             self._load_resume(resume_from)
 
-    @property
-    def bad_steps(self) -> int:
-        return self.bad.total
-
-    @bad_steps.setter
-    def bad_steps(self, n: int) -> None:
-        self.bad.total = int(n)
-
     def _load_resume(self, path: Path) -> None:
         ckpt = load_checkpoint(path, kind="descriptor")
         stored = to_dict(checkpoint_config(ckpt, path))["descriptor"]
@@ -159,13 +151,13 @@ class DescriptorTrainer:
         set_rng_state(ckpt["rng"])
         self.gen.set_state(ckpt["rng"]["sampling"])
         self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
-        self.bad_steps, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
+        self.bad.total, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
 
     def state(self) -> dict:
         return {"kind": "descriptor", "step": self.step, "config": to_dict(self.cfg), "cost": self.cost,
                 "models": {"descriptor": self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
                 "rng": {**rng_state(), "sampling": self.gen.get_state()},
-                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.bad_steps,
+                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.bad.total,
                 "metrics": self.metrics}
 
     def save(self) -> Path:
@@ -247,7 +239,7 @@ class DescriptorTrainer:
             self._validate()
         path = self.save()
         summary = {"step": self.step, "steps": d.steps, "finished": self.step >= d.steps and not interrupted,
-                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.bad_steps,
+                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.bad.total,
                    "checkpoint": str(path), "cost": self.cost, "metrics": self.metrics}
         if summary["finished"]:
             text = json.dumps(json_safe(summary), indent=2, default=str)
