@@ -296,6 +296,7 @@ def test_deterministic_runs_are_bit_identical_and_recorded(tmp_path, capfd, rest
     info = json.loads((tmp_path / "a" / "run.json").read_text())
     assert info["featrecon_version"] == featrecon.__version__ and info["torch_version"] == torch.__version__
     assert info["invocations"][0]["command"] == ["featrecon", *argv["a"]]
+    assert info["invocations"][0]["torch_threads"] == torch.get_num_threads()
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)
     if head.returncode == 0:
         assert info["git_commit"].split("-")[0] == head.stdout.strip()

@@ -45,6 +45,8 @@ def write_run_info(run_dir: str | os.PathLike, cfg: Config, kind: str, extra: di
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "command": [os.path.basename(sys.argv[0])] + sys.argv[1:],
         "cwd": os.getcwd(),
+        # CPU results depend on it: another thread count sums in another order
+        "torch_threads": torch.get_num_threads(),
         **(extra or {}),
     })
     info = {"kind": kind, "featrecon_version": __version__, "git_commit": git_commit(),

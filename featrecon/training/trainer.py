@@ -2,7 +2,7 @@
 
 Run directory layout (``out_dir``)::
 
-    config.yaml      resolved config           run.json       version, git commit, command lines
+    config.yaml      resolved config           run.json       version, git commit, command lines, threads
     metrics.jsonl    one object per logged step (step, loss, terms, lr, samples/s)
     val.jsonl        one object per validation round (losses, depth metrics, scale ratio)
     latest.pt        the latest checkpoint (atomic; always loadable)
