@@ -12,7 +12,7 @@ description: >-
   + auto-masking and + all of them; Full-FeatDepth (the FeatDepth auto-encoder feature) alone and
   + all options, against Full-NYUv2; Full-Depth against Full-Depth + all options at four scales
   (the learnable decoder). Synthetic renderer data (6 sequences x 60 frames, 2 held out),
-  256x80, ResNet50-1by2 from random init, batch 4, 3 seeds.
+  256x80, ResNet50-1by2 from random init, batch 4, 3 seeds by default.
 dataset: synthetic, 256x80
 device: cpu
 seeds: [0, 1, 2]
