@@ -21,8 +21,8 @@ PLUGINS = ROOT / "plugins"
 #: Package-level layers, lowest first: a package imports its own layer and the layers below only.
 LAYERS = [
     # the floor
-    ("featrecon", "featrecon.errors", "featrecon.io", "featrecon.config", "featrecon.geometry", "featrecon.runtime",
-     "featrecon.checkpoint", "featrecon.objective", "featrecon.features", "featrecon.plugins", "featrecon.commands"),
+    ("featrecon", "featrecon.errors", "featrecon.io", "featrecon.defaults", "featrecon.config", "featrecon.geometry",
+     "featrecon.runtime", "featrecon.checkpoint", "featrecon.objective", "featrecon.features", "featrecon.plugins", "featrecon.commands"),
     ("featrecon.data", "featrecon.models"),
     ("featrecon.losses",),
     ("featrecon.evaluation",),
