@@ -37,6 +37,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from featrecon.ablation.budget import explicit_steps, own_steps
 from featrecon.ablation.command_artifact import build_command_artifact
 from featrecon.ablation.log import LOG_NAME, log_event
 from featrecon.ablation.planner import artifact_output, dep_dir, run_dir
@@ -76,7 +77,10 @@ def run_overrides(suite: Suite, out, row: str, seed: int) -> list[str]:
     caps = _capabilities(probe.data.dataset)
     if caps is not None and not caps.reads_root and "data.cache_dir" not in probe.explicit_keys:
         over.append(f"data.cache_dir={Path(out).resolve() / 'cache'}")
-    over += spec.set + [f"train.seed={seed}", f"train.device={suite.device}"]
+    over += spec.set
+    if suite.budget > 0 and explicit_steps(spec.set) is None:  # the budget's share of this row
+        over.append(f"train.steps={own_steps(suite, row)}")
+    over += [f"train.seed={seed}", f"train.device={suite.device}"]
     if spec.init_from:
         over.append(f"train.init_from={run_dir(out, spec.init_from, seed).resolve() / 'latest.pt'}")
     if spec.weights:

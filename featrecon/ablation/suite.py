@@ -11,6 +11,9 @@ evaluation settings. Schema (every key optional unless marked)::
     device: cpu                      # train.device, eval and export device
     data_root: ""                    # sets data.root of every training run when non-empty
     seeds: [0, 1]                    # train.seed values; run dirs runs/<row>/seed<k>
+    budget: 0                        # > 0: every compared row totals this many iterations from random
+                                     # init, its starting models' included; a row without train.steps
+                                     # in its set gets budget - total(init_from) (featrecon/ablation/budget.py)
     set: [KEY=VALUE, ...]            # every training run
     rows:                            # (required) row name -> spec (insertion order = report order)
       temporal:
@@ -21,6 +24,8 @@ evaluation settings. Schema (every key optional unless marked)::
         weights: gt_features            # feature.weights = that artefact's output
         reference: baseline             # paired differences against this row (default: eval.reference,
                                         # else init_from, else the first row)
+        start: false                    # a starting model for other rows (its own train.steps in set,
+                                        # fewer than the budget): trained and shown, never compared
     artifacts:                       # name -> spec; `kind` selects the builder
       imagenet: {kind: file, path: "", missing: "needs ImageNet weights (feature.weights)"}
       gt_data: {kind: render_posed_rgbd, sequences: 2, frames: 20, width: 256, height: 80, seed: 1}
@@ -65,6 +70,7 @@ from typing import Any
 
 import yaml
 
+from featrecon.ablation.budget import check_budget
 from featrecon.config import resolve_config_path
 from featrecon.commands import find_command
 from featrecon.errors import ConfigError, PluginError
@@ -89,8 +95,9 @@ ARTIFACT_KINDS = {
     "pseudo_gt": (("row",), {"seed": None, "max_frames": 0, "batch_size": 8, "max_depth": 80.0}),
 }
 
-_TOP = ("suite", "description", "dataset", "device", "data_root", "seeds", "set", "rows", "artifacts", "eval")
-_ROW = ("config", "label", "set", "init_from", "weights", "reference")
+_TOP = ("suite", "description", "dataset", "device", "data_root", "seeds", "budget", "set", "rows", "artifacts",
+        "eval")
+_ROW = ("config", "label", "set", "init_from", "weights", "reference", "start")
 _EVAL = {"depth": True, "caps": ["cap50", "cap80"], "set": [], "split_file": "", "batch_size": 4, "vo": "auto",
          "vo_lengths": [], "vo_step": 10, "vo_sequences": [], "collapse_abs_rel": 1.0, "reference": ""}
 
@@ -104,6 +111,7 @@ class RowSpec:
     init_from: str = ""
     weights: str = ""
     reference: str = ""  # the row the report's paired differences compare it with
+    start: bool = False  # a starting model of other rows: not held to the budget, never compared
 
 
 @dataclass
@@ -142,6 +150,11 @@ class Suite:
     artifacts: dict[str, ArtifactSpec]
     eval: EvalSpec
     overrides: list[str] = field(default_factory=list)  # the --set strings applied to the file
+    budget: int = 0  # every compared row's total iterations from random init (0 = not checked)
+
+    def compared_rows(self) -> list[str]:
+        """The rows the report compares (every row but the starting models)."""
+        return [r for r, spec in self.rows.items() if not spec.start]
 
 
 def _err(path, key: str, msg: str) -> ConfigError:
@@ -226,7 +239,8 @@ def _row(path: Path, name: str, spec) -> RowSpec:
     return RowSpec(name=name, config=config, label=str(spec.get("label") or PAPER_ROWS.get(name, name)),
                    set=_strlist(path, f"{where}.set", spec.get("set")),
                    init_from=str(spec.get("init_from") or ""), weights=str(spec.get("weights") or ""),
-                   reference=str(spec.get("reference") or ""))
+                   reference=str(spec.get("reference") or ""),
+                   start=_typed(path, f"{where}.start", spec.get("start", False), bool))
 
 
 #: artefact kinds that no longer exist -> what to write instead (one line)
@@ -356,11 +370,16 @@ def parse_suite(doc: Any, path: str | Path, overrides: list[str] | None = None) 
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool)
                                                            and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
         raise _err(path, "seeds", f"expected a list of distinct non-negative integers, got {seeds!r}")
-    return Suite(path=path, name=str(doc.get("suite") or path.stem), description=str(doc.get("description") or ""),
-                 dataset=str(doc.get("dataset") or ""), device=str(doc.get("device") or "cpu"),
-                 data_root=str(doc.get("data_root") or ""), seeds=list(seeds),
-                 set=_strlist(path, "set", doc.get("set")), rows=rows, artifacts=artifacts,
-                 eval=ev, overrides=list(overrides or []))
+    budget = _typed(path, "budget", doc.get("budget", 0) or 0, int)
+    if budget < 0:
+        raise _err(path, "budget", f"expected a non-negative number of iterations, got {budget}")
+    suite = Suite(path=path, name=str(doc.get("suite") or path.stem), description=str(doc.get("description") or ""),
+                  dataset=str(doc.get("dataset") or ""), device=str(doc.get("device") or "cpu"),
+                  data_root=str(doc.get("data_root") or ""), seeds=list(seeds),
+                  set=_strlist(path, "set", doc.get("set")), rows=rows, artifacts=artifacts,
+                  eval=ev, overrides=list(overrides or []), budget=budget)
+    check_budget(suite)
+    return suite
 
 
 def load_suite(path: str | Path, overrides: list[str] | None = None) -> Suite:
