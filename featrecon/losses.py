@@ -145,8 +145,14 @@ class FeatureReconstruction(LossTerm):
     (:meth:`~featrecon.features.FeatureExtractor.from_depth_output`) runs on the live views
     only. ``feature.detach`` (trainable extractors): computed without a graph, so the term
     trains depth and pose through the warp only. Out-of-view taps of a feature map follow
-    ``loss.out_of_view``; ``mean`` fills with each live map's per-channel mean.
-    -> ``{"fr": sum, "fr_<view>": each}``.
+    ``loss.out_of_view``; under ``mean`` (the images' mean colour) a feature tap is filled as
+    ``fill`` says: ``"zeros"`` (the released code: its features are not mean-subtracted, so the
+    sampler's zero padding is a zero feature) or ``"mean"`` (each live map's per-channel mean).
+    ``views`` combines the per-view terms: ``"mean"`` (the released code,
+    ``experiments/depth_odometry_feature/train.prototxt``: one ``AbsLoss`` over the views
+    concatenated into one batch, so with two views each weighs half of ``loss.terms.fr``) or
+    ``"sum"`` (each view the full weight, as each image view of ``ir``).
+    -> ``{"fr": combined, "fr_<view>": each}``.
 
     ``combine="min"`` (``loss.options.fr.combine=min``, later methods' minimum reprojection on
     the features): per pixel the smaller channel-summed error of the views instead of their
@@ -155,15 +161,20 @@ class FeatureReconstruction(LossTerm):
     """
 
     COMBINES = ("sum", "min")
+    VIEWS = ("mean", "sum")
+    FILLS = ("zeros", "mean")
 
-    def __init__(self, feature, detach: bool, reduction: str = "sum", combine: str = "sum") -> None:
+    def __init__(self, feature, detach: bool, reduction: str = "sum", combine: str = "sum",
+                 views: str = "mean", fill: str = "zeros") -> None:
         super().__init__()
         object.__setattr__(self, "_feature", feature)  # the system owns it: not a submodule here
-        if combine not in self.COMBINES:
-            raise ValueError(f"combine must be one of {self.COMBINES}, got {combine!r}")
+        for name, value, allowed in (("combine", combine, self.COMBINES), ("views", views, self.VIEWS),
+                                     ("fill", fill, self.FILLS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
         self.detach = bool(detach)
         self.reduction = reduction
-        self.combine = combine
+        self.combine, self.views, self.fill = combine, views, fill
 
     def _features(self, images: torch.Tensor) -> torch.Tensor:
         fx = self._feature
@@ -172,10 +183,14 @@ class FeatureReconstruction(LossTerm):
         with torch.no_grad():  # frozen, or trainable but detached: no graph to keep
             return fx(images)
 
-    @staticmethod
-    def _fill(f_src: torch.Tensor, out_of_view: str):
-        """Features: their per-image, per-channel mean over the live map (B, C, 1, 1), or None."""
-        return f_src.detach().mean((2, 3), keepdim=True) if out_of_view == "mean" else None
+    def _fill(self, f_src: torch.Tensor, out_of_view: str):
+        """The out-of-view value of a live feature map (B, C, 1, 1) under ``out_of_view=mean``
+        (zeros, or its per-image, per-channel mean), else None."""
+        if out_of_view != "mean":
+            return None
+        if self.fill == "zeros":
+            return f_src.new_zeros(f_src.shape[0], f_src.shape[1], 1, 1)
+        return f_src.detach().mean((2, 3), keepdim=True)
 
     def forward(self, step: StepData) -> dict:
         ref, out = step.ref, step.outputs
@@ -205,7 +220,8 @@ class FeatureReconstruction(LossTerm):
                 parts[f"fr_{v.name}"] = reconstruction_l1(f_ref, synth, mask, self.reduction)
         if self.combine == "min":
             return {"fr": min_over_views(errors, f_ref.shape[1], self.reduction)}
-        parts["fr"] = sum(parts.values(), ref.new_zeros(()))
+        total = sum(parts.values(), ref.new_zeros(()))
+        parts["fr"] = total / len(step.views) if self.views == "mean" else total
         return parts
 
 
@@ -245,17 +261,24 @@ def _build_ir(options: dict, context: TermContext) -> ImageReconstruction:
     return ImageReconstruction(context.config.loss.reduction)
 
 
+#: loss.options.fr: option -> (default, choices); the defaults are the released code's
+FR_OPTIONS = {"combine": ("sum", FeatureReconstruction.COMBINES), "views": ("mean", FeatureReconstruction.VIEWS),
+              "fill": ("zeros", FeatureReconstruction.FILLS)}
+
+
 def _build_fr(options: dict, context: TermContext) -> FeatureReconstruction | None:
-    unknown = sorted(set(options) - {"combine"})
+    unknown = sorted(set(options) - set(FR_OPTIONS))
     if unknown:
-        raise ConfigError(f"loss.options.fr.{unknown[0]}: unknown option (options: combine)")
-    combine = str(options.get("combine", "sum"))
-    if combine not in FeatureReconstruction.COMBINES:
-        raise ConfigError(f"loss.options.fr.combine: expected one of sum, min, got {options['combine']!r}")
+        raise ConfigError(f"loss.options.fr.{unknown[0]}: unknown option (options: {', '.join(FR_OPTIONS)})")
+    chosen = {}
+    for key, (default, allowed) in FR_OPTIONS.items():
+        chosen[key] = str(options.get(key, default))
+        if chosen[key] not in allowed:
+            raise ConfigError(f"loss.options.fr.{key}: expected one of {', '.join(allowed)}, got {options[key]!r}")
     if context.feature is None:
         return None  # no feature in this run: no feature term
     return FeatureReconstruction(context.feature, context.config.feature.detach, context.config.loss.reduction,
-                                 combine)
+                                 **chosen)
 
 
 def _build_ds(options: dict, context: TermContext) -> DepthSmoothness:
@@ -267,6 +290,7 @@ def _build_ds(options: dict, context: TermContext) -> DepthSmoothness:
 def featrecon_register_loss_terms(registry) -> None:
     registry.add("ir", _build_ir, description="L1 image reconstruction over the synthesised views (paper L_ir)")
     registry.add("fr", _build_fr, description="L1 feature reconstruction with the run's feature (paper L_fr; "
-                                              "only when a feature is set; loss.options.fr.combine=min: "
-                                              "minimum over the views)")
+                                              "only when a feature is set; options: views=mean|sum (code: mean), "
+                                              "fill=zeros|mean (out-of-view features; code: zeros), combine=sum|min "
+                                              "(min: minimum over the views)")
     registry.add("ds", _build_ds, description="edge-aware smoothness of inverse depth (paper L_ds)")
