@@ -87,12 +87,16 @@ def _migrate_config(stored: dict) -> dict:
     * configs without ``model.bilinear_upsample`` / ``model.depth_activation`` were trained with the
       earlier decoders: bilinear interpolation without the released code's x2 gains
       (``bilinear_gain=1``, plain ReLU) and a ReLU head on the learnable decoder (``relu``).
+    * configs without ``model.vo_input`` fed the VO net ImageNet-normalised images (``imagenet``).
     """
     model = stored.get("model")
     if isinstance(model, dict) and "bilinear_upsample" not in model:
         stored = {**stored, "model": {**model, "bilinear_upsample": "interpolate", "bilinear_activation": "relu",
                                       "bilinear_gain": 1.0,
                                       "depth_activation": model.get("depth_activation", "relu")}}
+    model = stored.get("model")
+    if isinstance(model, dict) and "vo_input" not in model:
+        stored = {**stored, "model": {**model, "vo_input": "imagenet"}}
     loss = stored.get("loss")
     if isinstance(loss, dict) and "mask" in loss and "out_of_view" not in loss:
         stored = {**stored, "loss": {k: v for k, v in loss.items() if k != "mask"}}

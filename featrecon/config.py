@@ -146,9 +146,10 @@ _CHOICES = {
     "loss.smoothness": ("paper", "caffe"),
     "loss.out_of_view": ("mean", "zeros", "ignore", "live"),
     "model.vo_init": ("caffe", "kaiming"),
+    "model.vo_input": ("imagenet", "caffe"),
     "model.bilinear_upsample": ("interpolate", "deconv"),
     "model.bilinear_activation": ("relu_st", "relu"),
-    "model.depth_activation": ("sigmoid", "relu"),
+    "model.depth_activation": ("sigmoid_st", "sigmoid", "relu"),
     "train.schedule": ("plateau", "step", "none"),
     "train.amp": ("none", "bf16", "fp16"),
     "eval.crop": ("garg", "none"),
@@ -157,7 +158,7 @@ _POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train
              "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
              "train.max_bad_steps", "train.val_batches", "eval.vo_step", "model.min_depth", "model.max_depth",
              "train.bias_lr_mult", "model.bilinear_gain")
-_NON_NEGATIVE = ("train.steps", "data.num_workers", "train.weight_decay",
+_NON_NEGATIVE = ("train.steps", "train.lr_step_fraction", "train.warmup_steps", "data.num_workers", "train.weight_decay",
                  "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
                  "eval.grid_frames")
 
@@ -194,6 +195,9 @@ def validate(cfg: Config) -> Config:
                           f"got {cfg.model.min_depth}")
     if len(cfg.loss.fill_rgb) != 3 or not all(0 <= c <= 1 for c in cfg.loss.fill_rgb):
         raise ConfigError(f"loss.fill_rgb: expected 3 numbers in [0, 1] (RGB), got {cfg.loss.fill_rgb}")
+    if cfg.train.warmup_steps > 0 and cfg.train.schedule == "plateau":
+        raise ConfigError("train.warmup_steps: needs train.schedule step or none (the plateau schedule "
+                          "decides its rate from validation)")
     if not (cfg.loss.stereo or cfg.loss.temporal):
         raise ConfigError("loss.stereo and loss.temporal are both false: nothing to reconstruct")
     if cfg.data.synthetic.test_sequences >= cfg.data.synthetic.sequences:

@@ -47,10 +47,15 @@ class ModelConfig:
     # bilinear decoder output, the code's ReLU in the forward pass: relu_st (gradient passed straight
     # through where it clips: a map at 0 is not dead) | relu (the code's gradient; 0 is absorbing)
     bilinear_activation: str = "relu_st"
+    # VO net input: imagenet (ImageNet mean/std, as the depth net) | caffe (released code: BGR in
+    # 0..255 minus its mean, ~57x the magnitude; docs/training.md has the measurement)
+    vo_input: str = "imagenet"
     vo_init: str = "caffe"  # VO conv/FC init: caffe (xavier, uniform +-sqrt(3/fan_in), released code) | kaiming
-    # learnable decoder output: sigmoid (inverse depth in [1/max_depth, 1/min_depth], always a gradient)
-    # | relu (paper; an all-negative head is dead for good). The bilinear decoder is the released ReLU one.
-    depth_activation: str = "sigmoid"
+    # learnable decoder output: sigmoid_st (inverse depth in [1/max_depth, 1/min_depth]; the gradient
+    # back inside floored, so a saturated head recovers) | sigmoid (exact gradient: saturation is
+    # absorbing) | relu (paper; an all-negative head is dead for good). The bilinear decoder is the
+    # released ReLU one.
+    depth_activation: str = "sigmoid_st"
     min_depth: float = 0.1  # sigmoid head: nearest depth (m)
     max_depth: float = 100.0  # sigmoid head: farthest depth (m)
     checkpoint_encoder: bool = False  # gradient checkpointing of encoder stages
@@ -105,6 +110,9 @@ class TrainConfig:
     bias_lr_mult: float = 2.0  # conv/FC biases: lr x this and no weight decay (released code: 2)
     schedule: str = "plateau"  # plateau | step | none
     lr_step: int = 80000  # step schedule: multiply lr by lr_gamma every lr_step iterations
+    lr_step_fraction: float = 0.0  # > 0: the step schedule's period is this fraction of train.steps instead
+    # linear learning-rate warm-up over the first N iterations (schedules step / none; 0 = off, the code)
+    warmup_steps: int = 0
     lr_gamma: float = 0.1  # step/plateau decay factor
     plateau_patience: int = 3  # plateau: validation rounds without improvement before decay
     min_lr: float = 1e-6  # plateau: lower bound

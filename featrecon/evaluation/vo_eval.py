@@ -123,6 +123,41 @@ def _trajectory_result(gt, pred, align, lengths, step) -> dict:
 _VO_API = ("sequences", "sequence_indices", "poses", "frame_count")
 
 
+def has_sequences(ds) -> bool:
+    """Whether dataset ``ds`` has the sequence API that VO evaluation reads (:data:`_VO_API`)."""
+    return all(hasattr(ds, a) for a in _VO_API)
+
+
+@torch.no_grad()
+def dataset_vo_errors(vo_net, ds, device="cpu", lengths=None, step: int = 10, batch_size: int = 8) -> dict | None:
+    """KITTI segment errors of ``vo_net`` on every sequence of ``ds`` that has ground-truth poses,
+    averaged over them: ``{"t_err": %, "r_err": deg/100 m, "sequences": n}``, or None without any.
+
+    As :func:`evaluate_vo_checkpoint` without files: no alignment, ``lengths`` (None: those that
+    fit the shortest sequence, :func:`fitting_lengths`), start frames every ``step``."""
+    was_training = vo_net.training
+    vo_net.eval()
+    try:
+        pairs = []
+        for seq in ds.sequences:
+            gt = ds.poses(seq)
+            if gt is None:
+                continue
+            rel = predict_sequence(vo_net, ds, seq, device, batch_size)
+            pairs.append((np.linalg.inv(gt[0]) @ gt, trajectory_from_relative(rel, _dataset_camera_offset(ds, seq))))
+    finally:
+        vo_net.train(was_training)
+    if not pairs:
+        return None
+    lengths = tuple(lengths) if lengths else fitting_lengths(min(path_length(g) for g, _ in pairs))
+    errs = [kitti_odometry_errors(g, p, lengths=lengths, step=step) for g, p in pairs]
+    errs = [e for e in errs if e.get("t_err") is not None]
+    if not errs:
+        return None
+    return {"t_err": float(np.mean([e["t_err"] for e in errs])), "r_err": float(np.mean([e["r_err"] for e in errs])),
+            "sequences": len(errs)}
+
+
 def _dataset_camera_offset(ds, seq: str) -> np.ndarray:
     """``C`` of ``seq``: the dataset's ``camera_offset(seq)`` when it has one, else from the
     odometry-layout calib.txt under its ``root``, else the identity (images of camera 0)."""

@@ -183,6 +183,29 @@ class _UpBlock(nn.Module):
         return F.elu(self.iconv(x))
 
 
+class _SigmoidFloor(torch.autograd.Function):
+    """``sigmoid(x)`` whose gradient toward the inside never falls below ``floor``.
+
+    Forward: ``sigmoid(x)``. Backward: ``g * max(s (1 - s), floor)`` where ``g`` pushes ``x``
+    back toward 0 (a saturated output moving inward), else the exact ``g * s (1 - s)``; so a head
+    pinned at a bound recovers at Adam's step size, and the floor never drives it further out.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, floor: float) -> torch.Tensor:
+        s = torch.sigmoid(x)
+        ctx.save_for_backward(x, s)
+        ctx.floor = floor
+        return s
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor):
+        x, s = ctx.saved_tensors
+        slope = s * (1 - s)
+        inward = (x * g) > 0  # descent moves x by -g: toward 0 when x and g share a sign
+        return g * torch.where(inward, slope.clamp_min(ctx.floor), slope), None
+
+
 class LearnableDecoder(nn.Module):
     """The paper's learnable upsampler (Baseline2; not in the released code).
 
@@ -195,9 +218,13 @@ class LearnableDecoder(nn.Module):
 
     ``activation`` turns the head's pre-activation ``x`` into inverse depth:
 
-    * ``"sigmoid"`` (default): ``1/max_depth + (1/min_depth - 1/max_depth) * sigmoid(x)``,
-      bounded and with a gradient for every ``x``, as later self-supervised methods do.
-      A ReLU head can die for good: once every pre-activation is negative, inverse depth is
+    * ``"sigmoid_st"`` (default): ``1/max_depth + (1/min_depth - 1/max_depth) * sigmoid(x)``,
+      bounded as later self-supervised methods do, with the gradient floored at ``SIGMOID_FLOOR``
+      where it points back inside (:class:`_SigmoidFloor`). A plain sigmoid saturates as a ReLU
+      dies: a head whose bias is -50 has gradient ~3e-20, far below Adam's eps, and its depth
+      does not move (``tests/test_training_dynamics.py``).
+    * ``"sigmoid"``: the same forward with the exact sigmoid gradient.
+    * A ReLU head can die for good: once every pre-activation is negative, inverse depth is
       0 everywhere and no loss term has a gradient (measured: one of two seeds of Baseline2
       and of Depth Feat. in the synthetic ablation).
     * ``"relu"`` (the paper's text): ``relu(0.01 * x)``; the 0.01 keeps Adam's
@@ -207,12 +234,13 @@ class LearnableDecoder(nn.Module):
     0.1 (depth ~10 m) everywhere, for either activation.
     """
 
-    ACTIVATIONS = ("sigmoid", "relu")
+    ACTIVATIONS = ("sigmoid_st", "sigmoid", "relu")
+    SIGMOID_FLOOR = 0.01  # sigmoid_st: least inward slope of the sigmoid (its largest is 0.25)
     #: parameters a fine-tuning source may lack (a model.scales=1 checkpoint has no coarse heads)
     NEW_ON_FINE_TUNE = ("coarse_heads.",)
 
     def __init__(self, channels: list[int], feature_channels: int = 32, widths=(256, 128, 64, 32),
-                 activation: str = "sigmoid", min_depth: float = 0.1, max_depth: float = 100.0,
+                 activation: str = "sigmoid_st", min_depth: float = 0.1, max_depth: float = 100.0,
                  scales: int = 1) -> None:
         super().__init__()
         if activation not in self.ACTIVATIONS:
@@ -245,7 +273,8 @@ class LearnableDecoder(nn.Module):
     def head_to_inv_depth(self, x: torch.Tensor) -> torch.Tensor:
         if self.activation == "relu":
             return F.relu(0.01 * x)
-        return self.min_inv + (self.max_inv - self.min_inv) * torch.sigmoid(x)
+        s = _SigmoidFloor.apply(x, self.SIGMOID_FLOOR) if self.activation == "sigmoid_st" else torch.sigmoid(x)
+        return self.min_inv + (self.max_inv - self.min_inv) * s
 
     def forward(self, blobs: list[torch.Tensor], size) -> dict:
         x = blobs[4]
@@ -285,7 +314,7 @@ class DepthNet(nn.Module):
         encoder_weights: str = "",
         feature_channels: int = 32,
         checkpoint_encoder: bool = False,
-        activation: str = "sigmoid",
+        activation: str = "sigmoid_st",
         min_depth: float = 0.1,
         max_depth: float = 100.0,
         bilinear_upsample: str = "interpolate",
@@ -319,7 +348,7 @@ class DepthNet(nn.Module):
     @property
     def gradient_everywhere(self) -> bool:
         """True when every output pixel passes a gradient, also where inverse depth is 0."""
-        return getattr(self.decoder, "activation", "relu") in ("relu_st", "sigmoid")
+        return getattr(self.decoder, "activation", "relu") in ("relu_st", "sigmoid", "sigmoid_st")
 
     @property
     def has_features(self) -> bool:

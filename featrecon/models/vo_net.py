@@ -1,7 +1,8 @@
 """Visual odometry network: two RGB frames -> relative pose T_ref_to_live.
 
 ``VONet(live, ref)`` with ``live`` = I_t and ``ref`` = I_t+1, each ``(B, 3, H, W)`` RGB in
-[0, 1] (normalised inside with the ImageNet mean/std, as in :class:`DepthNet`), returns
+[0, 1], normalised inside as ``input_norm`` says (:class:`CaffeInput`: the released code's
+mean-subtracted BGR in 0..255; ``"imagenet"``: the ImageNet mean/std, as :class:`DepthNet`), returns
 
 * ``"pose_vec"``: ``(B, 6)`` ``[u, v]``, axis-angle ``u`` (rad) then translation part ``v``;
 * ``"T"``: ``(B, 4, 4)`` = ``pose_vec_to_mat(pose_vec, pose_convention)``, the transform
@@ -38,7 +39,22 @@ from featrecon.geometry import pose_vec_to_mat
 from featrecon.models.depth_net import ImageNormalizer
 from featrecon.models.lr_mult import declare_lr_mult
 
-__all__ = ["VONet"]
+__all__ = ["VONet", "CaffeInput"]
+
+#: the released code's image mean, BGR in 0..255 (its data layers subtract it)
+CAFFE_MEAN_BGR = (104.0, 117.0, 123.0)
+
+
+class CaffeInput(nn.Module):
+    """(B, 3k, H, W) RGB in [0, 1] -> BGR in 0..255 minus :data:`CAFFE_MEAN_BGR` (k images stacked)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(CAFFE_MEAN_BGR).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        parts = [img.flip(1) * 255.0 - self.mean for img in x.split(3, 1)]
+        return torch.cat(parts, 1)
 
 _CONVS = ((16, 7), (32, 5), (64, 3), (128, 3), (256, 3), (256, 3))
 
@@ -64,19 +80,23 @@ class VONet(nn.Module):
         output_scale: multiplier on the raw 6-vector (1.0 = paper).
         pool_size: (h, w) grid the last conv map is average-pooled to before the FCs.
         init: ``"caffe"`` (xavier, released code) or ``"kaiming"``.
+        input_norm: ``"caffe"`` (BGR 0..255 minus the mean, released code) or ``"imagenet"``.
     """
 
     POSE_LR_MULT = (0.1, 0.2)  # temporal_pose_0: weights, bias
 
     def __init__(self, pose_convention: str = "se3", output_scale=1.0, pool_size=(3, 10),
-                 init: str = "caffe") -> None:
+                 init: str = "caffe", input_norm: str = "imagenet") -> None:
         super().__init__()
         if pose_convention not in ("se3", "caffe", "rt"):
             raise ValueError(f"pose_convention must be 'se3', 'caffe' or 'rt', got {pose_convention!r}")
         if init not in ("caffe", "kaiming"):
             raise ValueError(f"init must be 'caffe' or 'kaiming', got {init!r}")
         self.pose_convention = pose_convention
-        self.normalize = ImageNormalizer()
+        if input_norm not in ("caffe", "imagenet"):
+            raise ValueError(f"input_norm must be 'caffe' or 'imagenet', got {input_norm!r}")
+        self.input_norm = input_norm
+        self.normalize = CaffeInput() if input_norm == "caffe" else ImageNormalizer()
         layers, c_in = [], 6
         for c_out, k in _CONVS:
             layers += [nn.Conv2d(c_in, c_out, k, stride=2, padding=k // 2), nn.ReLU(inplace=True)]

@@ -30,6 +30,7 @@ from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, lo
 from featrecon.config import Config, to_dict
 from featrecon.data.loader import build_dataset
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
+from featrecon.evaluation.vo_eval import dataset_vo_errors, has_sequences
 from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
 from featrecon.io import atomic_write_text
 from featrecon.models.loading import build_networks
@@ -43,6 +44,7 @@ from featrecon.training.loop import (BadSteps, JsonlLog, StopSignals, Throughput
 from featrecon.training.panels import training_panel, write_png
 from featrecon.training.tensorboard import EventLog
 from featrecon.training.sampler import ResumableBatchSampler
+from featrecon.training.schedule import lr_factor, lr_period
 from featrecon.training.step_health import StepHealth
 from featrecon.training.system import DepthVOSystem, autocast_context
 from featrecon.training.validation import validate
@@ -126,8 +128,10 @@ class Trainer:
         groups = param_groups(self.system, t.lr, t.weight_decay, t.bias_lr_mult, use_multipliers=t.lr_mult)
         self.params = [p for g in groups for p in g["params"]]
         self.optimizer = self._adam(groups)
-        if cfg.train.schedule == "step":
-            self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, cfg.train.lr_step, cfg.train.lr_gamma)
+        if t.warmup_steps > 0 and t.schedule in ("step", "none"):
+            self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(t))
+        elif cfg.train.schedule == "step":
+            self.scheduler = torch.optim.lr_scheduler.StepLR(self.optimizer, lr_period(t), cfg.train.lr_gamma)
         elif cfg.train.schedule == "plateau":
             self.scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
                 self.optimizer, factor=cfg.train.lr_gamma, patience=cfg.train.plateau_patience,
@@ -311,7 +315,7 @@ class Trainer:
                     self._step_sync_free(total, terms, buffers, saved_buffers)
                 else:
                     self._step_checked(total, terms, buffers, saved_buffers)
-                if isinstance(self.scheduler, torch.optim.lr_scheduler.StepLR):
+                if isinstance(self.scheduler, (torch.optim.lr_scheduler.StepLR, torch.optim.lr_scheduler.LambdaLR)):
                     self.scheduler.step()
                 if is_log_step(self.step, cfg.log_every, cfg.steps):
                     rate = speed.rate(self.step)
@@ -466,6 +470,12 @@ class Trainer:
     def _validate(self, val_loader) -> None:
         res = validate(self.system, val_loader, self.device, self.cfg.train.val_batches * self.cfg.train.batch_size,
                        caps=self.cfg.eval.caps, crop=None if self.cfg.eval.crop == "none" else self.cfg.eval.crop)
+        vo_net = _plain(self.system.vo_net) if self.system.vo_net is not None else None
+        if vo_net is not None and has_sequences(val_loader.dataset):  # the VO net on whole held-out sequences
+            vo = dataset_vo_errors(vo_net, val_loader.dataset, self.device, self.cfg.eval.vo_lengths or None,
+                                   self.cfg.eval.vo_step, self.cfg.train.batch_size)
+            if vo is not None:
+                res["vo"] = vo
         res["step"] = self.step
         self.metrics = {"val": res}
         if isinstance(self.scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau):
@@ -479,6 +489,8 @@ class Trainer:
                 first = next(iter(d.values()), None) if d else None
                 extra = f" abs_rel {first['abs_rel']:.3f} scale {res.get('scale_ratio', float('nan')):.3f}" \
                     if first and first.get("abs_rel") is not None else ""
+                if "vo" in res:
+                    extra += f" t_err {res['vo']['t_err']:.1f}%"
                 print(f"\n[val step {self.step}] loss {res['loss']:.4g}{extra}", file=sys.stderr)
 
 
