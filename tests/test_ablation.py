@@ -48,12 +48,19 @@ def test_shipped_suites_parse_with_every_paper_row():
         s = load_suite(SUITES / f"{name}.yaml")
         assert list(s.rows) == list(PAPER_ROWS)
         assert s.rows["temporal"].init_from == "baseline"
-    for name in ("synthetic_full", "kitti_eigen"):  # as the released code's train.sh: from the stereo model
-        s = load_suite(SUITES / f"{name}.yaml")
-        assert {r: v.init_from for r, v in s.rows.items()} == {
-            "baseline": "", "temporal": "baseline", "imagenet_feat": "baseline", "kitti_feat": "baseline",
-            "nyuv2_feat": "baseline", "full_nyuv2": "baseline", "baseline2": "", "temporal2": "baseline2",
-            "depth_feat": "baseline2", "full_depth": "baseline2"}
+    # synthetic_full (an earlier suite whose reports are kept): every row from its suite's baseline
+    starts = {r: v.init_from for r, v in load_suite(SUITES / "synthetic_full.yaml").rows.items()}
+    assert starts == {
+        "baseline": "", "temporal": "baseline", "imagenet_feat": "baseline", "kitti_feat": "baseline",
+        "nyuv2_feat": "baseline", "full_nyuv2": "baseline", "baseline2": "", "temporal2": "baseline2",
+        "depth_feat": "baseline2", "full_depth": "baseline2"}
+    # kitti_eigen, as the released code's train.sh files: Temporal and the Feat. rows from the stereo
+    # model (depth_odometry, depth_feature), the Full rows from Temporal (depth_odometry_feature)
+    starts = {r: v.init_from for r, v in load_suite(SUITES / "kitti_eigen.yaml").rows.items()}
+    assert starts == {
+        "baseline": "", "temporal": "baseline", "imagenet_feat": "baseline", "kitti_feat": "baseline",
+        "nyuv2_feat": "baseline", "full_nyuv2": "temporal", "baseline2": "", "temporal2": "baseline2",
+        "depth_feat": "baseline2", "full_depth": "temporal2"}
     assert load_suite(SUITES / "synthetic_full.yaml").seeds == [0, 1, 2]
     k = load_suite(SUITES / "kitti_eigen.yaml")
     from featrecon.ablation.steps import run_config
@@ -62,10 +69,12 @@ def test_shipped_suites_parse_with_every_paper_row():
     assert {r: c.train.batch_size for r, c in cfgs.items()} == {
         "baseline": 15, "temporal": 10, "imagenet_feat": 8, "kitti_feat": 8, "nyuv2_feat": 8, "full_nyuv2": 8,
         "baseline2": 15, "temporal2": 10, "depth_feat": 8, "full_depth": 8}
-    b = cfgs["baseline"].train
-    assert (b.lr, b.weight_decay, b.schedule, b.lr_step, b.lr_gamma, b.steps) == (1e-3, 1e-4, "step", 80000, 0.1,
-                                                                                 200000)
+    # every row at the released solver (experiments/*/solver.prototxt), Temporal included
+    assert {(c.train.lr, c.train.weight_decay, c.train.schedule, c.train.lr_step, c.train.lr_gamma, c.train.steps)
+            for c in cfgs.values()} == {(1e-3, 1e-4, "step", 80000, 0.1, 200000)}
     assert cfgs["temporal"].train.init_from.endswith("runs/baseline/seed0/latest.pt")
+    assert cfgs["full_nyuv2"].train.init_from.endswith("runs/temporal/seed0/latest.pt")
+    assert cfgs["full_depth"].train.init_from.endswith("runs/temporal2/seed0/latest.pt")
 
 
 @pytest.mark.parametrize("change, key", [
@@ -256,6 +265,9 @@ def _fake_run(out, row, seed, base, vo=None):
     (d / "eval_depth").mkdir(parents=True)
     (d / "summary.json").write_text(json.dumps({"finished": True}))
     (d / "metrics.jsonl").write_text('{"step": 1}\n')
+    n = 200000  # train.steps of configs/rows/*.yaml: a flat validation curve to the run's end (converged)
+    (d / "val.jsonl").write_text("".join(json.dumps({"step": k, "depth": {"cap50": {"abs_rel": base}}}) + "\n"
+                                         for k in (n // 2, n)))
     (d / "eval_depth" / "metrics.json").write_text(json.dumps(
         {cap: {m: base + i * 0.01 + (0.5 if cap == "cap80" else 0.0) for i, m in enumerate(METRICS)}
          for cap in ("cap50", "cap80")}))
@@ -286,7 +298,8 @@ def test_mean_std_and_report_from_hand_made_runs(tmp_path):
     (run_dir(out, "temporal", 2)).mkdir(parents=True)
     (run_dir(out, "temporal", 2) / "latest.pt").write_bytes(b"x")
     files = write_report(s, out)
-    assert {Path(f).name for f in files} == {"report.md", "report.csv", "report.json", "abs_rel.png"}
+    assert {Path(f).name for f in files} == {"report.md", "report.csv", "report.json", "abs_rel.png",
+                                             "learning_curves.png"}
     assert (out / "abs_rel.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.DictReader(io.StringIO((out / "report.csv").read_text())))
     ours = {(r["table"], r["row"]): r for r in rows if r["source"] == "ours"}
@@ -399,9 +412,13 @@ def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
                                                                     "full_depth"))
     rows = list(csv.DictReader(io.StringIO((out / "report.csv").read_text())))
     ours50 = [r for r in rows if r["table"] == "cap50" and r["source"] == "ours"]
-    assert [r["row"] for r in ours50] == list(PAPER_ROWS) and all(r["n"] == "1" and r["abs_rel"] for r in ours50)
+    # train.val_every=0: no validation curve, so no run counts as converged; each is still shown per seed
+    assert [r["row"] for r in ours50] == list(PAPER_ROWS) and all(r["n"] == "0" and r["not_converged"] == "1"
+                                                                  for r in ours50)
+    per_seed = json.loads((out / "report.json").read_text())["per_seed"]
+    assert all(per_seed[r]["0"]["depth"]["cap50"]["abs_rel"] is not None for r in PAPER_ROWS)
     md = (out / "report.md").read_text()
-    assert "| ImageNet Feat. | ours" in md and "## Rows without a result" not in md
+    assert "| ImageNet Feat. | ours" in md and "not run: " not in md
     assert (out / "abs_rel.png").stat().st_size > 1000
     assert (out / "commands.txt").read_text().count("featrecon ablate") == len(PAPER_ROWS)
     report = {n: (out / n).read_text() for n in ("report.md", "report.csv")}

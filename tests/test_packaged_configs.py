@@ -17,7 +17,8 @@ def test_rows_and_suites_are_inside_the_package():
     rows = packaged_configs("config")
     for name in ("baseline", "temporal", "full_nyuv2", "baseline2", "depth_feat", "full_depth", "demo"):
         assert rows[name].is_file() and PACKAGED_CONFIGS in rows[name].parents
-    assert set(packaged_configs("suite")) == {"synthetic_quick", "synthetic_full", "synthetic_beyond", "kitti_eigen"}
+    assert set(packaged_configs("suite")) == {"synthetic_quick", "synthetic_full", "synthetic_beyond",
+                                              "synthetic_converged", "kitti_eigen"}
 
 
 def test_a_name_loads_like_the_file(tmp_path, monkeypatch):

@@ -1,9 +1,15 @@
 # The paper's ablation on KITTI raw (Eigen split), for a GPU machine. Settings of the released code
 # (experiments/*/solver.prototxt, train.prototxt and train.sh of Huangying-Zhan/Depth-VO-Feat):
-# 608x160, Adam 1e-3, weight decay 1e-4, x0.1 every 80k iterations, 200k iterations; batch 15
-# stereo-only, 10 with the temporal loss, 8 with a feature loss; every row starts from its stereo
-# model (train.sh --weights). Temporal (and Temporal2) fine-tune at 1e-4 for 100k iterations, as
-# configs/recipes/kitti_feat.md (depth_odometry/solver.prototxt itself keeps 1e-3 and 200k).
+# 608x160; every row, Temporal included, Adam 1e-3 (0.9, 0.999, 1e-8), weight decay 1e-4, x0.1
+# every 80k iterations, 200k iterations (experiments/depth, depth_odometry, depth_feature and
+# depth_odometry_feature/solver.prototxt all say so); batch 15 stereo-only, 10 with the temporal
+# loss, 8 with a feature loss (their train.prototxt). Starting models (train.sh --weights): the
+# Temporal and Feat. rows start from their stereo model (depth_odometry/train.sh and
+# depth_feature/train.sh: snapshots/depth/train_iter_200000.caffemodel); the Full rows start from
+# the Temporal model (the --weights line of depth_odometry_feature/train.sh, commented out in the
+# file as released, names snapshots/depth_odometry/train_iter_200000.caffemodel), so Full-NYUv2
+# starts from Temporal and, by analogy, Full-Depth from Temporal2. Each row's paired comparison is
+# with the row it starts from.
 #   featrecon ablate --suite configs/ablation/kitti_eigen.yaml --out runs/ablation_kitti \
 #       --set data_root=/data/kitti_raw --set eval.split_file=/data/eigen_test_files.txt \
 #       --set artifacts.imagenet.path=/weights/resnet50_1by2.pt \
@@ -35,16 +41,18 @@ set:
   - train.log_every=50
 rows:
   baseline: {}
-  temporal: {init_from: baseline, set: [train.lr=1e-4, train.steps=100000, train.batch_size=10]}
+  # Temporal at the suite's solver (1e-3, 200k, x0.1 every 80k), as experiments/depth_odometry/solver.prototxt
+  temporal: {init_from: baseline, set: [train.batch_size=10]}
   # the feature rows start from Baseline as the released code's experiments/depth_feature/train.sh does
   imagenet_feat: {weights: imagenet, init_from: baseline, set: [train.batch_size=8]}
   kitti_feat: {weights: kitti_descriptor, init_from: baseline, set: [train.batch_size=8]}
   nyuv2_feat: {weights: gt_descriptor, init_from: baseline, set: [train.batch_size=8]}
-  full_nyuv2: {weights: gt_descriptor, init_from: baseline, set: [train.batch_size=8]}
+  # the Full rows start from the Temporal model, as experiments/depth_odometry_feature/train.sh
+  full_nyuv2: {weights: gt_descriptor, init_from: temporal, set: [train.batch_size=8]}
   baseline2: {}
-  temporal2: {init_from: baseline2, set: [train.lr=1e-4, train.steps=100000, train.batch_size=10]}
+  temporal2: {init_from: baseline2, set: [train.batch_size=10]}
   depth_feat: {init_from: baseline2, set: [train.batch_size=8]}
-  full_depth: {init_from: baseline2, set: [train.batch_size=8]}
+  full_depth: {init_from: temporal2, set: [train.batch_size=8]}
 artifacts:
   imagenet:
     kind: file

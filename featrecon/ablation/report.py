@@ -14,6 +14,15 @@ better. Rows that were not run are listed with
 the reason (a missing artefact, a failed step from ``ablation_log.jsonl``, or no run
 yet). The report depends only on the run folders and the log, so ``--report-only``
 reproduces it. Every file is written atomically.
+
+Convergence (:mod:`featrecon.ablation.convergence`): every run is judged on its held-out
+validation curve (``val.jsonl``); a run that had not converged (or has no validation curve)
+is shown in the per-seed table with the reason but kept out of the means, the bold best
+values and the paired differences, as collapsed runs are; every row says how many of its
+runs were left out. ``learning_curves.png``: per row the mean over its seeds of abs rel (and
+VO t_err) against iterations from random initialisation, with the seeds' range shaded.
+Starting models (rows with ``start: true``) are shown, marked, and never compared: no bold
+value, no paired difference, never a reference.
 """
 from __future__ import annotations
 
@@ -21,15 +30,20 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
+from featrecon.ablation.budget import own_steps, total_steps
+from featrecon.ablation.convergence import TOL, read_val, rule_text, run_convergence, series
 from featrecon.ablation.log import read_log
 from featrecon.ablation.paper import PAPER_DEPTH, PAPER_LABEL, PAPER_VO
 from featrecon.ablation.planner import Plan, plan, row_command, run_dir, run_id
 from featrecon.ablation.suite import Suite
+from featrecon.errors import FeatreconError
 from featrecon.evaluation.plots import _figure, _save
 from featrecon.io import atomic_write_text
 
 __all__ = ["mean_std", "mean_ci", "t975", "paired_difference", "collect", "aggregate", "write_report",
-           "HIGHER_IS_BETTER", "METRICS"]
+           "run_curves", "curve_band", "HIGHER_IS_BETTER", "METRICS"]
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADERS = ("abs rel", "sq rel", "rmse", "rmse log", "a1", "a2", "a3")
@@ -99,8 +113,10 @@ def _read_json(path: Path):
         return None
 
 
-def collect(suite: Suite, out) -> dict:
-    """``{row: {seed: {"depth": {cap: {metric: v}}, "vo": {"t_err", "r_err", "sequences"} | None}}}``."""
+def collect(suite: Suite, out, tol: float = TOL) -> dict:
+    """``{row: {seed: {"depth": {cap: {metric: v}}, "vo": {"t_err", "r_err", "sequences"} | None,
+    "collapsed": str | None, "converged": bool, "reason": str, "curve": [[x, abs_rel], ...]}}}`` over
+    the finished, evaluated runs (:func:`run_curves` for the last three; ``tol`` of the rule)."""
     res: dict = {}
     for row in suite.rows:
         per = {}
@@ -121,8 +137,43 @@ def collect(suite: Suite, out) -> dict:
                                "sequences": sorted(seqs), "ate": [r["ate"]["rmse"] for r in seqs.values()
                                                                   if r.get("ate")], "lengths": vo.get("lengths")}
             entry["collapsed"] = _collapse_reason(summ, entry, suite.eval.caps, suite.eval.collapse_abs_rel)
+            entry.update(run_curves(suite, row, rdir, summ, tol))
             per[seed] = entry
         res[row] = per
+    return res
+
+
+def _row_steps(suite: Suite, row: str, summ: dict) -> int | None:
+    """The row's own iterations (``own_steps``), else the run's ``summary.json`` ``steps``."""
+    try:
+        return own_steps(suite, row)
+    except (FeatreconError, OSError):
+        return summ.get("steps")
+
+
+def _offset(suite: Suite, row: str) -> int:
+    """Iterations before the row's own first one: ``total_steps`` of the row it fine-tunes from, else 0."""
+    start = suite.rows[row].init_from
+    if not start:
+        return 0
+    try:
+        return total_steps(suite, start)
+    except (FeatreconError, OSError):
+        return 0
+
+
+def run_curves(suite: Suite, row: str, rdir: Path, summ: dict, tol: float = TOL) -> dict:
+    """One run's validation -> ``{"converged": bool, "reason": str, "curve": [[x, abs_rel], ...]}``
+    (plus ``"t_err_curve"`` when its validation has VO records), abs rel at the first cap, x =
+    iterations from random initialisation (the run's step + :func:`_offset`); the convergence rule
+    of :mod:`featrecon.ablation.convergence` with the row's own iterations."""
+    records = read_val(rdir / "val.jsonl")
+    cap = suite.eval.caps[0]
+    ok, why = run_convergence(records, _row_steps(suite, row, summ), cap, tol)
+    off = _offset(suite, row)
+    res = {"converged": ok, "reason": why, "curve": [[s + off, v] for s, v in series(records or [], "abs_rel", cap)]}
+    if records and any(r.get("vo") for r in records):
+        res["t_err_curve"] = [[s + off, v] for s, v in series(records, "t_err", cap)]
     return res
 
 
@@ -141,14 +192,17 @@ def _collapse_reason(summ: dict, entry: dict, caps, limit: float = 1.0) -> str |
 
 
 def aggregate(per_seed: dict, caps) -> dict:
-    """One row's per-seed results -> ``{"n", "seeds", "collapsed", cap: {metric: (mean, std, n)}, "vo": {...}}``.
+    """One row's per-seed results -> ``{"n", "seeds", "collapsed", "not_converged", cap: {metric:
+    (mean, std, n)}, "vo": {...}}``.
 
-    Collapsed runs (:func:`_collapse_reason`) are kept out of the means and listed under
-    ``collapsed`` (seed -> reason).
+    Collapsed runs (:func:`_collapse_reason`) and runs that had not converged (``converged``
+    False, :func:`run_curves`; an entry without the key counts as converged) are kept out of the
+    means and listed under ``collapsed`` / ``not_converged`` (seed -> reason; a run can be in both).
     """
     collapsed = {seed: e["collapsed"] for seed, e in per_seed.items() if e.get("collapsed")}
-    per_seed = {seed: e for seed, e in per_seed.items() if seed not in collapsed}
-    out = {"n": len(per_seed), "seeds": sorted(per_seed), "collapsed": collapsed}
+    not_conv = {seed: e.get("reason", "") for seed, e in per_seed.items() if not e.get("converged", True)}
+    per_seed = {seed: e for seed, e in per_seed.items() if seed not in collapsed and seed not in not_conv}
+    out = {"n": len(per_seed), "seeds": sorted(per_seed), "collapsed": collapsed, "not_converged": not_conv}
     for cap in caps:
         out[cap] = {m: mean_std([e["depth"].get(cap, {}).get(m) for e in per_seed.values()]) for m in METRICS}
         out[cap]["abs_rel_ci"] = mean_ci([e["depth"].get(cap, {}).get("abs_rel") for e in per_seed.values()])[3]
@@ -172,8 +226,13 @@ def _reasons(suite: Suite, out, agg: dict) -> dict:
     for row in suite.rows:
         if agg[row]["n"]:
             continue
-        if agg[row]["collapsed"]:
-            reasons[row] = f"every finished run collapsed ({len(agg[row]['collapsed'])}; see Collapsed runs)"
+        bad, unconv = agg[row]["collapsed"], agg[row]["not_converged"]
+        if bad and not unconv:
+            reasons[row] = f"every finished run collapsed ({len(bad)}; see Collapsed runs)"
+            continue
+        if unconv:
+            also = f", {len(bad)} collapsed" if bad else ""
+            reasons[row] = f"no converged run ({len(unconv)} not converged{also}; see Per seed)"
             continue
         ids = [run_id(row, s) for s in suite.seeds]
         why = next((blocked[i] for i in ids if i in blocked), None)
@@ -201,16 +260,50 @@ def _best(agg: dict, cap: str, metric: str):
     return max(vals) if metric in HIGHER_IS_BETTER else min(vals)
 
 
+def _label(suite: Suite, row: str) -> str:
+    """The row's label, ``(starting model)`` added for a row with ``start: true``."""
+    spec = suite.rows[row]
+    return spec.label + (" (starting model)" if spec.start else "")
+
+
+def _left_out(a: dict) -> str:
+    """Depth-table status of a row none of whose runs counts: all collapsed, or none converged."""
+    bad, unconv = a["collapsed"], a["not_converged"]
+    if bad and not unconv:
+        return f"all {len(bad)} collapsed"
+    if unconv:
+        return f"none converged ({len(unconv)} not converged" + (f", {len(bad)} collapsed)" if bad else ")")
+    return "not run"
+
+
+def _short(reason: str) -> str:
+    return reason.replace(" over the last quarter", "")
+
+
+def _converged_cell(suite: Suite, per_row: dict) -> str:
+    """``yes`` / ``no (reason)`` of the row's runs, seed by seed (``-`` for a seed without a result)."""
+    cells = []
+    for seed in suite.seeds:
+        e = per_row.get(seed)
+        if e is None:
+            cells.append("-")
+        else:
+            cells.append("yes" if e.get("converged", True) else f"no ({_short(e.get('reason', ''))})")
+    return " / ".join(cells)
+
+
 def _per_seed_lines(suite: Suite, per: dict, agg: dict) -> list[str]:
-    """abs rel (first cap) and VO t_err of every run, seed by seed, collapsed runs marked; then the
-    row's abs rel mean, std and 95 % t interval over the runs that did not collapse."""
+    """abs rel (first cap) and VO t_err of every run, seed by seed, collapsed runs and runs that had
+    not converged marked, whether each converged (and why not); then the row's abs rel mean, std and
+    95 % t interval over the runs that converged and did not collapse."""
     cap = suite.eval.caps[0]
     head = " | ".join(f"seed {s}" for s in suite.seeds)
-    lines = ["## Per seed", "", f"abs rel ({cap}) / VO t_err (%) of every run; *collapsed* runs (kept out of the "
-             "means) are marked. Mean, sample std and the 95 % confidence interval of the mean "
+    lines = ["## Per seed", "", f"abs rel ({cap}) / VO t_err (%) of every run; *collapsed* runs and runs that had "
+             "*not converged* (kept out of the means) are marked; *converged* gives each seed's verdict of the "
+             "convergence rule. Mean, sample std and the 95 % confidence interval of the mean "
              "(Student's t, n - 1 degrees of freedom) of abs rel over the other runs.", "",
-             f"| row | {head} | mean | std | 95 % CI |", "|---|" + "---|" * (len(suite.seeds) + 3)]
-    for row, spec in suite.rows.items():
+             f"| row | {head} | converged | mean | std | 95 % CI |", "|---|" + "---|" * (len(suite.seeds) + 4)]
+    for row in suite.rows:
         cells = []
         for seed in suite.seeds:
             e = per[row].get(seed)
@@ -220,39 +313,56 @@ def _per_seed_lines(suite: Suite, per: dict, agg: dict) -> list[str]:
             a = e["depth"].get(cap, {}).get("abs_rel")
             t = (e.get("vo") or {}).get("t_err")
             txt = ("-" if a is None else f"{a:.3f}") + ("" if t is None else f" / {t:.1f} %")
-            cells.append(f"*{txt} collapsed*" if e.get("collapsed") else txt)
+            if e.get("collapsed"):
+                txt = f"*{txt} collapsed*"
+            elif not e.get("converged", True):
+                txt = f"*{txt} not converged*"
+            cells.append(txt)
         m, sd, _ = agg[row][cap]["abs_rel"]
         half = agg[row][cap].get("abs_rel_ci")
-        cells += ["-" if m is None else f"{m:.3f}", "-" if sd is None else f"{sd:.3f}",
-                  "-" if half is None else f"[{m - half:.3f}, {m + half:.3f}]"]
-        lines.append(f"| {spec.label} | " + " | ".join(cells) + " |")
+        cells += [_converged_cell(suite, per[row]), "-" if m is None else f"{m:.3f}",
+                  "-" if sd is None else f"{sd:.3f}", "-" if half is None else f"[{m - half:.3f}, {m + half:.3f}]"]
+        lines.append(f"| {_label(suite, row)} | " + " | ".join(cells) + " |")
     return lines + [""]
 
 
 def _reference_of(suite: Suite, row: str) -> str:
-    """The row ``row`` is compared with: its own ``reference``, else ``eval.reference``, else the
-    row it fine-tunes from (``init_from``), else the first row."""
+    """The row ``row`` is compared with: the first of its own ``reference``, ``eval.reference``, the
+    row it fine-tunes from (``init_from``) and the first compared row that is not a starting model
+    (``start: true``; those are never compared); ``row`` itself when there is none."""
     spec = suite.rows[row]
-    return spec.reference or suite.eval.reference or spec.init_from or next(iter(suite.rows))
+    compared = suite.compared_rows()
+    for cand in (spec.reference, suite.eval.reference, spec.init_from, compared[0] if compared else ""):
+        if cand and not suite.rows[cand].start:
+            return cand
+    return row
+
+
+def _pairs(suite: Suite) -> list[tuple[str, str]]:
+    """``(row, reference)`` of every compared row that has a reference other than itself."""
+    return [(r, _reference_of(suite, r)) for r in suite.compared_rows() if _reference_of(suite, r) != r]
+
+
+def _counted(per_row: dict) -> dict:
+    """The runs of a row that enter comparisons: those that converged (see :func:`aggregate`)."""
+    return {seed: e for seed, e in per_row.items() if e.get("converged", True)}
 
 
 def _paired_lines(suite: Suite, per: dict) -> list[str]:
-    """Every row against its reference row, seed by seed (paired differences of abs rel)."""
+    """Every compared row against its reference row, seed by seed (paired differences of abs rel)."""
     cap = suite.eval.caps[0]
     against = ("the row named in the table (a row's `reference`, else `eval.reference`, else the row it "
-               "fine-tunes from, else the first row)")
+               "fine-tunes from, else the first row; never a starting model)")
     lines = ["## Paired differences", "",
              f"abs rel ({cap}) of the row minus that of its reference, {against}, in the same seed, over the seeds "
-             "where neither run collapsed; negative = better than the reference. The 95 % interval is Student's t "
-             "on the differences; *seeds better* counts the seeds in which the row is better.", "",
+             "where both runs converged and neither collapsed; negative = better than the reference. The 95 % "
+             "interval is Student's t on the differences; *seeds better* counts the seeds in which the row is "
+             "better.", "",
              "| row | against | seeds | mean difference | 95 % CI | seeds better | verdict |",
              "|---|---|---|---|---|---|---|"]
-    for row, spec in suite.rows.items():
-        ref = _reference_of(suite, row)
-        if row == ref:
-            continue
-        d = paired_difference(per[row], per[ref], cap)
-        head = f"| {spec.label} | {suite.rows[ref].label} |"
+    for row, ref in _pairs(suite):
+        d = paired_difference(_counted(per[row]), _counted(per[ref]), cap)
+        head = f"| {suite.rows[row].label} | {suite.rows[ref].label} |"
         if d is None:
             lines.append(f"{head} 0 | - | - | - | no common seed |")
             continue
@@ -270,56 +380,89 @@ def _paired_lines(suite: Suite, per: dict) -> list[str]:
     return lines + [""]
 
 
-def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -> str:
+def _convergence_lines(suite: Suite, per: dict, tol: float) -> list[str]:
+    """The one-sentence count of runs that had not converged, with the rule; the starting-model note."""
+    runs = [e for r in suite.rows for e in per[r].values()]
+    bad = sum(1 for e in runs if not e.get("converged", True))
+    lines = [f"{bad} of {len(runs)} runs had not converged (rule: {rule_text(suite.eval.caps[0], tol)}). "
+             "They are kept out of the means, the bold best values and the paired differences; *Per seed* "
+             "says why; the column *not conv.* counts them per row.", ""]
+    if any(spec.start for spec in suite.rows.values()):
+        lines += ["Rows marked *(starting model)* are the models other rows start from, with fewer iterations "
+                  "than the budget: shown, never compared (no bold value, no paired difference).", ""]
+    return lines
+
+
+def _vo_lines(suite: Suite, agg: dict) -> list[str]:
+    """The visual odometry table (empty without a row with VO results); best of the compared rows bold."""
+    vo_rows = [r for r in suite.rows if agg[r].get("vo")]
+    if not vo_rows:
+        return []
+    info = agg[vo_rows[0]]["vo_info"]
+    lengths = info["lengths"]
+    lines = ["## Visual odometry", "",
+             f"Held-out sequences {', '.join(info['sequences'])}; KITTI segment metric over "
+             f"{'lengths ' + ', '.join(f'{x:g}' for x in lengths) + ' m' if isinstance(lengths, list) else '100-800 m'}"
+             "; t_err / r_err averaged over sequences per seed, then mean ± std over seeds.", "",
+             f"| row | n | t_err (%) | r_err (deg/100 m) | ATE rmse (m) | {PAPER_LABEL['vo']} |",
+             "|---|---|---|---|---|---|"]
+    ranked = [r for r in vo_rows if not suite.rows[r].start]
+    bt = min((agg[r]["vo"]["t_err"][0] for r in ranked if agg[r]["vo"]["t_err"][0] is not None), default=None)
+    br = min((agg[r]["vo"]["r_err"][0] for r in ranked if agg[r]["vo"]["r_err"][0] is not None), default=None)
+    for r in vo_rows:
+        v = agg[r]["vo"]
+        p = PAPER_VO.get(r)
+        ptxt = " / ".join(f"{a:.2f} % {b:.2f}" for a, b in p.values()) if p else ""
+        rank = r in ranked
+        lines.append(f"| {_label(suite, r)} | {agg[r]['vo_info']['n_runs']} | "
+                     f"{_fmt(v['t_err'], rank and v['t_err'][0] is not None and v['t_err'][0] == bt)} | "
+                     f"{_fmt(v['r_err'], rank and v['r_err'][0] is not None and v['r_err'][0] == br)} | "
+                     f"{_fmt(v['ate'], False)} | {ptxt} |")
+    return lines + [""]
+
+
+def _depth_lines(suite: Suite, agg: dict, cap: str) -> list[str]:
+    """One depth table: per row mean ± std of the runs that count, how many were left out as not
+    converged, the best compared row per column bold, the paper's number under its row."""
     src = f"ours ({suite.dataset or 'this suite'})"
+    lines = [f"## Depth, {_CAP_TITLE.get(cap, cap)}", "",
+             "| row | source | n | not conv. | " + " | ".join(HEADERS) + " |",
+             "|---|---|---|---|" + "---|" * len(HEADERS)]
+    ranked = {r: agg[r] for r in suite.compared_rows()}
+    best = {m: _best(ranked, cap, m) for m in METRICS}
+    for row in suite.rows:
+        a = agg[row]
+        head = f"| {_label(suite, row)} | {src} | {a['n']} | {len(a['not_converged'])} |"
+        if a["n"]:
+            cells = [_fmt(a[cap][m], row in ranked and best[m] is not None and a[cap][m][0] == best[m])
+                     for m in METRICS]
+            lines.append(f"{head} " + " | ".join(cells) + " |")
+        else:
+            lines.append(f"{head} {_left_out(a)} | " + " | ".join([""] * (len(METRICS) - 1)) + " |")
+        paper = PAPER_DEPTH.get(cap, {}).get(row)
+        if paper:
+            lines.append(f"| | *{PAPER_LABEL[cap]}* | | | " + " | ".join(f"*{v:.3f}*" for v in paper) + " |")
+    return lines + [""]
+
+
+def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None, tol: float = TOL) -> str:
     lines = [f"# Ablation: {suite.name}", ""]
     if suite.description:
         lines += [suite.description.strip(), ""]
     lines += [f"Suite `{suite.path}`; seeds {', '.join(map(str, suite.seeds))}. Our rows: mean ± std over the "
-              "finished seeds (sample std, n - 1; no std for one seed); **bold** = best of our rows per column "
+              "finished seeds that converged (sample std, n - 1; no std for one seed); **bold** = best of our rows per column "
               "(lower is better, except a1-a3). The paper's rows are its own KITTI numbers (Zhan et al. "
               "2018, Section 4), for reference only: they are not comparable with another dataset.", ""]
     if suite.overrides:
         lines += ["Suite overrides of this report: " + " ".join(f"`--set {o}`" for o in suite.overrides) + ".", ""]
+    if per is not None:
+        lines += _convergence_lines(suite, per, tol)
     for cap in suite.eval.caps:
-        lines += [f"## Depth, {_CAP_TITLE.get(cap, cap)}", "",
-                  "| row | source | n | " + " | ".join(HEADERS) + " |", "|---|---|---|" + "---|" * len(HEADERS)]
-        best = {m: _best(agg, cap, m) for m in METRICS}
-        for row, spec in suite.rows.items():
-            a = agg[row]
-            if a["n"]:
-                cells = [_fmt(a[cap][m], best[m] is not None and a[cap][m][0] == best[m]) for m in METRICS]
-                lines.append(f"| {spec.label} | {src} | {a['n']} | " + " | ".join(cells) + " |")
-            else:
-                status = f"all {len(a['collapsed'])} collapsed" if a["collapsed"] else "not run"
-                lines.append(f"| {spec.label} | {src} | 0 | {status} | " + " | ".join([""] * (len(METRICS) - 1)) + " |")
-            paper = PAPER_DEPTH.get(cap, {}).get(row)
-            if paper:
-                lines.append(f"| | *{PAPER_LABEL[cap]}* | | " + " | ".join(f"*{v:.3f}*" for v in paper) + " |")
-        lines.append("")
-    vo_rows = [r for r in suite.rows if agg[r].get("vo")]
-    if vo_rows:
-        info = agg[vo_rows[0]]["vo_info"]
-        lengths = info["lengths"]
-        lines += ["## Visual odometry", "",
-                  f"Held-out sequences {', '.join(info['sequences'])}; KITTI segment metric over "
-                  f"{'lengths ' + ', '.join(f'{x:g}' for x in lengths) + ' m' if isinstance(lengths, list) else '100-800 m'}"
-                  "; t_err / r_err averaged over sequences per seed, then mean ± std over seeds.", "",
-                  f"| row | n | t_err (%) | r_err (deg/100 m) | ATE rmse (m) | {PAPER_LABEL['vo']} |", "|---|---|---|---|---|---|"]
-        bt = min((agg[r]["vo"]["t_err"][0] for r in vo_rows if agg[r]["vo"]["t_err"][0] is not None), default=None)
-        br = min((agg[r]["vo"]["r_err"][0] for r in vo_rows if agg[r]["vo"]["r_err"][0] is not None), default=None)
-        for r in vo_rows:
-            v = agg[r]["vo"]
-            p = PAPER_VO.get(r)
-            ptxt = " / ".join(f"{a:.2f} % {b:.2f}" for a, b in p.values()) if p else ""
-            lines.append(f"| {suite.rows[r].label} | {agg[r]['vo_info']['n_runs']} | "
-                         f"{_fmt(v['t_err'], v['t_err'][0] is not None and v['t_err'][0] == bt)} | "
-                         f"{_fmt(v['r_err'], v['r_err'][0] is not None and v['r_err'][0] == br)} | "
-                         f"{_fmt(v['ate'], False)} | {ptxt} |")
-        lines.append("")
+        lines += _depth_lines(suite, agg, cap)
+    lines += _vo_lines(suite, agg)
     if per is not None:
         lines += _per_seed_lines(suite, per, agg)
-        if len(suite.rows) > 1:
+        if _pairs(suite):
             lines += _paired_lines(suite, per)
     collapsed = [(r, seed, why) for r in suite.rows for seed, why in agg[r]["collapsed"].items()]
     if collapsed:
@@ -327,16 +470,17 @@ def _markdown(suite: Suite, agg: dict, reasons: dict, per: dict | None = None) -
         lines += [f"- {suite.rows[r].label} (`{r}`), seed {seed}: {why}" for r, seed, why in collapsed] + [""]
     if reasons:
         lines += ["## Rows without a result", ""]
-        lines += [f"- {suite.rows[r].label} (`{r}`): " + ("" if agg[r]["collapsed"] else "not run: ") + why
+        lines += [f"- {suite.rows[r].label} (`{r}`): " +
+                  ("" if agg[r]["collapsed"] or agg[r]["not_converged"] else "not run: ") + why
                   for r, why in reasons.items()]
         lines.append("")
-    lines += ["![abs rel per row](abs_rel.png)", ""]
+    lines += ["![abs rel per row](abs_rel.png)", "", "![learning curves](learning_curves.png)", ""]
     return "\n".join(lines)
 
 
 def _csv(suite: Suite, agg: dict, reasons: dict) -> str:
     cols = ["table", "row", "label", "source", "n"] + [c for m in METRICS for c in (m, m + "_std")] + \
-        ["t_err", "t_err_std", "r_err", "r_err_std", "status"]
+        ["t_err", "t_err_std", "r_err", "r_err_std", "status", "not_converged"]
     lines = [",".join(cols)]
 
     def num(x):
@@ -347,17 +491,19 @@ def _csv(suite: Suite, agg: dict, reasons: dict) -> str:
             a = agg[row]
             vals = [num(v) for m in METRICS for v in a[cap][m][:2]]
             status = "ok" if a["n"] else "not run: " + reasons.get(row, "")
-            lines.append(",".join([cap, row, _q(spec.label), "ours", str(a["n"])] + vals + [""] * 4 + [_q(status)]))
+            lines.append(",".join([cap, row, _q(spec.label), "ours", str(a["n"])] + vals + [""] * 4 +
+                                  [_q(status), str(len(a["not_converged"]))]))
             paper = PAPER_DEPTH.get(cap, {}).get(row)
             if paper:
                 lines.append(",".join([cap, row, _q(spec.label), _q(PAPER_LABEL[cap]), ""] +
-                                      [c for v in paper for c in (num(v), "")] + [""] * 4 + ["reference"]))
+                                      [c for v in paper for c in (num(v), "")] + [""] * 4 + ["reference", ""]))
     for row, spec in suite.rows.items():
         v = agg[row].get("vo")
         if v:
             lines.append(",".join(["vo", row, _q(spec.label), "ours", str(agg[row]["vo_info"]["n_runs"])] +
                                   [""] * (2 * len(METRICS)) + [num(v["t_err"][0]), num(v["t_err"][1]),
-                                                               num(v["r_err"][0]), num(v["r_err"][1]), "ok"]))
+                                                               num(v["r_err"][0]), num(v["r_err"][1]), "ok",
+                                                               str(len(agg[row]["not_converged"]))]))
     return "\n".join(lines) + "\n"
 
 
@@ -377,42 +523,101 @@ def _plot(suite: Suite, agg: dict, path: Path) -> None:
     ax.bar(xs, [m if m is not None else 0.0 for m in means], yerr=stds, capsize=4, color="tab:blue", alpha=0.8)
     top = max([m + s for m, s in zip(means, stds) if m is not None] or [1.0])
     for x, m, r in zip(xs, means, rows):
-        n_bad = len(agg[r]["collapsed"])
+        n_bad, n_unconv = len(agg[r]["collapsed"]), len(agg[r]["not_converged"])
         if m is None:
-            ax.text(x, 0.02 * top, "all runs collapsed" if n_bad else "not run", rotation=90, ha="center",
-                    va="bottom", fontsize=8)
-        elif n_bad:  # the bar is the mean of the other runs
-            ax.text(x, 0.02 * top, f"{n_bad} collapsed", rotation=90, ha="center", va="bottom", fontsize=8,
-                    color="white")
+            text = "all runs collapsed" if n_bad and not n_unconv else "none converged" if n_unconv else "not run"
+            ax.text(x, 0.02 * top, text, rotation=90, ha="center", va="bottom", fontsize=8)
+        elif n_bad or n_unconv:  # the bar is the mean of the other runs
+            text = ", ".join(t for t in (f"{n_bad} collapsed" if n_bad else "",
+                                         f"{n_unconv} not converged" if n_unconv else "") if t)
+            ax.text(x, 0.02 * top, text, rotation=90, ha="center", va="bottom", fontsize=8, color="white")
     ax.set_xticks(xs)
-    ax.set_xticklabels([suite.rows[r].label for r in rows], rotation=35, ha="right")
+    ax.set_xticklabels([_label(suite, r) for r in rows], rotation=35, ha="right")
     ax.set_ylabel(f"abs rel ({cap})")
-    ax.set_title(f"{suite.name}: abs rel per row, mean and 95 % CI over the seeds that did not collapse",
+    ax.set_title(f"{suite.name}: abs rel per row, mean and 95 % CI over the converged seeds that did not collapse",
                  fontsize=10)
     ax.grid(True, axis="y", alpha=0.3)
+    _save(fig, path)
+
+
+def curve_band(curves) -> tuple | None:
+    """The seeds' curves of one row, each ``[[x, value], ...]`` sorted by x -> ``(xs, mean, lo, hi)``
+    (1-D arrays): on the x common to every seed when there are at least two, else on every seed's x
+    inside the range all of them cover (else on all of them), each curve interpolated linearly
+    (held constant past its ends); lo / hi = the seeds' minimum / maximum. None without a point."""
+    curves = [np.asarray(c, dtype=float) for c in curves if len(c)]
+    if not curves:
+        return None
+    common = sorted(set.intersection(*[set(c[:, 0]) for c in curves]))
+    if len(common) >= 2 or len(curves) == 1:
+        xs = np.asarray(common if len(curves) > 1 else curves[0][:, 0])
+    else:
+        every = np.unique(np.concatenate([c[:, 0] for c in curves]))
+        lo, hi = max(c[0, 0] for c in curves), min(c[-1, 0] for c in curves)
+        inside = every[(every >= lo) & (every <= hi)]
+        xs = inside if len(inside) else every
+    vals = np.stack([np.interp(xs, c[:, 0], c[:, 1]) for c in curves])
+    return xs, vals.mean(axis=0), vals.min(axis=0), vals.max(axis=0)
+
+
+def _plot_curves(suite: Suite, per: dict, path: Path) -> None:
+    """``learning_curves.png``: abs rel (first cap) and, when any run has VO records, t_err of the
+    validation against iterations from random initialisation; per row the mean over its seeds
+    (starting models dashed; one colour per row in both panels) and the seeds' range shaded."""
+    panels = [("curve", f"abs rel ({suite.eval.caps[0]})")]
+    if any("t_err_curve" in e for r in per for e in per[r].values()):
+        panels.append(("t_err_curve", "VO t_err (%)"))
+    fig = _figure(7.0 * len(panels), 4.5)
+    for i, (key, ylabel) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1)
+        drawn = 0
+        for k, (row, spec) in enumerate(suite.rows.items()):
+            runs = [e.get(key) or [] for e in per[row].values()]
+            band = curve_band(runs)
+            if band is None:
+                continue
+            xs, mean, lo, hi = band
+            color = f"C{k % 10}"
+            ax.plot(xs, mean, "--" if spec.start else "-", color=color, marker="." if len(xs) < 3 else None, lw=1.5,
+                    label=f"{_label(suite, row)} ({sum(1 for c in runs if c)} seeds)")
+            ax.fill_between(xs, lo, hi, color=color, alpha=0.2, lw=0)
+            drawn += 1
+        if drawn:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no validation curve", transform=ax.transAxes, ha="center", va="center")
+        ax.set_xlabel("iterations from random initialisation")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{suite.name}: held-out validation, mean over the seeds and their range (min..max)", fontsize=10)
     _save(fig, path)
 
 
 def _paired_json(suite: Suite, per: dict) -> dict:
     cap = suite.eval.caps[0]
     return {"cap": cap, "metric": "abs_rel",
-            "rows": {r: {"against": _reference_of(suite, r),
-                         **(paired_difference(per[r], per[_reference_of(suite, r)], cap) or {"n": 0})}
-                     for r in suite.rows if _reference_of(suite, r) != r}}
+            "rows": {r: {"against": ref, **(paired_difference(_counted(per[r]), _counted(per[ref]), cap) or {"n": 0})}
+                     for r, ref in _pairs(suite)}}
 
 
-def write_report(suite: Suite, out, p: Plan | None = None) -> list[str]:  # noqa: ARG001 - plan kept for callers
-    """Gather the results under ``out`` and write the four report files; returns their paths."""
+def write_report(suite: Suite, out, p: Plan | None = None, tol: float = TOL) -> list[str]:  # noqa: ARG001
+    """Gather the results under ``out`` and write the report files (report.md / .csv / .json,
+    abs_rel.png, learning_curves.png); returns their paths. ``tol``: the convergence rule's
+    tolerance (:mod:`featrecon.ablation.convergence`); ``p`` is kept for callers."""
     out = Path(out)
-    per = collect(suite, out)
+    per = collect(suite, out, tol)
     agg = {row: aggregate(per[row], suite.eval.caps) for row in suite.rows}
     reasons = _reasons(suite, out, agg)
-    paths = [out / "report.md", out / "report.csv", out / "report.json", out / "abs_rel.png"]
-    atomic_write_text(paths[0], _markdown(suite, agg, reasons, per))
+    paths = [out / "report.md", out / "report.csv", out / "report.json", out / "abs_rel.png",
+             out / "learning_curves.png"]
+    atomic_write_text(paths[0], _markdown(suite, agg, reasons, per, tol))
     atomic_write_text(paths[1], _csv(suite, agg, reasons))
     atomic_write_text(paths[2], json.dumps({"suite": str(suite.path), "name": suite.name, "seeds": suite.seeds,
                                             "per_seed": {r: {str(s): e for s, e in v.items()} for r, v in per.items()},
                                             "aggregate": agg, "not_run": reasons,
-                                            "paired": _paired_json(suite, per)}, indent=2, default=str) + "\n")
+                                            "paired": _paired_json(suite, per),
+                                            "convergence": {"tol": tol, "rule": rule_text(suite.eval.caps[0], tol)}},
+                                           indent=2, default=str) + "\n")
     _plot(suite, agg, paths[3])
+    _plot_curves(suite, per, paths[4])
     return [str(x) for x in paths]

@@ -1,0 +1,103 @@
+# Budget-matched synthetic ablation whose runs settle (CPU, 2 cores, --jobs 2):
+#   featrecon ablate --suite synthetic_converged --out runs/ablation_converged --jobs 2
+# Choices, each from a measurement (1 torch thread per job, batch 4, forward + backward + Adam):
+# * 160x48 images, ResNet50-1by2 (the paper's encoder) from random init: 0.19 s per Temporal step
+#   with the bilinear decoder, 0.47 s with the learnable one (256x80: 0.37 / 1.00 s; ResNet18 is
+#   not faster at this size: 0.27 / 0.48 s at 160x48). The other suites keep 256x80 / 608x160.
+# * Data: 8 rendered sequences x 60 frames, 2 held out (360 training frames, 1.5x synthetic_full);
+#   rendering them takes about 30 s.
+# * Budget: every compared row totals `budget` iterations from random init. The released code
+#   chains its models (Temporal from the stereo model, experiments/depth_odometry/train.sh; Full
+#   from Temporal, experiments/depth_odometry_feature/train.sh), so the chained rows spend the
+#   budget in three stages of budget/3: Baseline-Baseline-Baseline ("Baseline, continued", the
+#   control of "more training"), Baseline-Temporal-Temporal (Temporal), Baseline-Baseline-Feature
+#   (NYUv2 / KITTI Feat.), Baseline-Temporal-Full (Full-NYUv2); the learnable rows likewise.
+#   Baseline itself trains the whole budget in one run.
+# * Schedule: the released code's step decay (x0.1), its period 0.4 of each run's own iterations
+#   (train.lr_step_fraction; the code: 80k of 200k), so every run ends at 1e-5 after 1e-3 and 1e-4.
+# * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
+#   sequences for rows with a VO net): the report's learning curves and convergence rule.
+# ImageNet Feat. runs only with local weights: --set artifacts.imagenet.path=W.pt
+suite: synthetic_converged
+description: >-
+  Every row of the paper's ablation at one training budget (iterations from random init,
+  starting models included) on the synthetic renderer's data (8 sequences x 60 frames, 2 held
+  out), 160x48, ResNet50-1by2 from random init, batch 4, the released code's step schedule,
+  out-of-view taps as the code (mean colour; features 0). Fine-tuned rows chain as the released
+  code's train.sh files do, each against a control of the same stages.
+dataset: synthetic, 160x48
+device: cpu
+seeds: [0, 1, 2]
+budget: 750
+set:
+  - data.width=160
+  - data.height=48
+  - data.synthetic.sequences=8
+  - data.synthetic.frames=60
+  - data.synthetic.test_sequences=2
+  - data.num_workers=0
+  - model.encoder=resnet50_1by2
+  - train.batch_size=4
+  - train.schedule=step
+  - train.lr_step_fraction=0.4
+  - train.log_every=10
+  - train.ckpt_every=100
+  - train.val_every=50
+  - train.val_batches=8
+  - train.panel_every=0
+rows:
+  baseline: {}
+  baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true, set: [train.steps=250]}
+  baseline_s2: {config: ../rows/baseline.yaml, label: "Baseline (stage 2)", start: true, init_from: baseline_s1,
+                set: [train.steps=250]}
+  baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2}
+  temporal_s2: {config: ../rows/temporal.yaml, label: "Temporal (stage 2)", start: true, init_from: baseline_s1,
+                set: [train.steps=250]}
+  temporal: {init_from: temporal_s2, reference: baseline_continued}
+  imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued}
+  kitti_feat: {weights: kitti_descriptor, init_from: baseline_s2, reference: baseline_continued}
+  nyuv2_feat: {weights: gt_descriptor, init_from: baseline_s2, reference: baseline_continued}
+  full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal}
+  baseline2: {}
+  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=250]}
+  baseline2_s2: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 2)", start: true, init_from: baseline2_s1,
+                 set: [train.steps=250]}
+  baseline2_continued: {config: ../rows/baseline2.yaml, label: "Baseline2, continued", init_from: baseline2_s2}
+  temporal2_s2: {config: ../rows/temporal2.yaml, label: "Temporal2 (stage 2)", start: true, init_from: baseline2_s1,
+                 set: [train.steps=250]}
+  temporal2: {init_from: temporal2_s2, reference: baseline2_continued}
+  depth_feat: {init_from: baseline2_s2, reference: baseline2_continued}
+  full_depth: {init_from: temporal2_s2, reference: temporal2}
+artifacts:
+  imagenet:
+    kind: file
+    path: ""
+    missing: needs ImageNet weights (feature.weights)
+  # "NYUv2-style" ground truth: posed RGB-D rendered from other streets (seed 1) with true depth and poses
+  gt_data: {kind: render_posed_rgbd, sequences: 4, frames: 40, width: 160, height: 48, seed: 1}
+  gt_descriptor:
+    kind: command
+    command: train-descriptor
+    data: gt_data
+    args: [--format, posed_rgbd]
+    output: latest.pt
+    config: ../descriptor/ground_truth.yaml
+    set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=160, descriptor.height=48,
+          train.val_every=100, train.ckpt_every=50, data.num_workers=0]
+  # "KITTI Feat.": pseudo ground truth of the Temporal model (seed 0) over the training sequences
+  pseudo_gt: {kind: pseudo_gt, row: temporal, seed: 0, batch_size: 8}
+  kitti_descriptor:
+    kind: command
+    command: train-descriptor
+    data: pseudo_gt
+    args: [--format, kitti_pseudo]
+    output: latest.pt
+    config: ../descriptor/kitti_pseudo.yaml
+    set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=160, descriptor.height=48,
+          descriptor.pixels=512, train.val_every=100, train.ckpt_every=50, data.num_workers=0]
+eval:
+  caps: [cap50, cap80]
+  batch_size: 8
+  vo: auto
+  vo_lengths: [10, 20, 30, 40, 50]
+  vo_step: 5
