@@ -130,3 +130,33 @@ def _decoder_recovery(activation: str, steps: int) -> float:
 def test_a_head_started_saturated_recovers_with_sigmoid_st_and_not_with_the_plain_sigmoid():
     assert _decoder_recovery("sigmoid", 150) == pytest.approx(100.0, rel=1e-4)  # 0 % of the way
     assert _decoder_recovery("sigmoid_st", 150) < 20.0  # most of the way from 100 m to 10 m
+
+
+def _first_step_motion(input_norm: str) -> tuple[float, float]:
+    """Rotation (degrees) and translation (m) of the VO output after one Adam step (lr 1e-3, the
+    released code's multipliers) whose gradient pushes every pose component the same way (the
+    largest first step there is), on a rendered-looking pair at 160x48."""
+    from featrecon.geometry import pose_vec_to_mat
+    from featrecon.models.lr_mult import param_groups
+    from featrecon.training.health import rotation_angle_deg
+
+    torch.manual_seed(3)
+    vo = VONet(input_norm=input_norm)
+    live = torch.rand(2, 3, 48, 160).clamp(0.05, 0.95)
+    ref = (live + 0.05 * torch.randn_like(live)).clamp(0, 1)
+    opt = torch.optim.Adam(param_groups(vo, 1e-3, 0.0), lr=1e-3)
+    opt.zero_grad()
+    (-vo(live, ref)["pose_vec"].sum()).backward()
+    opt.step()
+    with torch.no_grad():
+        T = pose_vec_to_mat(vo(live, ref)["pose_vec"])
+    return float(rotation_angle_deg(T).max()), float(T[:, :3, 3].norm(dim=1).max())
+
+
+def test_the_vo_nets_first_step_cannot_leave_the_frame():
+    """The default input keeps the first step far inside the frame (at f ~ 93 px a 1 degree turn
+    moves the image by ~1.6 px); the code's 0..255 input moves the pose ~57x as far."""
+    rot, trans = _first_step_motion("imagenet")
+    assert rot < 1.0 and trans < 0.05
+    rot_caffe, trans_caffe = _first_step_motion("caffe")
+    assert rot_caffe > 10 * rot and trans_caffe > 10 * trans

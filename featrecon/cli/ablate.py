@@ -5,12 +5,13 @@
 
 Runs go to ``DIR/runs/<row>/seed<k>/``, dependency artefacts (descriptors, pseudo ground
 truth, rendered ground truth) to ``DIR/deps/<name>/``, step logs to ``DIR/logs/``, the event
-log to ``DIR/ablation_log.jsonl`` and the report to ``DIR/report.md|csv|json`` and
-``DIR/abs_rel.png``. Finished runs are skipped, interrupted ones resumed; ``--rows R --seeds K``
-runs one (row, seed) on its own (``DIR/commands.txt`` lists them all). ``--set`` changes
-dotted keys of the SUITE file (e.g. ``--set artifacts.imagenet.path=W.pt``), not of a run
-config; ``KEY+=VALUE`` appends to a list, so ``--set set+=loss.out_of_view=live`` adds a run
-config override to every run. ``--step ID`` (internal) executes one planned step in this process.
+log to ``DIR/ablation_log.jsonl`` and the report to ``DIR/report.md|csv|json``,
+``DIR/abs_rel.png`` and ``DIR/learning_curves.png``. Finished runs are skipped, interrupted ones
+resumed; ``--rows R --seeds K`` runs one (row, seed) on its own (``DIR/commands.txt`` lists them
+all). ``--set`` changes dotted keys of the SUITE file (e.g. ``--set
+artifacts.imagenet.path=W.pt``), not of a run config; ``KEY+=VALUE`` appends to a list, so
+``--set set+=loss.out_of_view=live`` adds a run config override to every run. ``--step ID``
+(internal) executes one planned step in this process.
 """
 from __future__ import annotations
 
