@@ -560,35 +560,50 @@ def curve_band(curves) -> tuple | None:
     return xs, vals.mean(axis=0), vals.min(axis=0), vals.max(axis=0)
 
 
+def _curve_groups(suite: Suite) -> list[list[str]]:
+    """The rows in suite order, a new group opened by every compared row trained from random init
+    (a baseline and the rows that follow it share a panel of ``learning_curves.png``)."""
+    groups: list[list[str]] = []
+    for row, spec in suite.rows.items():
+        if not groups or (not spec.init_from and not spec.start):
+            groups.append([])
+        groups[-1].append(row)
+    return groups
+
+
 def _plot_curves(suite: Suite, per: dict, path: Path) -> None:
     """``learning_curves.png``: abs rel (first cap) and, when any run has VO records, t_err of the
-    validation against iterations from random initialisation; per row the mean over its seeds
-    (starting models dashed; one colour per row in both panels) and the seeds' range shaded."""
-    panels = [("curve", f"abs rel ({suite.eval.caps[0]})")]
+    validation against iterations from random initialisation, one column of panels per group of
+    rows (:func:`_curve_groups`); per row the mean over its seeds (starting models dashed; one
+    colour per row in both panels) and the seeds' range shaded."""
+    metrics = [("curve", f"abs rel ({suite.eval.caps[0]})")]
     if any("t_err_curve" in e for r in per for e in per[r].values()):
-        panels.append(("t_err_curve", "VO t_err (%)"))
-    fig = _figure(7.0 * len(panels), 4.5)
-    for i, (key, ylabel) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), i + 1)
-        drawn = 0
-        for k, (row, spec) in enumerate(suite.rows.items()):
-            runs = [e.get(key) or [] for e in per[row].values()]
-            band = curve_band(runs)
-            if band is None:
-                continue
-            xs, mean, lo, hi = band
-            color = f"C{k % 10}"
-            ax.plot(xs, mean, "--" if spec.start else "-", color=color, marker="." if len(xs) < 3 else None, lw=1.5,
-                    label=f"{_label(suite, row)} ({sum(1 for c in runs if c)} seeds)")
-            ax.fill_between(xs, lo, hi, color=color, alpha=0.2, lw=0)
-            drawn += 1
-        if drawn:
-            ax.legend(fontsize=8)
-        else:
-            ax.text(0.5, 0.5, "no validation curve", transform=ax.transAxes, ha="center", va="center")
-        ax.set_xlabel("iterations from random initialisation")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
+        metrics.append(("t_err_curve", "VO t_err (%)"))
+    groups = _curve_groups(suite)
+    fig = _figure(6.5 * len(groups), 3.6 * len(metrics) + 1.2)
+    for j, group in enumerate(groups):
+        for i, (key, ylabel) in enumerate(metrics):
+            ax = fig.add_subplot(len(metrics), len(groups), i * len(groups) + j + 1)
+            drawn = 0
+            for k, row in enumerate(group):
+                runs = [e.get(key) or [] for e in per[row].values()]
+                band = curve_band(runs)
+                if band is None:
+                    continue
+                xs, mean, lo, hi = band
+                color = f"C{k % 10}"
+                ax.plot(xs, mean, "--" if suite.rows[row].start else "-", color=color,
+                        marker="." if len(xs) < 3 else None, lw=1.5,
+                        label=f"{_label(suite, row)} ({sum(1 for c in runs if c)} seeds)")
+                ax.fill_between(xs, lo, hi, color=color, alpha=0.15, lw=0)
+                drawn += 1
+            if drawn:
+                ax.legend(fontsize=7, loc="upper right")
+            else:
+                ax.text(0.5, 0.5, "no validation curve", transform=ax.transAxes, ha="center", va="center")
+            ax.set_xlabel("iterations from random initialisation")
+            ax.set_ylabel(ylabel)
+            ax.grid(True, alpha=0.3)
     fig.suptitle(f"{suite.name}: held-out validation, mean over the seeds and their range (min..max)", fontsize=10)
     _save(fig, path)
 
