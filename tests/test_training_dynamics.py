@@ -126,9 +126,11 @@ def test_system_fills_with_the_mean_colour_by_default():
     assert torch.allclose(out["warped_stereo"], torch.tensor(cfg.loss.fill_rgb).view(1, 3, 1, 1).expand(1, 3, H, W))
     from featrecon.losses import FeatureReconstruction
 
-    feats = torch.rand(2, 4, 5, 7)  # features fill with their per-image, per-channel mean
-    assert torch.allclose(FeatureReconstruction._fill(feats, "mean"), feats.mean((2, 3), keepdim=True))
-    assert FeatureReconstruction._fill(feats, "zeros") is None
+    feats = torch.rand(2, 4, 5, 7)  # features fill with 0 (the code), or their per-image, per-channel mean
+    code, mean = FeatureReconstruction(None, True), FeatureReconstruction(None, True, fill="mean")
+    assert torch.equal(code._fill(feats, "mean"), torch.zeros(2, 4, 1, 1))
+    assert torch.allclose(mean._fill(feats, "mean"), feats.mean((2, 3), keepdim=True))
+    assert code._fill(feats, "zeros") is None and mean._fill(feats, "live") is None
 
 
 # ------------------------------------------------------------------- bilinear decoder
