@@ -1,11 +1,12 @@
 # Budget-matched synthetic ablation whose runs settle (CPU, 2 cores, --jobs 2):
 #   featrecon ablate --suite synthetic_converged --out runs/ablation_converged --jobs 2
-# Choices, each from a measurement (1 torch thread per job, batch 4, forward + backward + Adam):
-# * 160x48 images, ResNet50-1by2 (the paper's encoder) from random init: 0.19 s per Temporal step
-#   with the bilinear decoder, 0.47 s with the learnable one (256x80: 0.37 / 1.00 s; ResNet18 is
-#   not faster at this size: 0.27 / 0.48 s at 160x48). The other suites keep 256x80 / 608x160.
-# * Data: 8 rendered sequences x 60 frames, 2 held out (360 training frames, 1.5x synthetic_full);
-#   rendering them takes about 30 s.
+# Choices, each from a measurement (2026-12-20; 1 torch thread per job, batch 4):
+# * 256x80 images, ResNet50-1by2 (the paper's encoder) from random init. 160x48 is 2x cheaper
+#   (0.19 / 0.47 s per Temporal step, bilinear / learnable decoder, against 0.37 / 1.00 s), but
+#   there the bilinear decoder's coarsest map is 5x2 cells and Baseline settled at abs rel 1.45 /
+#   1.56 (seeds 0 / 1, 750 iterations; 256x80: 0.53 at 400). ResNet18 is not faster (0.27 / 0.48 s
+#   at 160x48). The other suites keep their sizes.
+# * Data: 8 rendered sequences x 60 frames, 2 held out (360 training frames, 1.5x synthetic_full).
 # * Budget: every compared row totals `budget` iterations from random init. The released code
 #   chains its models (Temporal from the stereo model, experiments/depth_odometry/train.sh; Full
 #   from Temporal, experiments/depth_odometry_feature/train.sh), so the chained rows spend the
@@ -17,21 +18,22 @@
 #   (train.lr_step_fraction; the code: 80k of 200k), so every run ends at 1e-5 after 1e-3 and 1e-4.
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
 #   sequences for rows with a VO net): the report's learning curves and convergence rule.
+# Wall time and per-step times of a run of this file: docs/results.md.
 # ImageNet Feat. runs only with local weights: --set artifacts.imagenet.path=W.pt
 suite: synthetic_converged
 description: >-
   Every row of the paper's ablation at one training budget (iterations from random init,
   starting models included) on the synthetic renderer's data (8 sequences x 60 frames, 2 held
-  out), 160x48, ResNet50-1by2 from random init, batch 4, the released code's step schedule,
+  out), 256x80, ResNet50-1by2 from random init, batch 4, the released code's step schedule,
   out-of-view taps as the code (mean colour; features 0). Fine-tuned rows chain as the released
   code's train.sh files do, each against a control of the same stages.
-dataset: synthetic, 160x48
+dataset: synthetic, 256x80
 device: cpu
 seeds: [0, 1, 2]
-budget: 750
+budget: 600
 set:
-  - data.width=160
-  - data.height=48
+  - data.width=256
+  - data.height=80
   - data.synthetic.sequences=8
   - data.synthetic.frames=60
   - data.synthetic.test_sequences=2
@@ -47,24 +49,24 @@ set:
   - train.panel_every=0
 rows:
   baseline: {}
-  baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true, set: [train.steps=250]}
+  baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true, set: [train.steps=200]}
   baseline_s2: {config: ../rows/baseline.yaml, label: "Baseline (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=250]}
+                set: [train.steps=200]}
   baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2}
   temporal_s2: {config: ../rows/temporal.yaml, label: "Temporal (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=250]}
+                set: [train.steps=200]}
   temporal: {init_from: temporal_s2, reference: baseline_continued}
   imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued}
   kitti_feat: {weights: kitti_descriptor, init_from: baseline_s2, reference: baseline_continued}
   nyuv2_feat: {weights: gt_descriptor, init_from: baseline_s2, reference: baseline_continued}
   full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal}
   baseline2: {}
-  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=250]}
+  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=200]}
   baseline2_s2: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=250]}
+                 set: [train.steps=200]}
   baseline2_continued: {config: ../rows/baseline2.yaml, label: "Baseline2, continued", init_from: baseline2_s2}
   temporal2_s2: {config: ../rows/temporal2.yaml, label: "Temporal2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=250]}
+                 set: [train.steps=200]}
   temporal2: {init_from: temporal2_s2, reference: baseline2_continued}
   depth_feat: {init_from: baseline2_s2, reference: baseline2_continued}
   full_depth: {init_from: temporal2_s2, reference: temporal2}
@@ -74,7 +76,7 @@ artifacts:
     path: ""
     missing: needs ImageNet weights (feature.weights)
   # "NYUv2-style" ground truth: posed RGB-D rendered from other streets (seed 1) with true depth and poses
-  gt_data: {kind: render_posed_rgbd, sequences: 4, frames: 40, width: 160, height: 48, seed: 1}
+  gt_data: {kind: render_posed_rgbd, sequences: 4, frames: 40, width: 256, height: 80, seed: 1}
   gt_descriptor:
     kind: command
     command: train-descriptor
@@ -82,7 +84,7 @@ artifacts:
     args: [--format, posed_rgbd]
     output: latest.pt
     config: ../descriptor/ground_truth.yaml
-    set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=160, descriptor.height=48,
+    set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=256, descriptor.height=80,
           train.val_every=100, train.ckpt_every=50, data.num_workers=0]
   # "KITTI Feat.": pseudo ground truth of the Temporal model (seed 0) over the training sequences
   pseudo_gt: {kind: pseudo_gt, row: temporal, seed: 0, batch_size: 8}
@@ -93,7 +95,7 @@ artifacts:
     args: [--format, kitti_pseudo]
     output: latest.pt
     config: ../descriptor/kitti_pseudo.yaml
-    set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=160, descriptor.height=48,
+    set: [descriptor.steps=200, descriptor.batch_size=4, descriptor.width=256, descriptor.height=80,
           descriptor.pixels=512, train.val_every=100, train.ckpt_every=50, data.num_workers=0]
 eval:
   caps: [cap50, cap80]
