@@ -17,8 +17,9 @@ pixel that projects outside the live view has nothing to be compared with.
 
 * ``"mean"`` (default; the released code): the tap samples the mean colour
   (``loss.fill_rgb``, Caffe's BGR mean 104, 117, 123), because Caffe warps mean-subtracted
-  images with zero padding; features sample their own per-channel mean over the live map
-  (zero after centring). Every pixel counts; an out-of-view pixel costs its distance from
+  images with zero padding; features sample 0, as the code's features are not
+  mean-subtracted (``loss.options.fr.fill``; ``mean``: each live map's per-channel mean).
+  Every pixel counts; an out-of-view pixel costs its distance from
   the mean colour, which is still more than a far depth whose tap lands inside the view
   costs, so the stereo pair's left margin is still pulled far (measured: Baseline abs rel
   0.66-0.82 at 150 iterations on the synthetic suite, against 0.24-0.29 with ``live``).
