@@ -158,9 +158,9 @@ _POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train
              "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
              "train.max_bad_steps", "train.val_batches", "eval.vo_step", "model.min_depth", "model.max_depth",
              "train.bias_lr_mult", "model.bilinear_gain")
-_NON_NEGATIVE = ("train.steps", "train.lr_step_fraction", "train.warmup_steps", "data.num_workers", "train.weight_decay",
-                 "train.panel_every", "train.val_every", "data.synthetic.test_sequences", "train.grad_clip",
-                 "eval.grid_frames")
+_NON_NEGATIVE = ("train.steps", "train.lr_step_fraction", "train.warmup_steps", "data.num_workers",
+                 "train.weight_decay", "train.panel_every", "train.val_every", "data.synthetic.test_sequences",
+                 "train.grad_clip", "eval.grid_frames")
 
 
 def _check_ranges(cfg: Any, choices: dict, positive, non_negative, prefix: str = "") -> None:

@@ -78,3 +78,16 @@ def test_the_budget_must_be_a_non_negative_integer():
 def test_suites_without_a_budget_are_unchanged():
     s = load_suite(SUITES / "synthetic_quick.yaml")
     assert s.budget == 0 and s.compared_rows() == list(s.rows)
+
+
+def test_the_converged_suite_compares_every_row_at_one_budget():
+    s = load_suite(SUITES / "synthetic_converged.yaml")
+    assert s.budget > 0 and s.seeds == [0, 1, 2]
+    assert {r: total_steps(s, r) for r in s.compared_rows()} == {r: s.budget for r in s.compared_rows()}
+    assert all(total_steps(s, r) < s.budget for r in s.rows if s.rows[r].start)
+    # as the released train.sh files: Temporal from the stereo model, Full from Temporal; each chained
+    # row beside a control of the same stages
+    assert s.rows["temporal"].init_from == "temporal_s2" and s.rows["temporal_s2"].init_from == "baseline_s1"
+    assert s.rows["full_nyuv2"].init_from == "temporal_s2" and s.rows["full_depth"].init_from == "temporal2_s2"
+    assert s.rows["baseline_continued"].init_from == s.rows["nyuv2_feat"].init_from == "baseline_s2"
+    assert s.rows["temporal"].reference == "baseline_continued"
