@@ -67,18 +67,18 @@ def check_budget(suite) -> None:
                           "give a starting row (start: true) its steps in its own set")
     for name, spec in suite.rows.items():
         own = explicit_steps(spec.set)
+        if spec.start and own is None:
+            raise ConfigError(f"{where}: rows.{name}.set: a starting row (start: true) needs train.steps=N")
+        total, mine = total_steps(suite, name), own_steps(suite, name)
         if spec.start:
-            if own is None:
-                raise ConfigError(f"{where}: rows.{name}.set: a starting row (start: true) needs train.steps=N")
-            if total_steps(suite, name) >= suite.budget:
-                raise ConfigError(f"{where}: rows.{name}: a starting model totals {total_steps(suite, name)} "
+            if total >= suite.budget:
+                raise ConfigError(f"{where}: rows.{name}: a starting model totals {total} "
                                   f"iterations, not less than the budget {suite.budget}")
             continue
-        total = total_steps(suite, name)
-        if own_steps(suite, name) <= 0:
+        if mine <= 0:
             raise ConfigError(f"{where}: rows.{name}: its starting model {spec.init_from!r} already totals "
-                              f"{total_steps(suite, spec.init_from)} iterations, the whole budget {suite.budget}")
+                              f"{total - mine} iterations, the whole budget {suite.budget}")
         if total != suite.budget:
-            raise ConfigError(f"{where}: rows.{name}: totals {total} iterations ({own_steps(suite, name)} of its "
+            raise ConfigError(f"{where}: rows.{name}: totals {total} iterations ({mine} of its "
                               f"own{' + the models it starts from' if spec.init_from else ''}), the suite's "
                               f"budget is {suite.budget}")

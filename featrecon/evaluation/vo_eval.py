@@ -123,6 +123,14 @@ def _trajectory_result(gt, pred, align, lengths, step) -> dict:
 _VO_API = ("sequences", "sequence_indices", "poses", "frame_count")
 
 
+def sequence_trajectory(vo_net, ds, seq: str, device="cpu", batch_size: int = 8, num_workers: int = 0,
+                        bar=None) -> np.ndarray:
+    """(N, 4, 4) chained poses ``T_k->0`` of sequence ``seq`` in the frame of ``ds``'s pose files
+    (:func:`predict_sequence`, then :func:`trajectory_from_relative` with the dataset's camera offset)."""
+    rel = predict_sequence(vo_net, ds, seq, device, batch_size, num_workers, bar)
+    return trajectory_from_relative(rel, _dataset_camera_offset(ds, seq))
+
+
 def has_sequences(ds) -> bool:
     """Whether dataset ``ds`` has the sequence API that VO evaluation reads (:data:`_VO_API`)."""
     return all(hasattr(ds, a) for a in _VO_API)
@@ -143,8 +151,7 @@ def dataset_vo_errors(vo_net, ds, device="cpu", lengths=None, step: int = 10, ba
             gt = ds.poses(seq)
             if gt is None:
                 continue
-            rel = predict_sequence(vo_net, ds, seq, device, batch_size)
-            pairs.append((np.linalg.inv(gt[0]) @ gt, trajectory_from_relative(rel, _dataset_camera_offset(ds, seq))))
+            pairs.append((np.linalg.inv(gt[0]) @ gt, sequence_trajectory(vo_net, ds, seq, device, batch_size)))
     finally:
         vo_net.train(was_training)
     if not pairs:
@@ -222,8 +229,7 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     per_seq, with_gt, files = {}, [], []
     try:
         for seq in ds.sequences:
-            rel = predict_sequence(vo_net, ds, seq, device, batch_size, workers, bar)
-            poses = trajectory_from_relative(rel, _dataset_camera_offset(ds, seq))
+            poses = sequence_trajectory(vo_net, ds, seq, device, batch_size, workers, bar)
             pose_file = out / f"{seq}.txt"
             write_poses(pose_file, poses)
             files.append(str(pose_file))
