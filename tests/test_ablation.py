@@ -4,6 +4,7 @@ import csv
 import io
 import json
 import os
+import select
 import signal
 import statistics
 import subprocess
@@ -361,16 +362,17 @@ def _events(out):
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
 
 
-def _alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie child of ours is not alive
-        done, _ = os.waitpid(pid, os.WNOHANG)
-        return done == 0
-    except ChildProcessError:
-        return True
+def _wait_for_exit(pids):
+    """Block until every process in ``pids`` has exited: an event (its pidfd turns readable), no clock."""
+    for pid in pids:
+        try:
+            fd = os.pidfd_open(pid)
+        except ProcessLookupError:
+            continue  # gone already
+        try:
+            select.select([fd], [], [])
+        finally:
+            os.close(fd)
 
 
 def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
@@ -384,17 +386,13 @@ def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
             "--set", f"artifacts.imagenet.path={weights}"]
     proc = subprocess.Popen([sys.executable, "-m", "featrecon", *args], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, cwd=REPO)
-    t0 = time.time()
-    while not list((out / "runs").glob("*/seed0/summary.json")):
-        assert proc.poll() is None and time.time() - t0 < 120, "first run did not finish"
+    while not list((out / "runs").glob("*/seed0/summary.json")):  # no clock: a hang is pytest-timeout's
+        assert proc.poll() is None, "the suite exited before its first run finished"
         time.sleep(0.2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     children = [e["child"] for e in _events(out) if e["event"] == "start"]
-    t0 = time.time()
-    while any(_alive(c) for c in children):  # the orphaned step process stops on its parent's death
-        assert time.time() - t0 < 60
-        time.sleep(0.2)
+    _wait_for_exit(children)  # the orphaned step process stops on its parent's death
     before = {p.parent.parent.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*/seed0/summary.json")}
     assert before and not (out / "report.md").exists()
     n_before = len(_events(out))

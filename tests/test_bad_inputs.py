@@ -273,8 +273,7 @@ def test_debug_raises_the_error_in_process(fx, argv):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "featrecon", *args], capture_output=True, text=True, cwd=REPO,
-                          timeout=120)
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], capture_output=True, text=True, cwd=REPO)
 
 
 def test_traceback_only_with_debug_in_a_real_process(fx):

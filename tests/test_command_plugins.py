@@ -99,8 +99,7 @@ def clash_env(tmp_path):
 
 
 def _run(args, env):
-    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
 def test_help_lists_plugin_command(hello_env):

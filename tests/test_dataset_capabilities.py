@@ -60,8 +60,7 @@ def _sets(items):
 
 
 def _cli(args, env):
-    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
 def _error_line(err: str) -> str:

@@ -359,7 +359,7 @@ def test_census_third_party_distribution(tmp_path):
 
     def run(*args):
         return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True,
-                              timeout=120, cwd=tmp_path)
+                              cwd=tmp_path)
 
     r = run("plugins")
     assert r.returncode == 0, r.stdout + r.stderr

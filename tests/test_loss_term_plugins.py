@@ -56,14 +56,12 @@ def _train(env, data, out, *sets):
               "train.batch_size=1", "data.num_workers=0", "train.val_every=0", "train.panel_every=0",
               "train.log_every=1", "loss.temporal=false", *sets]:
         args += ["--set", s]
-    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True,
-                          timeout=300)
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
 def test_third_party_term_is_listed_and_weighted_into_the_objective(env_and_data):
     env, data, root = env_and_data
-    r = subprocess.run([sys.executable, "-m", "featrecon", "plugins"], env=env, capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run([sys.executable, "-m", "featrecon", "plugins"], env=env, capture_output=True, text=True)
     row = [ln for ln in r.stdout.splitlines() if ln.startswith("mean_inv ")]
     assert row and "featrecon_meaninv" in row[0] and "a test term" in row[0], r.stdout
 

@@ -134,15 +134,16 @@ def test_ddp_nan_and_sigterm_on_one_rank_are_handled_by_all_ranks(tmp_path):
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     ctx = mp.start_processes(_ddp_worker, args=(2, port, str(tmp_path)), nprocs=2, join=False, start_method="spawn")
-    deadline, signalled = time.monotonic() + 300, False
-    while not ctx.join(timeout=0.2):
-        if not signalled and _n_lines(tmp_path / "metrics.jsonl") >= 3:
-            os.kill(ctx.processes[0].pid, signal.SIGTERM)
-            signalled = True
-        if time.monotonic() > deadline:
-            for proc in ctx.processes:
+    signalled = False
+    try:  # a hang is pytest-timeout's to end (pyproject.toml); the ranks go with it
+        while not ctx.join(timeout=0.2):
+            if not signalled and _n_lines(tmp_path / "metrics.jsonl") >= 3:
+                os.kill(ctx.processes[0].pid, signal.SIGTERM)
+                signalled = True
+    finally:
+        for proc in ctx.processes:
+            if proc.is_alive():
                 proc.kill()
-            pytest.fail("DDP training hung")
     a, b = torch.load(tmp_path / "rank0.pt", weights_only=True), torch.load(tmp_path / "rank1.pt", weights_only=True)
     assert a["summary"] == b["summary"], (a["summary"], b["summary"])
     assert a["summary"]["interrupted_by"] == signal.SIGTERM and a["summary"]["bad_steps"] == 1

@@ -32,8 +32,7 @@ def test_a_name_loads_like_the_file(tmp_path, monkeypatch):
 
 
 def test_config_list_command():
-    r = subprocess.run([sys.executable, "-m", "featrecon", "config", "list"], capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run([sys.executable, "-m", "featrecon", "config", "list"], capture_output=True, text=True)
     assert r.returncode == 0
     lines = r.stdout.splitlines()
     assert any(ln.split()[:2] == ["baseline", "configs/rows/baseline.yaml"] for ln in lines)

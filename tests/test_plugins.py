@@ -41,8 +41,7 @@ def plugin_env(tmp_path):
 
 
 def _run(args, env):
-    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
 def test_third_party_plugin_discovered_and_broken_one_reported(plugin_env):

@@ -50,8 +50,14 @@ def _error_lines(err: str) -> list[str]:
 
 # ---------------------------------------------------------------------------- kill safety
 
-def _spawn(run: Path, steps: int, resume: bool, log: Path, extra=()) -> subprocess.Popen:
-    args = [sys.executable, "-m", "featrecon", "train", "--out", str(run)] + (["--resume"] if resume else [])
+PAUSE_IN_WRITE = Path(__file__).parent / "hooks" / "pause_in_checkpoint_write.py"
+
+
+def _spawn(run: Path, steps: int, resume: bool, log: Path, extra=(), pause=None) -> subprocess.Popen:
+    """``featrecon train`` in a subprocess; ``pause=(n, marker)`` stops it inside its n-th checkpoint
+    write (tests/hooks/pause_in_checkpoint_write.py)."""
+    launcher = ["-m", "featrecon"] if pause is None else [str(PAUSE_IN_WRITE), str(pause[0]), str(pause[1])]
+    args = [sys.executable, *launcher, "train", "--out", str(run)] + (["--resume"] if resume else [])
     args += _sets(CLI_SET + [f"train.steps={steps}", *extra])
     f = open(log, "ab")
     p = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, cwd=REPO)
@@ -59,17 +65,14 @@ def _spawn(run: Path, steps: int, resume: bool, log: Path, extra=()) -> subproce
     return p
 
 
-def _wait(cond, proc, timeout=240.0, poll=0.002) -> bool:
-    """Poll ``cond()`` until true (-> True) or the process exits (-> False)."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if cond():
-            return True
+def _wait(cond, proc, poll=0.002) -> bool:
+    """Poll ``cond()`` until it holds (-> True) or the process exits (-> ``cond()``). No clock: a hung
+    process is pytest-timeout's to end (pyproject.toml)."""
+    while not cond():
         if proc.poll() is not None:
             return cond()
         time.sleep(poll)
-    proc.kill()
-    raise AssertionError("timed out waiting for the training process")
+    return True
 
 
 def _mtime(p: Path) -> int:
@@ -87,48 +90,56 @@ def _n_lines(p: Path) -> int:
 
 
 def test_kills_and_signals_never_lose_the_run(tmp_path):
-    """One run, stopped five times: SIGKILL during a checkpoint write, SIGKILL at a random moment after a
-    checkpoint replace, SIGKILL mid-run, then SIGINT and SIGTERM (which save a final checkpoint and exit
-    128+signum). After every stop the latest checkpoint loads; ``--resume`` finishes with steps 1..N logged
-    exactly once and the checkpoint at step N."""
+    """One run, stopped five times: SIGKILL inside a checkpoint write (stopped there by a hook, so the
+    kill lands in the write by construction), SIGKILL at a random moment after a checkpoint replace,
+    SIGKILL mid-run, then SIGINT and SIGTERM (which save a final checkpoint and exit 128+signum). After
+    every stop the latest checkpoint loads; ``--resume`` finishes with steps 1..N logged exactly once
+    and the checkpoint at step N."""
     seed = random.randrange(1 << 30)
     rnd = random.Random(seed)
     n, run, log = 30, tmp_path / "run", tmp_path / "log.txt"
-    ckpt, metrics = run / "latest.pt", run / "metrics.jsonl"
+    ckpt, metrics, paused = run / "latest.pt", run / "metrics.jsonl", tmp_path / "paused"
     writing = lambda: any(run.glob(".latest.pt.*.tmp"))  # noqa: E731 - a checkpoint write in progress
     state = {}
-    phases = [  # (what, signal, trigger, random delay after it, train.ckpt_every)
-        ("SIGKILL during a checkpoint write", signal.SIGKILL, lambda p: _wait(writing, p), 0.03, 1),
-        ("SIGKILL after a replace", signal.SIGKILL, lambda p: _wait(lambda: _mtime(ckpt) != state["t0"], p), 1.5, 1),
-        ("SIGKILL mid-run", signal.SIGKILL, lambda p: _wait(lambda: _n_lines(metrics) > state["base"], p), 1.0, 1),
-        ("SIGINT", signal.SIGINT, lambda p: _wait(lambda: _n_lines(metrics) >= state["base"] + 2, p), 0.0, 1000),
-        ("SIGTERM", signal.SIGTERM, lambda p: _wait(lambda: _n_lines(metrics) >= state["base"] + 2, p), 0.0, 1000),
+    phases = [  # (what, signal, trigger, random delay after it, train.ckpt_every, pause in write n)
+        ("SIGKILL inside the third checkpoint write", signal.SIGKILL, lambda p: _wait(paused.exists, p), 0.0, 1,
+         3),
+        ("SIGKILL after a replace", signal.SIGKILL, lambda p: _wait(lambda: _mtime(ckpt) != state["t0"], p), 1.5, 1,
+         None),
+        ("SIGKILL mid-run", signal.SIGKILL, lambda p: _wait(lambda: _n_lines(metrics) > state["base"], p), 1.0, 1,
+         None),
+        ("SIGINT", signal.SIGINT, lambda p: _wait(lambda: _n_lines(metrics) >= state["base"] + 2, p), 0.0, 1000,
+         None),
+        ("SIGTERM", signal.SIGTERM, lambda p: _wait(lambda: _n_lines(metrics) >= state["base"] + 2, p), 0.0, 1000,
+         None),
     ]
-    killed_mid_write, last_ckpt_step = 0, 0
-    for i, (what, sig, trigger, jitter, every) in enumerate(phases):
+    last_ckpt_step = 0
+    for i, (what, sig, trigger, jitter, every, pause_at) in enumerate(phases):
         state.update(t0=_mtime(ckpt), base=_n_lines(metrics))
-        p = _spawn(run, n, resume=i > 0, log=log, extra=[f"train.ckpt_every={every}"])
+        p = _spawn(run, n, resume=i > 0, log=log, extra=[f"train.ckpt_every={every}"],
+                   pause=None if pause_at is None else (pause_at, paused))
         fired = trigger(p)
         time.sleep(rnd.uniform(0, jitter))
         p.send_signal(sig)
-        rc = p.wait(timeout=120)
+        rc = p.wait()
         tail = f"seed {seed}, {what}: exit {rc}\n{log.read_text()[-3000:]}"
         assert fired, tail
         if sig == signal.SIGKILL:
             assert rc == -signal.SIGKILL, tail
-            killed_mid_write += writing()
         else:  # a final checkpoint at the last logged step, and the exit code says which signal
             assert rc == 128 + sig, tail
             assert load_checkpoint(ckpt)["step"] == _steps(run)[-1] < n, tail
             assert _steps(run) == list(range(1, _steps(run)[-1] + 1)), tail
+        if pause_at is not None:  # killed with half a checkpoint in its temp file: the previous one stands
+            assert writing(), tail
+            assert load_checkpoint(ckpt, kind="depth_vo")["step"] == pause_at - 1, tail
         if ckpt.exists():  # the latest checkpoint is always complete and loadable
             c = load_checkpoint(ckpt, kind="depth_vo")
             assert last_ckpt_step <= c["step"] <= max(_steps(run), default=0), tail
             assert c["sampler"]["samples"] == c["step"], tail
             last_ckpt_step = c["step"]
-    assert killed_mid_write >= 1, f"seed {seed}: no kill landed inside a checkpoint write"
     p = _spawn(run, n, resume=True, log=log, extra=["train.ckpt_every=1000"])
-    assert p.wait(timeout=300) == 0, f"seed {seed}\n{log.read_text()[-3000:]}"
+    assert p.wait() == 0, f"seed {seed}\n{log.read_text()[-3000:]}"
     assert _steps(run) == list(range(1, n + 1)), seed  # each step logged exactly once across the resumes
     c = load_checkpoint(ckpt, kind="depth_vo")
     assert c["step"] == n and c["sampler"]["samples"] == n
@@ -312,6 +323,6 @@ def test_closed_stdout_pipe_is_quiet():
                          cwd=REPO)
     p.stdout.close()  # the reader is gone before the command prints (like `| head` after its lines)
     err = p.stderr.read().decode()
-    rc = p.wait(timeout=60)
+    rc = p.wait()
     assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
     assert rc == 1

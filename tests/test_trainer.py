@@ -140,7 +140,7 @@ def test_cli_train_on_default_synthetic_dataset(tmp_path):
     for s in TINY + ["train.steps=2", "data.synthetic.sequences=2", "data.synthetic.frames=4",
                      "data.synthetic.test_sequences=1"]:
         args += ["--set", s]
-    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(args, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads(r.stdout.strip().splitlines()[-1])["finished"] is True
     cfg = load_checkpoint(tmp_path / "run" / "latest.pt")["config"]
