@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import Subset
 
-from featrecon.data.loader import build_dataset
+from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.data.posed_rgbd import View, write_format_marker, write_index, write_view_files
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
@@ -105,7 +105,7 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
             raise ConfigError(f"--max-frames: must be >= 1, got {max_frames}")
         ds = Subset(ds, range(min(int(max_frames), len(ds))))
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)
-    loader = DataLoader(ds, batch_size=int(batch_size), shuffle=False, num_workers=workers)
+    loader = SignalSafeDataLoader(ds, batch_size=int(batch_size), shuffle=False, num_workers=workers)
     dev = torch.device(device)
     bar = None
     if progress:

@@ -326,3 +326,51 @@ def test_closed_stdout_pipe_is_quiet():
     rc = p.wait()
     assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
     assert rc == 1
+
+
+# every training command: (command, --set items of a tiny run with 2 loader workers, synth args of its data)
+_GROUP_RUNS = {
+    "train": (["model.encoder=resnet18", "train.batch_size=1", "data.width=96", "data.height=32",
+               "loss.temporal=false", "data.synthetic.sequences=2", "data.synthetic.frames=4",
+               "data.synthetic.test_sequences=1", "train.val_every=0", "train.panel_every=0", "train.steps=200"],
+              None),
+    "train-descriptor": (["descriptor.width=96", "descriptor.height=32", "descriptor.batch_size=2",
+                          "descriptor.pixels=256", "descriptor.steps=400", "train.val_every=0"],
+                         ["--format", "posed_rgbd", "--sequences", "1", "--frames", "6", "--width", "96",
+                          "--height", "32"]),
+    "train-featdepth": (["data.width=128", "data.height=40", "featdepth.batch_size=2", "featdepth.steps=400",
+                         "data.synthetic.sequences=2", "data.synthetic.frames=4", "data.synthetic.test_sequences=1"],
+                        None),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", list(_GROUP_RUNS))
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_process_group_signal_with_loader_workers_checkpoints_and_exits(tmp_path, command, sig):
+    """What ``timeout``, Slurm, a container stop and Ctrl-C do: the signal goes to the whole process
+    group, DataLoader workers included. Every training command still saves a final checkpoint at its
+    last logged step and exits 128 + signum; no worker error, no traceback."""
+    sets, synth = _GROUP_RUNS[command]
+    run, log = tmp_path / "run", tmp_path / "log.txt"
+    args = [sys.executable, "-m", "featrecon", command, "--out", str(run)]
+    if synth is not None:
+        data = tmp_path / "data"
+        subprocess.run([sys.executable, "-m", "featrecon", "synth", "--out", str(data), *synth], cwd=REPO,
+                       check=True, capture_output=True)
+        args += ["--data-root", str(data)]
+    args += _sets(sets + ["data.num_workers=2", "train.log_every=1", "train.ckpt_every=1000"])
+    with open(log, "wb") as f:
+        p = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
+    metrics = run / "metrics.jsonl"
+    assert _wait(lambda: _n_lines(metrics) >= 3, p), log.read_text()[-3000:]
+    os.killpg(p.pid, sig)  # the session's process group: the trainer and its loader workers
+    rc = p.wait()
+    text = log.read_text()
+    assert rc == 128 + sig, text[-3000:]
+    assert "Traceback" not in text and "DataLoader worker" not in text, text[-3000:]
+    c = load_checkpoint(run / "latest.pt")
+    assert c["step"] == _steps(run)[-1] < 200, text[-3000:]
+    assert not (run / "summary.json").exists()  # written only when a run finishes
+    summary = json.loads([ln for ln in text.splitlines() if ln.startswith("{")][-1])  # the command's last stdout line
+    assert summary["finished"] is False and summary["step"] == c["step"]

@@ -6,6 +6,13 @@ after epoch the generator advances: epoch k is the same for the same seed). Each
 seeds ``numpy`` and ``random`` from its torch seed (:func:`seed_worker`), so random
 augmentations in ``__getitem__`` are reproducible too and differ between workers.
 
+Stop signals: every featrecon DataLoader is a :class:`SignalSafeDataLoader`. A scheduler's
+SIGTERM (``timeout``, Slurm, a container stop) and a terminal's Ctrl-C go to the whole process
+group; a loader worker that died of it would make the next batch raise "DataLoader worker ... is
+killed by signal" before the run could save. Its workers ignore SIGINT / SIGTERM (the main
+process decides when to stop and shuts them down), and they are started with those signals
+blocked, so one that arrives while a worker starts is not lost either.
+
 Distributed: with ``distributed=True`` a ``DistributedSampler`` (seeded with ``seed``)
 splits the data across ranks; the CALLER must call ``loader.sampler.set_epoch(epoch)``
 at the start of every epoch, or every epoch repeats the same order.
@@ -13,6 +20,8 @@ at the start of every epoch, or every epoch repeats the same order.
 from __future__ import annotations
 
 import random
+import signal
+import threading
 
 import numpy as np
 import torch
@@ -21,9 +30,10 @@ from torch.utils.data import DataLoader, Dataset
 from featrecon.errors import ConfigError
 from featrecon.plugins import load_plugins
 
-__all__ = ["SPLITS", "build_dataset", "make_dataloader", "seed_worker"]
+__all__ = ["SPLITS", "STOP_SIGNALS", "SignalSafeDataLoader", "build_dataset", "make_dataloader", "seed_worker"]
 
 SPLITS = ("train", "val", "test")
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def build_dataset(cfg, split: str, plugins=None, **kwargs) -> Dataset:
@@ -42,13 +52,43 @@ def build_dataset(cfg, split: str, plugins=None, **kwargs) -> Dataset:
     return entry.factory(data_cfg, split, **kwargs)
 
 
-def seed_worker(worker_id: int) -> None:
-    """``worker_init_fn``: seed numpy and random from this worker's torch seed.    (torch itself already runs each worker with one thread.)
-    """
+def seed_worker(worker_id: int) -> None:  # noqa: ARG001
+    """``worker_init_fn``: seed numpy and random from this worker's torch seed (torch itself already
+    runs each worker with one thread)."""
     seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
     random.seed(seed)
 
+
+class _WorkerInit:
+    """A worker's start: stop signals ignored, then unblocked, then the caller's ``worker_init_fn``."""
+
+    def __init__(self, user_fn=None) -> None:
+        self.user_fn = user_fn
+
+    def __call__(self, worker_id: int) -> None:
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # one pending since the fork is dropped
+        if self.user_fn is not None:
+            self.user_fn(worker_id)
+
+
+class SignalSafeDataLoader(DataLoader):
+    """A :class:`~torch.utils.data.DataLoader` whose workers leave SIGINT / SIGTERM to the main process
+    (see the module docstring). Same arguments as the torch class."""
+
+    def __init__(self, *args, worker_init_fn=None, **kwargs) -> None:
+        super().__init__(*args, worker_init_fn=_WorkerInit(worker_init_fn), **kwargs)
+
+    def _get_iterator(self):
+        if self.num_workers == 0 or threading.current_thread() is not threading.main_thread():
+            return super()._get_iterator()
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)  # workers start with them blocked
+        try:
+            return super()._get_iterator()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)  # a signal meanwhile reaches the main handler now
 
 
 def make_dataloader(dataset: Dataset, batch_size: int, shuffle: bool = True, seed: int = 0, num_workers: int = 0,
@@ -74,7 +114,7 @@ def make_dataloader(dataset: Dataset, batch_size: int, shuffle: bool = True, see
     extra = {}
     if num_workers > 0:
         extra = {"persistent_workers": True, "prefetch_factor": int(prefetch_factor)}
-    return DataLoader(
+    return SignalSafeDataLoader(
         dataset,
         batch_size=int(batch_size),
         shuffle=bool(shuffle) if sampler is None else False,

@@ -42,7 +42,7 @@ import torch
 from featrecon.config import parse_override, set_value, validate
 from featrecon.data.capabilities import capabilities, require
 from featrecon.data.detect import resolve_dataset
-from featrecon.data.loader import build_dataset
+from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import ConfigError, DataError, FeatreconError
 from featrecon.evaluation import plots
 from featrecon.evaluation.depth_metrics import CAPS, DEPTH_METRICS, depth_to_gt_size, evaluate_depth, metrics_markdown
@@ -205,7 +205,7 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
     if len(ds) == 0:
         raise DataError(f"{cfg.data.root or cfg.data.dataset}: the test split has no frames")
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)
-    loader = torch.utils.data.DataLoader(ds, batch_size=int(batch_size), shuffle=False, num_workers=workers,
+    loader = SignalSafeDataLoader(ds, batch_size=int(batch_size), shuffle=False, num_workers=workers,
                                          collate_fn=_collate)
     grid_at = set(_grid_indices(len(ds), cfg.eval.grid_frames)) if out_dir is not None else set()
     grid, per_image, metas, saved = [], [], [], []

@@ -29,7 +29,7 @@ import torch
 from featrecon.data.kitti_files import calib_matrix, read_calib, write_poses
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.kitti_raw import stereo_extrinsics
-from featrecon.data.loader import build_dataset
+from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import CheckpointError, ConfigError, DataError
 from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
 from featrecon.evaluation.odometry import (KITTI_LENGTHS, align_trajectory, ate, chain_relative_poses,
@@ -76,10 +76,10 @@ def trajectory_from_relative(rel, C=None) -> np.ndarray:
 def predict_sequence(vo_net, dataset, seq: str, device="cpu", batch_size: int = 8, num_workers: int = 0,
                      bar=None) -> np.ndarray:
     """Relative poses (N-1, 4, 4) float64 ``T_k->k-1`` (camera of the images) of sequence ``seq``."""
-    from torch.utils.data import DataLoader, Subset
+    from torch.utils.data import Subset
 
     idx = dataset.sequence_indices(seq)
-    loader = DataLoader(Subset(dataset, idx), batch_size=int(batch_size), shuffle=False, num_workers=num_workers)
+    loader = SignalSafeDataLoader(Subset(dataset, idx), batch_size=int(batch_size), shuffle=False, num_workers=num_workers)
     dev = torch.device(device)
     out = []
     for batch in loader:

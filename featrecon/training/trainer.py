@@ -23,12 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
 
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
-from featrecon.data.loader import build_dataset
+from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.evaluation.vo_eval import dataset_vo_errors, has_sequences
 from featrecon.features import FeatureContext, build_feature, resolve_feature_requirements
@@ -233,12 +232,12 @@ class Trainer:
         sampler = ResumableBatchSampler(len(train_ds), cfg.batch_size, seed=cfg.seed, rank=self.rank,
                                         world_size=self.world, start_sample=self.samples, num_steps=steps_left)
         workers = self.cfg.data.num_workers
-        loader = DataLoader(train_ds, batch_sampler=sampler, num_workers=workers,
+        loader = SignalSafeDataLoader(train_ds, batch_sampler=sampler, num_workers=workers,
                             pin_memory=self.device.type == "cuda", persistent_workers=False,
                             prefetch_factor=4 if workers > 0 else None)
         val_loader = None
         if val_ds is not None and len(val_ds) > 0:
-            val_loader = DataLoader(val_ds, batch_size=1, shuffle=False, num_workers=0)
+            val_loader = SignalSafeDataLoader(val_ds, batch_size=1, shuffle=False, num_workers=0)
         return loader, val_loader
 
     # ------------------------------------------------------------------ state

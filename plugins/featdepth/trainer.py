@@ -19,12 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
 
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                   save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
-from featrecon.data.loader import build_dataset
+from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
@@ -102,7 +101,7 @@ class FeatDepthTrainer:
         start_run(self.out, cfg, COMMAND, self.step, f.steps)
         sampler = ResumableBatchSampler(len(self.dataset), f.batch_size, seed=f.seed, start_sample=self.samples,
                                         num_steps=max(f.steps - self.step, 0))
-        loader = DataLoader(self.dataset, batch_sampler=sampler, num_workers=cfg.data.num_workers,
+        loader = SignalSafeDataLoader(self.dataset, batch_sampler=sampler, num_workers=cfg.data.num_workers,
                             pin_memory=self.device.type == "cuda")
         self.net.train()
 

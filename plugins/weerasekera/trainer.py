@@ -45,11 +45,12 @@ import sys
 from pathlib import Path
 
 import torch
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import Subset
 
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
                                            save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
+from featrecon.data.loader import SignalSafeDataLoader
 from featrecon.data.posed_rgbd import PosedRGBDPairs
 from featrecon.data.tum import TumRGBDPairs
 from featrecon.errors import ConfigError
@@ -180,7 +181,7 @@ class DescriptorTrainer:
         self.net.eval()
         lv = self.cfg.descriptor.levels
         tot = {k: [0.0, 0.0, 0] for k in lv}  # sum of loss * n, acc * n, n per level
-        for batch in DataLoader(ds, batch_size=self.cfg.descriptor.batch_size, shuffle=False, num_workers=0):
+        for batch in SignalSafeDataLoader(ds, batch_size=self.cfg.descriptor.batch_size, shuffle=False, num_workers=0):
             _, st = self._loss(batch, None)
             for k in lv:
                 n = st[f"n_l{k}"]
@@ -215,7 +216,7 @@ class DescriptorTrainer:
         sampler = ResumableBatchSampler(len(self.train_ds), d.batch_size, seed=d.seed, start_sample=self.samples,
                                         num_steps=max(d.steps - self.step, 0))
         workers = cfg.data.num_workers
-        loader = DataLoader(self.train_ds, batch_sampler=sampler, num_workers=workers,
+        loader = SignalSafeDataLoader(self.train_ds, batch_sampler=sampler, num_workers=workers,
                             pin_memory=self.device.type == "cuda")
         self.net.train()
 
