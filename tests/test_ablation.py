@@ -375,6 +375,7 @@ def _wait_for_exit(pids):
             os.close(fd)
 
 
+@pytest.mark.slow
 def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
     import torch
     from featrecon.models.encoders import ResNet50Half

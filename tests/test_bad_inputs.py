@@ -276,6 +276,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "featrecon", *args], capture_output=True, text=True, cwd=REPO)
 
 
+@pytest.mark.slow
 def test_traceback_only_with_debug_in_a_real_process(fx):
     """`--debug` before or after the command shows the traceback; without it, one line."""
     bad = ["eval-depth", "--checkpoint", _p(fx, "trunc.pt")]
@@ -315,6 +316,7 @@ EVIL = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv,name", [c[1:] for c in EVIL], ids=[c[0] for c in EVIL])
 def test_code_executing_checkpoint_is_refused(fx, capfd, argv, name):
     rc = main(argv(fx))

@@ -102,6 +102,7 @@ def _run(args, env):
     return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_help_lists_plugin_command(hello_env):
     r = _run(["--help"], hello_env)
     assert r.returncode == 0, r.stderr
@@ -110,6 +111,7 @@ def test_help_lists_plugin_command(hello_env):
     assert "warning" not in r.stderr
 
 
+@pytest.mark.slow
 def test_plugin_command_runs_with_common_options(hello_env, tmp_path):
     out = tmp_path / "greeting.txt"
     r = _run(["hello", "--name", "X", "--out", str(out), "--set", "train.steps=3"], hello_env)
@@ -120,6 +122,7 @@ def test_plugin_command_runs_with_common_options(hello_env, tmp_path):
     assert all(opt in r.stdout for opt in ("--name", "--out", "--set", "--debug"))
 
 
+@pytest.mark.slow
 def test_plugins_lists_command_with_distribution(hello_env):
     r = _run(["plugins"], hello_env)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -130,6 +133,7 @@ def test_plugins_lists_command_with_distribution(hello_env):
     assert "rgb" in rows  # the features are still listed
 
 
+@pytest.mark.slow
 def test_user_error_in_plugin_command_is_one_line(hello_env):
     r = _run(["oops"], hello_env)
     assert r.returncode == 2
@@ -138,6 +142,7 @@ def test_user_error_in_plugin_command_is_one_line(hello_env):
     assert r.returncode == 1 and "Traceback" in r.stderr and "ConfigError: bad.key: expected ..." in r.stderr
 
 
+@pytest.mark.slow
 def test_bad_plugin_commands_warn_once_and_are_skipped(clash_env, tmp_path):
     r = _run(["train", "--help"], clash_env)
     assert r.returncode == 0, r.stderr

@@ -103,6 +103,7 @@ def test_allocator_tuning_applies_once_and_can_be_switched_off():
         assert on == ["True", "True"]
 
 
+@pytest.mark.slow
 def test_flush_denormal_turns_subnormal_floats_into_zero():
     """x86: with train.flush_denormal (default) a subnormal float reads as 0, without it stays."""
     import platform

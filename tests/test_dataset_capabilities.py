@@ -93,6 +93,7 @@ def world(tmp_path_factory):
 
 # ------------------------------------------------------------------------ (a) plugin end to end
 
+@pytest.mark.slow
 def test_plugin_dataset_trains_and_evaluates_end_to_end(world):
     from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
     from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
@@ -127,6 +128,7 @@ def test_plugin_dataset_trains_and_evaluates_end_to_end(world):
     assert rep["t_err"] == pytest.approx(ref["sequences"]["00"]["t_err"], rel=1e-5)
 
 
+@pytest.mark.slow
 def test_plugin_layout_detection_needs_a_choice_and_keeps_the_checkpoints_dataset(world):
     base, env, root, ckpt = world["base"], world["env"], world["root"], str(world["ckpt"])
     # two registered layouts match the folder: the user must choose
@@ -143,6 +145,7 @@ def test_plugin_layout_detection_needs_a_choice_and_keeps_the_checkpoints_datase
 
 # ------------------------------------------------------------------------ (b) missing capabilities
 
+@pytest.mark.slow
 def test_plugin_dataset_without_poses_is_refused_by_eval_vo(world):
     base, env, ckpt = world["base"], world["env"], str(world["ckpt"])
     r = _cli(["eval-vo", "--checkpoint", ckpt, "--dataset", "fake_plain", "--out", str(base / "vo_plain")], env)
@@ -285,6 +288,7 @@ def test_train_data_root_errors(layouts, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_train_data_root_alone_trains_on_the_detected_layout(tiny_synthetic_root, tmp_path, capsys):
     """The bug this replaces: ``train --data-root DIR`` trained on rendered synthetic data and ignored DIR."""
     out, cache = tmp_path / "run", tmp_path / "synthetic_cache"

@@ -68,6 +68,7 @@ def _one_line_error(err, name):
     return lines[0]
 
 
+@pytest.mark.slow
 def test_eval_depth_cli(setup, capsys):
     root, out = setup["root"], setup["base"] / "depth"
     rc = main(["eval-depth", "--checkpoint", str(setup["ckpt"]), "--out", str(out), "--save-predictions"])
@@ -117,6 +118,7 @@ def test_eval_depth_cli(setup, capsys):
     np.testing.assert_allclose(pred["depth"][0], d0, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_eval_depth_median_scaling_no_crop(setup):
     from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
 
@@ -284,6 +286,7 @@ def _write_raw_date(root, date, drive, frames, size, rng):
     return truth
 
 
+@pytest.mark.slow
 def test_eval_depth_kitti_raw_garg_crop_mixed_sizes(setup, capsys, tmp_path):
     """Eigen-split evaluation on a KITTI-raw layout with two gt sizes in one batch."""
     rng = np.random.default_rng(5)
@@ -348,6 +351,7 @@ def test_trajectory_from_relative_matches_gt_with_camera_offset(setup, tmp_path)
     assert np.abs(wrong[:, :3, 3] - gt[:, :3, 3]).max() > 10 * np.abs(traj[:, :3, 3] - gt[:, :3, 3]).max()
 
 
+@pytest.mark.slow
 def test_synthetic_registry_defaults(setup, capsys):
     """--dataset synthetic renders into data.cache_dir: no crop by default, the held-out sequence for VO,
     segment lengths that fit its short trajectory; exit 1 when explicit lengths leave no segment."""
@@ -371,6 +375,7 @@ def test_synthetic_registry_defaults(setup, capsys):
     assert "01: no evaluation segment" in cap.err and "segments 0" in cap.out
 
 
+@pytest.mark.slow
 def test_vo_lengths_fit_short_sequences(setup, tmp_path):
     """A sequence shorter than KITTI's shortest segment gets lengths that fit, said in the report;
     eval.vo_lengths is a config key; the report is headed by the dataset, not KITTI."""
@@ -399,6 +404,7 @@ def test_vo_lengths_fit_short_sequences(setup, tmp_path):
     assert set(json.loads((out2 / "vo_metrics.json").read_text())["00"]["per_length"]) == {"4", "8"}
 
 
+@pytest.mark.slow
 def test_results_are_written_before_pictures(setup, tmp_path, monkeypatch, capsys):
     """A picture that cannot be drawn costs nothing else: metrics.json is written, one line names it."""
     import featrecon.evaluation.plots as plots

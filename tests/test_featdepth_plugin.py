@@ -169,6 +169,7 @@ def test_feature_errors_name_the_option_and_the_file(plugins, tmp_path):
         build(weights="untrained", stride=1)
 
 
+@pytest.mark.slow
 def test_train_featdepth_command_then_train_with_the_feature(tmp_path, capsys):
     data = ["--set", "data.synthetic.sequences=2", "--set", "data.synthetic.frames=4",
             "--set", "data.synthetic.test_sequences=1"]

@@ -215,6 +215,7 @@ def test_depth_decoder_requirements(plugins):
         _build(plugins, "depth_decoder")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("detach", [False, True])
 def test_depth_decoder_gradients(plugins, synth_kitti, detach):
     net = DepthNet(encoder="resnet18", decoder="learnable")
@@ -284,6 +285,7 @@ def test_depth_decoder_reuses_reference_features(plugins, synth_kitti):
 # ---------------------------------------------------------------- end to end
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["rgb", "imagenet_conv1", "weerasekera", "depth_decoder"])
 def test_builtin_feature_trains(plugins, weights, synth_kitti, tmp_path, name):
     files = {"imagenet_conv1": "r50half.pt", "weerasekera": "desc.pt"}
@@ -301,6 +303,7 @@ def test_builtin_feature_trains(plugins, weights, synth_kitti, tmp_path, name):
                 assert torch.equal(v, ref[k]), k
 
 
+@pytest.mark.slow
 def test_weerasekera_from_train_descriptor_run(plugins, synth_kitti, tmp_path):
     """A checkpoint of a short ``featrecon train-descriptor`` run drives the feature loss."""
     from featrecon.cli import main
@@ -346,6 +349,7 @@ def test_census_values():
     assert f5.shape == (1, 24, 5, 5)
 
 
+@pytest.mark.slow
 def test_census_third_party_distribution(tmp_path):
     project = tomllib.loads((CENSUS_DIR / "pyproject.toml").read_text())["project"]
     site = tmp_path / "site"

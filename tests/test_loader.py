@@ -55,6 +55,7 @@ def test_build_dataset_splits(odo, plugins):
         build_dataset(DataConfig(dataset="kitti_odometry", root=str(odo)), "train", plugins=plugins)
 
 
+@pytest.mark.slow
 def test_build_synthetic_renders_once_and_splits(tmp_path, plugins, monkeypatch):
     from featrecon.config import SyntheticConfig
 

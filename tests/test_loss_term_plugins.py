@@ -59,6 +59,7 @@ def _train(env, data, out, *sets):
     return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_third_party_term_is_listed_and_weighted_into_the_objective(env_and_data):
     env, data, root = env_and_data
     r = subprocess.run([sys.executable, "-m", "featrecon", "plugins"], env=env, capture_output=True, text=True)
@@ -79,6 +80,7 @@ def test_third_party_term_is_listed_and_weighted_into_the_objective(env_and_data
     assert "mean_inv: 2.0" in cfg and "scale: 3" in cfg
 
 
+@pytest.mark.slow
 def test_unknown_term_or_option_is_a_one_line_error(env_and_data):
     env, data, root = env_and_data
     r = _train(env, data, root / "bad1", "loss.terms.mean_inverse=1")

@@ -226,6 +226,7 @@ def test_cli_pair_with_disparity_depth_and_descriptor_weights(tmp_path, capsys):
     assert res["features"]["rgb"]["within_1px"] == 100.0
 
 
+@pytest.mark.slow
 def test_cli_dataset_mode_and_depth_decoder_checkpoint(tmp_path, capsys):
     root = render_dataset(tmp_path / "ds", sequences=2, frames=3, width=96, height=32, config=SynthConfig(clean=True),
                           workers=1)

@@ -236,6 +236,7 @@ def test_mismatching_weights_raise_checkpoint_error(tmp_path):
         build_encoder("resnet18", weights_path=str(junk))
 
 
+@pytest.mark.slow
 def test_convert_torchvision_resnet50_reproduces_features(tmp_path):
     tv = torchvision.models.resnet50(weights=None)
     _randomise_bn(tv)

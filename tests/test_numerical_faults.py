@@ -81,6 +81,7 @@ TRAIN = ["data.width=96", "data.height=32", "model.encoder=resnet18", "train.bat
          "train.schedule=none", "train.max_bad_steps=3"]
 
 
+@pytest.mark.slow
 def test_transient_nan_batches_are_skipped_and_counted(tmp_path):
     ds = Pairs(bad=lambda i: i in (1, 3, 4))
     cfg = load_config(None, TRAIN + ["train.steps=6", "train.ckpt_every=1000"])
@@ -99,6 +100,7 @@ def test_transient_nan_batches_are_skipped_and_counted(tmp_path):
     assert {float(st["step"]) for st in ck["optimizer"]["state"].values()} == {3.0}
 
 
+@pytest.mark.slow
 def test_persistent_nan_stops_naming_the_term_and_the_last_checkpoint(tmp_path):
     ds = Pairs(bad=lambda i: i >= 2)
     cfg = load_config(None, TRAIN + ["train.steps=20", "train.ckpt_every=2"])
@@ -124,6 +126,7 @@ def _ddp_worker(rank, world, port, out):
                os.path.join(out, f"rank{rank}.pt"))
 
 
+@pytest.mark.slow
 def test_ddp_nan_and_sigterm_on_one_rank_are_handled_by_all_ranks(tmp_path):
     """Rank 0 alone sees a NaN loss, later rank 0 alone gets SIGTERM: every rank skips the same step and
     stops after the same step (no all-reduce hang); parameters stay equal; the checkpoint is the last step."""
@@ -205,6 +208,7 @@ def fault_plugin(monkeypatch):
     monkeypatch.setattr(trainer_mod, "load_plugins", lambda: load_plugins(extra=[("fault", FaultPlugin())]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["inf", "nan_grad"])
 def test_cli_transient_feature_fault_is_skipped(tmp_path, fault_plugin, capfd, mode):
     run = tmp_path / "run"
@@ -222,6 +226,7 @@ def test_cli_transient_feature_fault_is_skipped(tmp_path, fault_plugin, capfd, m
     assert log[1]["bad_steps"] == 1 and (log[1]["fr_stereo"] is None) == (mode == "inf")
 
 
+@pytest.mark.slow
 def test_cli_persistent_feature_fault_exits_2_naming_the_term(tmp_path, fault_plugin, capfd):
     run = tmp_path / "run"
     rc = main(["train", "--out", str(run), "--feature", "fault",

@@ -31,6 +31,7 @@ def test_a_name_loads_like_the_file(tmp_path, monkeypatch):
         resolve_config_path("basline")
 
 
+@pytest.mark.slow
 def test_config_list_command():
     r = subprocess.run([sys.executable, "-m", "featrecon", "config", "list"], capture_output=True, text=True)
     assert r.returncode == 0

@@ -181,6 +181,7 @@ def test_multiscale_of_a_constant_depth_is_the_full_resolution_term(terms):
         Objective(terms, cfg1)
 
 
+@pytest.mark.slow
 def test_training_with_the_later_methods_objective(tmp_path):
     """Two steps with {ir: 0, automask: 1, multiscale: 1} at 4 scales: every part logged and finite."""
     import json

@@ -44,6 +44,7 @@ def _run(args, env):
     return subprocess.run([sys.executable, "-m", "featrecon", *args], env=env, capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_third_party_plugin_discovered_and_broken_one_reported(plugin_env):
     r = _run(["plugins"], plugin_env)
     lines = r.stdout.splitlines()

@@ -62,6 +62,7 @@ def test_the_pair_and_its_calibration_agree(tmp_path):
     assert err(warped_bad) > 3 * err(warped)
 
 
+@pytest.mark.slow
 def test_baseline_row_learns_metric_depth_on_a_real_pair(tmp_path, capsys):
     left, right, depth, c = skimage_motorcycle()
     root = write_stereo_pair_sequence(tmp_path / "pair", left, right, c["fx"], c["cx"], c["cy"], c["baseline"],

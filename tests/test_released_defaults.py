@@ -127,6 +127,7 @@ def _decoder_recovery(activation: str, steps: int) -> float:
     return float((1 / dec(blobs, size)["inv_depth"].detach()).median())
 
 
+@pytest.mark.slow
 def test_a_head_started_saturated_recovers_with_sigmoid_st_and_not_with_the_plain_sigmoid():
     assert _decoder_recovery("sigmoid", 150) == pytest.approx(100.0, rel=1e-4)  # 0 % of the way
     assert _decoder_recovery("sigmoid_st", 150) < 20.0  # most of the way from 100 m to 10 m

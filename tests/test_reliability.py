@@ -89,6 +89,7 @@ def _n_lines(p: Path) -> int:
         return 0
 
 
+@pytest.mark.slow
 def test_kills_and_signals_never_lose_the_run(tmp_path):
     """One run, stopped five times: SIGKILL inside a checkpoint write (stopped there by a hook, so the
     kill lands in the write by construction), SIGKILL at a random moment after a checkpoint replace,
@@ -284,6 +285,7 @@ def restore_determinism():
     torch.use_deterministic_algorithms(False)
 
 
+@pytest.mark.slow
 def test_deterministic_runs_are_bit_identical_and_recorded(tmp_path, capfd, restore_determinism):
     over = CLI_SET + ["train.steps=2", "loss.temporal=true", "train.seed=7"]
     argv = {}
@@ -317,6 +319,7 @@ def test_deterministic_runs_are_bit_identical_and_recorded(tmp_path, capfd, rest
 
 # ---------------------------------------------------------------------------- broken pipe
 
+@pytest.mark.slow
 def test_closed_stdout_pipe_is_quiet():
     """`featrecon plugins | head`: the reader leaves early; no BrokenPipeError traceback."""
     p = subprocess.Popen([sys.executable, "-m", "featrecon", "plugins"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -364,7 +367,7 @@ def test_process_group_signal_with_loader_workers_checkpoints_and_exits(tmp_path
         p = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
     metrics = run / "metrics.jsonl"
     assert _wait(lambda: _n_lines(metrics) >= 3, p), log.read_text()[-3000:]
-    os.killpg(p.pid, sig)  # the session's process group: the trainer and its loader workers
+    os.killpg(p.pid, sig)  # its own process group (start_new_session): the trainer and its loader workers
     rc = p.wait()
     text = log.read_text()
     assert rc == 128 + sig, text[-3000:]

@@ -106,6 +106,7 @@ def test_depth_png_round_trip_and_storable(tmp_path):
 AGREE_W, AGREE_H = 608, 160  # the paper's training resolution
 
 
+@pytest.mark.slow
 def test_stereo_warp_agrees_with_renderer_through_files(tmp_path):
     """THE KEY TEST, stereo: right image warped into the left with the left GT depth, from files.
 
@@ -135,6 +136,7 @@ def test_stereo_warp_agrees_with_renderer_through_files(tmp_path):
     assert np.mean(wrong) > 2 * np.mean(rs)
 
 
+@pytest.mark.slow
 def test_temporal_warp_agrees_with_renderer():
     """THE KEY TEST, temporal: left t warped into left t+1 (the paper's live -> reference) with the
     depth of t+1 and T = inv(T_w_t) @ T_w_t+1.

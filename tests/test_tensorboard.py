@@ -20,6 +20,7 @@ def data(tmp_path_factory):
     return render_dataset(tmp_path_factory.mktemp("tb") / "kitti", sequences=2, frames=4, width=W, height=H)
 
 
+@pytest.mark.slow
 def test_training_events_hold_the_logged_values(data, tmp_path):
     cfg = load_config(overrides=[f"data.width={W}", f"data.height={H}", "train.batch_size=1", "data.num_workers=0",
                                  "train.log_every=1", "train.val_every=2", "train.val_batches=1",

@@ -55,6 +55,7 @@ class OnePair(torch.utils.data.Dataset):
         return float(reconstruction_l1(s["ref"][None], warped))
 
 
+@pytest.mark.slow
 def test_baseline_overfits_one_stereo_pair(tmp_path):
     """Gradient-flow check: in 200 steps on one pair the photometric loss closes at least half of the
     gap between the untrained net's and the rendered depth's (every pixel counts: the left margin
@@ -88,6 +89,7 @@ def test_the_codes_relu_is_absorbing_on_the_same_pair(tmp_path):
     assert summary["collapsed"] is not None and "dead" in summary["collapsed"]["reason"]
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly(tmp_path, tiny_synthetic_root):
     n = 6
     over = TINY + ["train.deterministic=true", "train.schedule=step", "train.lr_step=2", "train.lr_gamma=0.5"]
@@ -134,6 +136,7 @@ def test_run_directory_and_validation(tmp_path, tiny_synthetic_root):
     assert {"step", "loss", "ir", "fr", "ds", "ir_stereo", "ir_temporal", "lr"} <= set(rec)
 
 
+@pytest.mark.slow
 def test_cli_train_on_default_synthetic_dataset(tmp_path):
     """`featrecon train` with no data root renders the synthetic dataset once into the cache."""
     args = [sys.executable, "-m", "featrecon", "train", "--out", str(tmp_path / "run"), "--feature", "rgb"]
@@ -165,6 +168,7 @@ def _ddp_worker(rank, world, port, root, out):
                os.path.join(out, f"rank{rank}.pt"))
 
 
+@pytest.mark.slow
 def test_ddp_two_gloo_processes_end_identical(tmp_path, tiny_synthetic_root):
     mp.start_processes(_ddp_worker, args=(2, _free_port(), tiny_synthetic_root, str(tmp_path)), nprocs=2,
                        join=True, start_method="spawn")
@@ -180,6 +184,7 @@ def test_ddp_two_gloo_processes_end_identical(tmp_path, tiny_synthetic_root):
     assert saved["fc3.weight"].abs().sum() > 0  # trained away from the zero (identity) init
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fused", [True, False])
 def test_steps_read_nothing_back_between_logging_steps(tmp_path, monkeypatch, tiny_synthetic_root, fused):
     """With fused Adam no host read (item/bool/float/int/tolist of a tensor) happens in the step

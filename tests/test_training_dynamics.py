@@ -197,6 +197,7 @@ def _shifted_pair(H=48, W=96, disparity=4.0, seed=0):
     return ref, live, K, T, f * b / disparity
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("activation", ["sigmoid", "relu"])
 def test_a_dead_learnable_head_recovers_only_with_the_sigmoid(activation):
     """Every head pre-activation negative: the ReLU head passes no gradient, for good; the default

@@ -116,6 +116,7 @@ def test_perfect_descriptor_beats_random_features(cost):
     assert st_r["match"] > 1.0 and st_r["acc_l0"] < 0.8
 
 
+@pytest.mark.slow
 def test_short_run_improves_held_out_matching(trained):
     out, summary = trained
     assert summary["finished"] and summary["step"] == 30
@@ -190,6 +191,7 @@ def test_cli_data_errors(kind, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
     """Temporal model -> export-pseudo-gt -> posed RGB-D with chained VO poses -> train-descriptor."""
     from featrecon.data.loader import build_dataset

@@ -9,9 +9,11 @@ augmentations in ``__getitem__`` are reproducible too and differ between workers
 Stop signals: every featrecon DataLoader is a :class:`SignalSafeDataLoader`. A scheduler's
 SIGTERM (``timeout``, Slurm, a container stop) and a terminal's Ctrl-C go to the whole process
 group; a loader worker that died of it would make the next batch raise "DataLoader worker ... is
-killed by signal" before the run could save. Its workers ignore SIGINT / SIGTERM (the main
-process decides when to stop and shuts them down), and they are started with those signals
-blocked, so one that arrives while a worker starts is not lost either.
+killed by signal" before the run could save. So its workers run in a process group of their
+own (the main process decides when to stop and shuts them down; a worker whose parent died
+exits by torch's watchdog), and they start with those signals blocked, so one sent to the group
+while a worker starts does not reach it either. A signal sent to each process by pid (Slurm's
+``scancel`` signals every process of a job step) still ends the workers.
 
 Distributed: with ``distributed=True`` a ``DistributedSampler`` (seeded with ``seed``)
 splits the data across ranks; the CALLER must call ``loader.sampler.set_epoch(epoch)``
@@ -19,6 +21,7 @@ at the start of every epoch, or every epoch repeats the same order.
 """
 from __future__ import annotations
 
+import os
 import random
 import signal
 import threading
@@ -61,22 +64,25 @@ def seed_worker(worker_id: int) -> None:  # noqa: ARG001
 
 
 class _WorkerInit:
-    """A worker's start: stop signals ignored, then unblocked, then the caller's ``worker_init_fn``."""
+    """A worker's start: its own process group (stop signals pending since the fork dropped), then the
+    caller's ``worker_init_fn``."""
 
     def __init__(self, user_fn=None) -> None:
         self.user_fn = user_fn
 
     def __call__(self, worker_id: int) -> None:
-        for s in STOP_SIGNALS:
+        for s in STOP_SIGNALS:  # ignored while blocked: a group signal pending since the fork is dropped
             signal.signal(s, signal.SIG_IGN)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # one pending since the fork is dropped
+        os.setpgid(0, 0)  # a signal to the trainer's process group no longer reaches this worker
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # terminate() by pid (loader or interpreter shutdown) works
         if self.user_fn is not None:
             self.user_fn(worker_id)
 
 
 class SignalSafeDataLoader(DataLoader):
-    """A :class:`~torch.utils.data.DataLoader` whose workers leave SIGINT / SIGTERM to the main process
-    (see the module docstring). Same arguments as the torch class."""
+    """A :class:`~torch.utils.data.DataLoader` whose workers leave a process-group SIGINT / SIGTERM to
+    the main process (see the module docstring). Same arguments as the torch class."""
 
     def __init__(self, *args, worker_init_fn=None, **kwargs) -> None:
         super().__init__(*args, worker_init_fn=_WorkerInit(worker_init_fn), **kwargs)
