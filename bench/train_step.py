@@ -32,7 +32,7 @@ import torch
 from featrecon.config import load_config
 from featrecon.features import FeatureContext, build_feature
 from featrecon.models.loading import build_networks
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 from featrecon.training.health import training_health
 from featrecon.training.system import DepthVOSystem, autocast_context
 
@@ -51,7 +51,7 @@ def make_batch(B, H, W, device, channels_last=False):
 def build(device, feature="rgb", channels_last=False, compile_nets=False, overrides=()):
     cfg = load_config(None, [f"feature.name={feature}", *overrides])
     depth_net, vo_net = build_networks(cfg)
-    plugins = load_plugins(warn=False)
+    plugins = plugin_context()
     fx = build_feature(plugins.features, feature, {"weights": ""}, FeatureContext(depth_net=depth_net))
     system = DepthVOSystem(cfg, depth_net, vo_net, fx).to(device)
     if channels_last:

@@ -20,7 +20,7 @@ import importlib
 import shlex
 
 from featrecon.errors import ConfigError, PluginError
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 __all__ = ["COMMANDS", "CLI_PACKAGE", "builtin_commands", "resolve_plugin_command", "find_command", "run_command",
            "add_common_arguments", "help_epilog"]
@@ -105,7 +105,7 @@ def find_command(name: str):
     for mod in builtin:
         if mod.NAME == name:
             return mod
-    registry = load_plugins(warn=False).commands
+    registry = plugin_context().commands
     if name not in registry:
         known = sorted([m.NAME for m in builtin] + registry.names())
         close = difflib.get_close_matches(name, known, n=1)

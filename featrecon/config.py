@@ -35,7 +35,7 @@ import yaml
 from featrecon.defaults import (DataConfig, EvalConfig, FeatureConfig, LossConfig, ModelConfig,  # noqa: F401
                                 SyntheticConfig, TrainConfig)
 from featrecon.errors import ConfigError
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 
 @dataclass(eq=False)
@@ -100,7 +100,7 @@ def plugin_sections(registry: Any = None) -> dict[str, SectionSpec]:
     """``{name: SectionSpec}`` of the plugin config sections.
 
     ``registry``: a :class:`~featrecon.plugins.ConfigSectionRegistry`, a ``{name: dataclass}``
-    dict, or None for the installed plugins' (``load_plugins(warn=False).config_sections``,
+    dict, or None for the installed plugins' (``plugin_context().config_sections``,
     looked up once and cached). A name that a core section has is skipped with a warning.
     """
     global _default_sections, _loading
@@ -111,7 +111,7 @@ def plugin_sections(registry: Any = None) -> dict[str, SectionSpec]:
             return {}
         _loading = True
         try:
-            registry = load_plugins(warn=False).config_sections
+            registry = plugin_context().config_sections
         finally:
             _loading = False
         _default_sections = plugin_sections(registry)

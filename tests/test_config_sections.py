@@ -42,8 +42,8 @@ class ProbePlugin:
 
 @pytest.fixture(scope="module")
 def sections():
-    plugins = load_plugins(extra=[("probe", ProbePlugin())], autoload=False)
-    assert not plugins.failures and plugins.config_sections.names() == ["probe"]
+    plugins = load_plugins(extra=[("probe", ProbePlugin())], autoload=False)  # featrecon's own load too
+    assert not plugins.failures and plugins.config_sections.names()[-1] == "probe"
     return plugins.config_sections
 
 
@@ -104,11 +104,11 @@ def test_section_no_plugin_registers_is_one_line_error(tmp_path):
 def test_stored_config_drops_sections_no_plugin_registers(sections):
     """Checkpoints store the whole config: one written with a plugin section loads without the plugin."""
     stored = to_dict(Config(sections=sections))
-    stored["descriptor"] = {"format": "posed_rgbd", "steps": 2000, "levels": [0, 1, 2]}
+    stored["uninstalled"] = {"format": "posed_rgbd", "steps": 2000, "levels": [0, 1, 2]}  # a section of a plugin gone
     cfg = from_dict(stored, sections=sections)
-    assert not hasattr(cfg, "descriptor") and cfg.probe == ProbeConfig()
+    assert not hasattr(cfg, "uninstalled") and cfg.probe == ProbeConfig()
     plain = from_dict(stored, sections={})
-    assert not hasattr(plain, "probe") and not hasattr(plain, "descriptor")
+    assert not hasattr(plain, "probe") and not hasattr(plain, "uninstalled")
     assert checkpoint_config({"config": stored}).train.steps == stored["train"]["steps"]
     bad = dict(stored, probe={**stored["probe"], "nope": 1})  # inside a known section: still strict
     with pytest.raises(ConfigError, match="probe.nope"):

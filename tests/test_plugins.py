@@ -56,10 +56,14 @@ def test_third_party_plugin_discovered_and_broken_one_reported(plugin_env):
     assert r.returncode == 1  # a failed plugin is an error worth a non-zero status
 
 
-def test_autoload_can_be_disabled(plugin_env):
+def test_disabling_autoload_drops_only_third_parties(plugin_env):
+    """Built-ins come through the same entry-point door, but the switch skips only other distributions."""
     r = _run(["plugins"], dict(plugin_env, FEATRECON_DISABLE_PLUGIN_AUTOLOAD="1"))
-    assert r.returncode == 0
-    assert "fake_grad" not in r.stdout and "rgb " not in r.stdout
+    assert r.returncode == 0, r.stdout + r.stderr  # the broken third party is not loaded either
+    names = {ln.split()[0] for ln in r.stdout.splitlines() if ln.strip()}
+    assert "fake_grad" not in names and "broken" not in r.stdout
+    assert {"rgb", "weerasekera", "depth_decoder", "ir", "fr", "ds", "train-descriptor"} <= names, r.stdout
+    assert "synthetic (featrecon)" in r.stdout and "kitti_odometry (featrecon)" in r.stdout
 
 
 class _Direct:
@@ -85,3 +89,18 @@ def test_registry_contract_checks():
         plugins.features.get("rbg")
     with pytest.raises(PluginError, match="registered twice"):
         plugins.features.add("rgb", lambda o, c: None)
+
+
+def test_one_train_command_builds_one_plugin_manager(tmp_path, monkeypatch):
+    """The command line, the config, the trainer, the datasets and the objective share the process's
+    plugin context instead of each building a plugin manager of its own."""
+    from featrecon.cli import main
+    from featrecon.plugins import manager
+
+    monkeypatch.setattr(manager, "_context", None)
+    before = manager._builds
+    sets = ["data.width=64", "data.height=32", "model.encoder=resnet18", "train.batch_size=1", "data.num_workers=0",
+            "train.val_every=0", "train.panel_every=0", "train.steps=1", "loss.temporal=false",
+            "data.synthetic.sequences=2", "data.synthetic.frames=3", "data.synthetic.test_sequences=1"]
+    assert main(["train", "--out", str(tmp_path / "run"), *[a for s in sets for a in ("--set", s)]]) == 0
+    assert manager._builds - before == 1

@@ -50,7 +50,7 @@ from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
 from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
 from featrecon.evaluation.vo_report import to_json
 from featrecon.io import atomic_write_text
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 from featrecon.pseudo_gt import export_pseudo_gt
 from featrecon.training.trainer import Trainer
 
@@ -62,7 +62,7 @@ def _capabilities(name: str):
     """The registered capabilities of dataset ``name``, or None for an unknown name (the training
     step then reports it)."""
     try:
-        return capabilities(load_plugins(warn=False).datasets, name)
+        return capabilities(plugin_context().datasets, name)
     except FeatreconError:
         return None
 

@@ -23,7 +23,7 @@ import sys
 from featrecon import __version__
 from featrecon.commands import add_common_arguments, builtin_commands, help_epilog, resolve_plugin_command
 from featrecon.errors import FeatreconError
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 from featrecon.runtime import configure_cpu
 
 
@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_plugin_commands(sub) -> None:
     """Add the commands registered through ``featrecon_register_commands``, skipping bad ones."""
     taken = set(sub.choices)  # the built-in commands
-    for entry in load_plugins(warn=False).commands.entries():
+    for entry in plugin_context().commands.entries():
         def skip(reason: str) -> None:
             print(f"warning: plugin command {entry.name} ({entry.source}): {reason}", file=sys.stderr)
 

@@ -41,7 +41,7 @@ import numpy as np
 
 from featrecon.errors import ConfigError, DataError, PluginError
 from featrecon.io import atomic_write_text
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 NAME = "match"
 HELP = "stereo matching analysis: cost curves and winner-take-all disparity quality of dense features"
@@ -111,7 +111,7 @@ def build_extractors(specs, options: dict, device: str) -> dict:
     # lazy: keeps featrecon --help / plugins fast (torch, cv2)
     from featrecon.features import FeatureContext, build_feature
 
-    registry = load_plugins(warn=False).features
+    registry = plugin_context().features
     for label, name in specs:
         try:
             registry.get(name)

@@ -2,7 +2,7 @@
 origin."""
 from featrecon.commands import builtin_commands, resolve_plugin_command
 from featrecon.features import FeatureContext, FeatureExtractor
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 NAME = "plugins"
 HELP = ("list registered feature extractors, datasets, loss terms, commands and config sections, with the "
@@ -43,7 +43,7 @@ def _print_table(rows) -> None:
 
 
 def run(args) -> int:
-    plugins = load_plugins(warn=False)
+    plugins = plugin_context()
     rows = [("feature", "channels", "stride", "trainable", "distribution", "description")]
     for e in plugins.features.entries():
         c, s, t = _describe(e)

@@ -18,7 +18,7 @@ import sys
 from featrecon.config import PACKAGED_CONFIGS, DataConfig, load_config, parse_override
 from featrecon.data.capabilities import require
 from featrecon.data.detect import resolve_dataset
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 NAME = "train"
 HELP = "train the depth and VO networks (Baseline / Temporal / + any feature loss)"
@@ -60,7 +60,7 @@ def resolve_data(cfg, overrides, plugins=None, quiet: bool = False) -> str | Non
     Returns the dataset name when the data root's layout chose it (a note goes to stderr).
     """
     if plugins is None:
-        plugins = load_plugins(warn=False)  # the Trainer loads (and warns about) plugins itself
+        plugins = plugin_context()
     dataset_explicit, root_explicit = dataset_choice(cfg, overrides)
     chosen = resolve_dataset(plugins.datasets, cfg.data, dataset_explicit, root_explicit)
     if chosen and not quiet and os.environ.get("RANK", "0") == "0":  # one note under torchrun

@@ -31,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from featrecon.errors import ConfigError
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 __all__ = ["SPLITS", "STOP_SIGNALS", "SignalSafeDataLoader", "build_dataset", "make_dataloader", "seed_worker"]
 
@@ -43,14 +43,14 @@ def build_dataset(cfg, split: str, plugins=None, **kwargs) -> Dataset:
     """Build the dataset named by ``data.dataset`` for ``split`` (train | val | test).
 
     ``cfg``: a :class:`~featrecon.config.Config` or its :class:`~featrecon.config.DataConfig`;
-    ``plugins``: a loaded :class:`~featrecon.plugins.Plugins` (default: ``load_plugins()``);
+    ``plugins``: a loaded :class:`~featrecon.plugins.Plugins` (default: the process's, ``plugin_context()``);
     ``kwargs`` go to the dataset factory.
     """
     data_cfg = getattr(cfg, "data", cfg)
     if split not in SPLITS:
         raise ConfigError(f"dataset split must be one of {', '.join(SPLITS)}, got {split!r}")
     if plugins is None:
-        plugins = load_plugins()
+        plugins = plugin_context()
     entry = plugins.datasets.get(data_cfg.dataset)  # PluginError naming known datasets
     return entry.factory(data_cfg, split, **kwargs)
 

@@ -49,7 +49,7 @@ from featrecon.evaluation.depth_metrics import CAPS, DEPTH_METRICS, depth_to_gt_
 from featrecon.evaluation.vo_report import to_json
 from featrecon.io import atomic_write_bytes, atomic_write_text
 from featrecon.models.loading import load_trained
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 __all__ = ["evaluate_depth_checkpoint", "load_for_eval", "resolve_for_eval", "default_crop", "PER_IMAGE_FIELDS"]
 
@@ -96,7 +96,7 @@ def resolve_for_eval(cfg, explicit, command: str, needs=(), plugins=None):
     (:func:`featrecon.data.capabilities.require`: one-line ConfigError naming the command).
     """
     if plugins is None:
-        plugins = load_plugins()
+        plugins = plugin_context()
     resolve_dataset(plugins.datasets, cfg.data, "data.dataset" in explicit, "data.root" in explicit,
                     choose="--dataset NAME")
     for what in needs:
@@ -108,12 +108,12 @@ def default_crop(cfg, explicit=frozenset(), registry=None) -> str:
     """``eval.crop`` when set explicitly; else the dataset's ``eval_crop`` capability: ``"none"``,
     or ``"garg"`` = the configured ``eval.crop`` (default garg).
 
-    ``registry``: the DatasetRegistry (or Plugins) to ask (default: ``load_plugins()``).
+    ``registry``: the DatasetRegistry (or Plugins) to ask (default: the process's, ``plugin_context()``).
     """
     if "eval.crop" in explicit:
         return cfg.eval.crop
     if registry is None:
-        registry = load_plugins(warn=False)
+        registry = plugin_context()
     return "none" if capabilities(registry, cfg.data.dataset).eval_crop == "none" else cfg.eval.crop
 
 

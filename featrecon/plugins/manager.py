@@ -1,7 +1,13 @@
 """Load plugins from entry points and collect their registrations.
 
-Each hook implementation is called on its own so that the registry knows which
-distribution registered what, and so that one broken plugin cannot stop the others.
+Built-ins and third parties come in through the same door, the ``featrecon`` entry-point group:
+featrecon's own entry points (its datasets and loss terms, then the built-in plugins of
+``featrecon_plugins``) always load; ``FEATRECON_DISABLE_PLUGIN_AUTOLOAD=1`` skips only those of
+other distributions. Each hook implementation is called on its own so that the registry knows
+which distribution registered what, and so that one broken plugin cannot stop the others.
+
+:func:`plugin_context` is the process's one :class:`Plugins`, built at its first use;
+:func:`load_plugins` builds a fresh one (tests, ``extra`` plugins).
 """
 from __future__ import annotations
 
@@ -18,8 +24,10 @@ from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, 
 
 ENTRY_POINT_GROUP = "featrecon"
 DISABLE_ENV = "FEATRECON_DISABLE_PLUGIN_AUTOLOAD"
-# Core modules registered directly: they are part of featrecon, not plugins.
-CORE_MODULES = ("featrecon.data.builtin", "featrecon.losses")
+#: the distribution whose entry points are the built-ins (loaded even with autoload disabled)
+BUILTIN_DISTRIBUTION = "featrecon"
+
+_builds = 0  # plugin managers built in this process (a test checks that one command builds one)
 
 
 @dataclass
@@ -52,42 +60,49 @@ def _autoload_enabled() -> bool:
     return os.environ.get(DISABLE_ENV, "").strip().lower() not in ("1", "true", "yes", "on")
 
 
+def _entry_points(third_party: bool) -> list:
+    """The ``featrecon`` group's entry points: featrecon's own first (its core modules, then the
+    built-in plugins; each by name), then, when ``third_party``, the other distributions' by name."""
+    def dist(ep) -> str:
+        return ep.dist.name if ep.dist is not None else "?"
+
+    eps = list(metadata.entry_points(group=ENTRY_POINT_GROUP))
+    own = sorted((ep for ep in eps if dist(ep) == BUILTIN_DISTRIBUTION),
+                 key=lambda ep: (not ep.value.startswith("featrecon."), ep.name))
+    others = sorted((ep for ep in eps if dist(ep) != BUILTIN_DISTRIBUTION), key=lambda ep: ep.name)
+    return own + (others if third_party else [])
+
+
 def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: bool = True) -> Plugins:
     """Build a plugin manager, load entry points and fill fresh registries.
 
     Args:
         extra: additional plugin objects/modules to register (e.g. in tests), as
             ``(name, obj)`` pairs or bare objects.
-        autoload: load the ``featrecon`` entry-point group; default: unless
-            ``FEATRECON_DISABLE_PLUGIN_AUTOLOAD`` is set.
+        autoload: also load other distributions' entry points (featrecon's own always load);
+            default: unless ``FEATRECON_DISABLE_PLUGIN_AUTOLOAD`` is set.
         warn: print failures to stderr.
     """
-    import importlib
-
+    global _builds
+    _builds += 1
     pm = pluggy.PluginManager(PROJECT)
     pm.add_hookspecs(FeatreconSpecs)
     failures: list[PluginFailure] = []
     sources: dict[str, str] = {}
 
-    for mod_name in CORE_MODULES:
-        mod = importlib.import_module(mod_name)
-        pm.register(mod, name=mod_name)
-        sources[mod_name] = "featrecon"
-
     if autoload is None:
         autoload = _autoload_enabled()
-    if autoload:
-        for ep in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
-            dist = ep.dist.name if ep.dist is not None else "?"
-            if pm.get_plugin(ep.name) is not None or pm.is_blocked(ep.name):
-                continue
-            try:
-                obj = ep.load()
-                pm.register(obj, name=ep.name)
-            except Exception as exc:  # a broken plugin must not stop the others
-                failures.append(PluginFailure(ep.name, dist, f"{type(exc).__name__}: {exc}"))
-                continue
-            sources[ep.name] = dist
+    for ep in _entry_points(third_party=autoload):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        if pm.get_plugin(ep.name) is not None or pm.is_blocked(ep.name):
+            continue
+        try:
+            obj = ep.load()
+            pm.register(obj, name=ep.name)
+        except Exception as exc:  # a broken plugin must not stop the others
+            failures.append(PluginFailure(ep.name, dist, f"{type(exc).__name__}: {exc}"))
+            continue
+        sources[ep.name] = dist
     for item in extra or []:
         name, obj = item if isinstance(item, tuple) else (getattr(item, "__name__", repr(item)), item)
         pm.register(obj, name=name)
@@ -115,3 +130,20 @@ def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: 
         for f in failures:
             print(f"warning: {f}", file=sys.stderr)
     return Plugins(pm, features, datasets, failures, sources, loss_terms, commands, config_sections)
+
+
+_context = None  # the process's Plugins (plugin_context)
+
+
+def plugin_context() -> Plugins:
+    """The process's plugins: built at the first call (its failures printed once), then shared."""
+    global _context
+    if _context is None:
+        _context = load_plugins(warn=True)
+    return _context
+
+
+def reset_plugin_context() -> None:
+    """Forget the process's plugins (the next :func:`plugin_context` builds them anew)."""
+    global _context
+    _context = None

@@ -25,7 +25,7 @@ from featrecon.geometry import inverse_warp
 from featrecon.losses import fill_out_of_view
 from featrecon.models import DepthNet, VONet
 from featrecon.objective import Objective, StepData, View
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 
 
 class DepthVOSystem(nn.Module):
@@ -49,7 +49,7 @@ class DepthVOSystem(nn.Module):
         self.out_of_view = cfg.loss.out_of_view
         self.register_buffer("fill_rgb", torch.tensor(cfg.loss.fill_rgb, dtype=torch.float32), persistent=False)
         if loss_terms is None:  # the caller gave no registry: the installed terms
-            loss_terms = load_plugins(warn=False).loss_terms
+            loss_terms = plugin_context().loss_terms
         self.objective = Objective(loss_terms, cfg, feature)
         if feature is not None and not feature.trainable:
             feature.eval()

@@ -34,7 +34,7 @@ from featrecon.features import FeatureContext, build_feature, resolve_feature_re
 from featrecon.io import atomic_write_text
 from featrecon.models.loading import build_networks
 from featrecon.models.lr_mult import param_groups
-from featrecon.plugins import load_plugins
+from featrecon.plugins import plugin_context
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
 from featrecon.training.health import CollapseMonitor, training_health
@@ -68,7 +68,7 @@ class Trainer:
         self.cfg = cfg
         self.out = Path(out_dir)
         self.quiet = quiet
-        self.plugins = plugins or load_plugins()
+        self.plugins = plugins or plugin_context()
         resolve_feature_requirements(cfg, self.plugins)
         self.rank, self.world, self.device = dist_utils.setup(cfg.train.device)
         self.is_main = self.rank == 0

@@ -39,7 +39,7 @@ def config_from_args(args):
     from featrecon.cli.train import dataset_choice
     from featrecon.data.capabilities import require
     from featrecon.data.detect import resolve_dataset
-    from featrecon.plugins import load_plugins
+    from featrecon.plugins import plugin_context
 
     updates: dict = {}
     if args.data_root:
@@ -47,7 +47,7 @@ def config_from_args(args):
     if args.device:
         updates.setdefault("train", {})["device"] = args.device
     cfg = load_config(args.config, args.overrides, updates=updates)
-    plugins = load_plugins(warn=False)
+    plugins = plugin_context()
     chosen = resolve_dataset(plugins.datasets, cfg.data, *dataset_choice(cfg, args.overrides))
     if chosen:
         print(f"{NAME}: {cfg.data.root} has the {chosen} layout: data.dataset={chosen}", file=sys.stderr)
