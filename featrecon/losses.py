@@ -43,7 +43,6 @@ import torch.nn.functional as F
 from featrecon.errors import ConfigError
 from featrecon.geometry import scale_intrinsics
 from featrecon.objective import LossTerm, StepData, TermContext
-from featrecon.plugins.hookspecs import hookimpl
 
 __all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "REDUCTIONS", "OUT_OF_VIEW",
            "ImageReconstruction", "FeatureReconstruction", "DepthSmoothness"]
@@ -119,7 +118,7 @@ def edge_aware_smoothness(inv_depth: torch.Tensor, image: torch.Tensor, variant:
 
 
 # ------------------------------------------------------------- the paper's terms
-# Registered through featrecon_register_loss_terms like any other term (featrecon.objective).
+# Registered through featrecon_register_loss_terms like any other term (featrecon.loss_terms).
 
 class ImageReconstruction(LossTerm):
     """``ir``: L1 between the reference and every synthesised view, summed over the views.
@@ -257,7 +256,7 @@ def _no_options(name: str, options: dict) -> None:
         raise ConfigError(f"loss.options.{name}.{sorted(options)[0]}: term {name!r} takes no options")
 
 
-def _build_ir(options: dict, context: TermContext) -> ImageReconstruction:
+def build_ir(options: dict, context: TermContext) -> ImageReconstruction:
     _no_options("ir", options)
     return ImageReconstruction(context.config.loss.reduction)
 
@@ -267,7 +266,7 @@ FR_OPTIONS = {"combine": ("sum", FeatureReconstruction.COMBINES), "views": ("mea
               "fill": ("zeros", FeatureReconstruction.FILLS)}
 
 
-def _build_fr(options: dict, context: TermContext) -> FeatureReconstruction | None:
+def build_fr(options: dict, context: TermContext) -> FeatureReconstruction | None:
     unknown = sorted(set(options) - set(FR_OPTIONS))
     if unknown:
         raise ConfigError(f"loss.options.fr.{unknown[0]}: unknown option (options: {', '.join(FR_OPTIONS)})")
@@ -282,16 +281,6 @@ def _build_fr(options: dict, context: TermContext) -> FeatureReconstruction | No
                                  **chosen)
 
 
-def _build_ds(options: dict, context: TermContext) -> DepthSmoothness:
+def build_ds(options: dict, context: TermContext) -> DepthSmoothness:
     _no_options("ds", options)
     return DepthSmoothness(context.config.loss.smoothness, context.config.loss.reduction)
-
-
-@hookimpl
-def featrecon_register_loss_terms(registry) -> None:
-    registry.add("ir", _build_ir, description="L1 image reconstruction over the synthesised views (paper L_ir)")
-    registry.add("fr", _build_fr, description="L1 feature reconstruction with the run's feature (paper L_fr; "
-                                              "only when a feature is set; options: views=mean|sum (code: mean), "
-                                              "fill=zeros|mean (out-of-view features; code: zeros), combine=sum|min "
-                                              "(min: minimum over the views)")
-    registry.add("ds", _build_ds, description="edge-aware smoothness of inverse depth (paper L_ds)")

@@ -6,7 +6,7 @@ subpackage or a top-level module). The graph must have no cycle, no import may g
 layer order :data:`LAYERS`, and a function-local import (which could hide either) is allowed
 only with a ``# lazy: why`` comment, outside the command modules (``featrecon/cli/``) and the
 dataset registration module (``featrecon/data/builtin.py``), whose lazy imports keep
-``featrecon --help`` / ``featrecon plugins`` fast. The built-in plugins (``plugins/``) say why
+``featrecon --help`` free of torch (``tests/test_cli_help.py`` measures it). The built-in plugins (``plugins/``) say why
 for each of theirs as well.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ LAYERS = [
     ("featrecon", "featrecon.errors", "featrecon.io", "featrecon.defaults", "featrecon.config", "featrecon.geometry",
      "featrecon.runtime", "featrecon.checkpoint", "featrecon.objective", "featrecon.features", "featrecon.plugins", "featrecon.commands"),
     ("featrecon.data", "featrecon.models"),
-    ("featrecon.losses",),
+    ("featrecon.losses", "featrecon.loss_terms"),
     ("featrecon.evaluation",),
     ("featrecon.training", "featrecon.pseudo_gt"),
     ("featrecon.ablation",),
@@ -33,7 +33,7 @@ LAYERS = [
 ]
 LAYER = {pkg: i for i, names in enumerate(LAYERS) for pkg in names}
 
-#: where function-local imports need no comment (they keep ``featrecon --help`` / ``plugins`` fast)
+#: where function-local imports need no comment (they keep ``featrecon --help`` free of torch)
 LAZY_EXEMPT = ("featrecon/cli/", "featrecon/data/builtin.py")
 
 #: (file, imported package) of function-local imports excused from the comment rule (none)

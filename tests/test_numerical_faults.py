@@ -258,7 +258,7 @@ class _Pool2(FeatureExtractor):
 def test_zero_inverse_depth_gives_finite_losses_and_gradients():
     """A dead output ReLU (inverse depth exactly 0): depth 1e4 m, finite losses and gradients, with and
     without a feature loss, at the image resolution and at a feature stride of 2."""
-    from featrecon_plugins.rgb import RGBFeature
+    from featrecon_plugins.rgb.feature import RGBFeature
 
     from featrecon.training.system import DepthVOSystem
     cfg = load_config(None, TRAIN + ["loss.temporal=true"])

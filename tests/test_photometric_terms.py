@@ -8,7 +8,7 @@ from featrecon.config import load_config
 from featrecon.errors import ConfigError
 from featrecon.objective import Objective, StepData, View
 from featrecon.plugins import load_plugins
-from featrecon_plugins.photometric import photometric_error, ssim
+from featrecon_plugins.photometric.terms import photometric_error, ssim
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +210,7 @@ def test_feature_term_minimum_takes_the_view_that_explains_each_pixel(terms):
     one view the minimum is that view's L1, in both reductions."""
     from featrecon.geometry import inverse_warp
     from featrecon.objective import TermContext
-    from featrecon_plugins.rgb import RGBFeature
+    from featrecon_plugins.rgb.feature import RGBFeature
 
     torch.manual_seed(5)
     B, H, W = 1, 6, 8

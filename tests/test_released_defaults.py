@@ -13,7 +13,7 @@ from featrecon.models.vo_net import VONet
 from featrecon.objective import StepData, TermContext, View
 from featrecon.plugins import load_plugins
 from featrecon.training.schedule import lr_factor, lr_period
-from featrecon_plugins.rgb import RGBFeature
+from featrecon_plugins.rgb.feature import RGBFeature
 
 B, H, W = 2, 6, 8
 K = torch.tensor([[8.0, 0, 3.5], [0, 8.0, 2.5], [0, 0, 1]])[None].repeat(B, 1, 1)

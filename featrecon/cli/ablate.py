@@ -56,7 +56,7 @@ def _list(text: str | None, what: str, cast=str) -> list | None:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (the ablation steps import torch and the trainer)
+    # lazy: keeps featrecon --help free of torch (the ablation steps import torch and the trainer)
     from featrecon.ablation.planner import plan
     from featrecon.ablation.suite import load_suite
 

@@ -40,7 +40,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (torch, the networks)
+    # lazy: keeps featrecon --help free of torch (torch, the networks)
     from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
     from featrecon.evaluation.depth_metrics import metrics_markdown
 

@@ -81,7 +81,7 @@ def _print_checkpoint_result(res: dict) -> int:
 def _run_checkpoint(args) -> int:
     from pathlib import Path
 
-    # lazy: keeps featrecon --help / plugins fast (torch, the networks)
+    # lazy: keeps featrecon --help free of torch (torch, the networks)
     from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
     from featrecon.evaluation.vo_report import to_json
 
@@ -97,7 +97,7 @@ def _run_checkpoint(args) -> int:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (numpy, the report plots)
+    # lazy: keeps featrecon --help free of torch (numpy, the report plots)
     from featrecon.evaluation.vo_report import evaluate_pose_files, to_json
 
     pose_mode = bool(args.pred or args.gt)

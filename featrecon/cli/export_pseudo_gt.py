@@ -30,7 +30,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (torch, the networks, evaluation)
+    # lazy: keeps featrecon --help free of torch (torch, the networks, evaluation)
     from featrecon.pseudo_gt import export_pseudo_gt
 
     info = export_pseudo_gt(args.checkpoint, args.out, data_root=args.data_root, dataset=args.dataset,

@@ -108,7 +108,7 @@ def build_extractors(specs, options: dict, device: str) -> dict:
 
     Each factory gets its options as given and a context without a depth net.
     """
-    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.features import FeatureContext, build_feature
 
     registry = plugin_context().features
@@ -134,7 +134,7 @@ def build_extractors(specs, options: dict, device: str) -> dict:
 # ------------------------------------------------------------------ inputs
 
 def _rgb(path, what: str) -> np.ndarray:
-    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.data.image_io import read_rgb
 
     if not path:
@@ -150,7 +150,7 @@ def _check_size(arr, ref, path, what: str) -> None:
 
 def load_pair(args) -> dict:
     """Pair mode inputs: {"left", "right", "gt" (or None), "valid" (or None), "name"}."""
-    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.data.image_io import read_depth_png
     from featrecon.evaluation.matching import gt_disparity_from_depth, read_disparity, stereo_from_calib
 
@@ -178,7 +178,7 @@ def dataset_frames(root, sequences: str | None, frames: int) -> list[tuple[Path,
 
     ``sequences``: comma list, default the last sequence (held out by the synthetic split).
     """
-    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.data.kitti_odometry import find_sequences
     from featrecon.evaluation.matching import stereo_from_calib
 
@@ -203,7 +203,7 @@ def dataset_frames(root, sequences: str | None, frames: int) -> list[tuple[Path,
 
 def load_dataset_pair(d: Path, f: str, fx: float, b: float, offset: float = 0.0) -> dict:
     """One dataset pair (as :func:`load_pair`) plus "visible" (right-view visibility from depth_3, or None)."""
-    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.data.image_io import read_depth_png, read_rgb
     from featrecon.evaluation.matching import gt_disparity_from_depth, occlusion_mask
 
@@ -256,7 +256,7 @@ def markdown(table: dict, specs, header: str) -> str:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (torch, cv2)
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.evaluation.matching import (QUALITY_KEYS, match_features, matchable_mask, plot_cost_curves,
                                                plot_disparity_maps)
 

@@ -1,7 +1,6 @@
 """``featrecon plugins``: list registered features, datasets, loss terms, commands and config sections with their
 origin."""
 from featrecon.commands import builtin_commands, resolve_plugin_command
-from featrecon.features import FeatureContext, FeatureExtractor
 from featrecon.plugins import plugin_context
 
 NAME = "plugins"
@@ -16,6 +15,9 @@ def add_arguments(p):
 
 def _describe(entry) -> tuple:
     """(channels, stride, trainable) from metadata, else by building with default options."""
+    # lazy: keeps featrecon --help free of torch (a feature is built only to be described)
+    from featrecon.features import FeatureContext, FeatureExtractor
+
     md = entry.metadata
     if all(k in md for k in ("channels", "stride", "trainable")):
         return md["channels"], md["stride"], md["trainable"]

@@ -40,7 +40,7 @@ def add_arguments(parser) -> None:
 
 def _scaled_raw_calib(path: Path, width: int, height: int) -> tuple[dict, dict]:
     """calib_cam_to_cam.txt -> (scaled entries, {cam: (W0, H0)})."""
-    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
+    # lazy: keeps featrecon --help free of torch (cv2, numpy)
     from featrecon.data.kitti_files import calib_matrix, read_calib
     from featrecon.data.schema import scale_K
 
@@ -57,7 +57,7 @@ def _scaled_raw_calib(path: Path, width: int, height: int) -> tuple[dict, dict]:
 
 
 def _raw_plan(src: Path, out: Path, width: int, height: int):
-    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
+    # lazy: keeps featrecon --help free of torch (cv2, numpy)
     from featrecon.data.kitti_files import write_calib
     from featrecon.data.kitti_raw import CAMERAS, find_drives
 
@@ -87,7 +87,7 @@ def _raw_plan(src: Path, out: Path, width: int, height: int):
 
 
 def _odometry_plan(src: Path, out: Path, width: int, height: int):
-    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
+    # lazy: keeps featrecon --help free of torch (cv2, numpy)
     from featrecon.data.kitti_files import calib_matrix, read_calib, write_calib
     from featrecon.data.kitti_odometry import find_sequences, image_size
     from featrecon.data.schema import scale_K
@@ -127,7 +127,7 @@ def _copy(a: Path, b: Path) -> None:
 
 def _resize_one(job, width: int, height: int) -> bool:
     """Write one resized image; False when it was already there (resume)."""
-    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
+    # lazy: keeps featrecon --help free of torch (cv2, numpy)
     from featrecon.data.image_io import write_rgb
     from featrecon.data.schema import load_resized
 
@@ -142,7 +142,7 @@ def prepare(data_root, dataset: str, width: int, height: int, out, workers: int 
     """Build (or resume) the cache; returns a summary dict (also the manifest's content)."""
     from tqdm import tqdm
 
-    # lazy: keeps featrecon --help / plugins fast (cv2, numpy)
+    # lazy: keeps featrecon --help free of torch (cv2, numpy)
     from featrecon.data.schema import PREPARED_MANIFEST
 
     src, out = Path(data_root).resolve(), Path(out).resolve()

@@ -24,7 +24,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (the renderer: numpy, cv2)
+    # lazy: keeps featrecon --help free of torch (the renderer: numpy, cv2)
     from featrecon.data.synthetic import SynthConfig, render_dataset
 
     if args.overrides:

@@ -98,7 +98,7 @@ def startup_line(cfg, args) -> str:
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (torch, the trainer)
+    # lazy: keeps featrecon --help free of torch (torch, the trainer)
     from featrecon.training.trainer import Trainer
 
     cfg = config_from_args(args)

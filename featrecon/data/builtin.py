@@ -63,7 +63,7 @@ def default_cache_dir(cfg) -> Path:
 
 def synthetic_factory(cfg, split: str, **kwargs):
     _check_split(split)
-    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
+    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
     from featrecon.data.kitti_odometry import KittiOdometry, find_sequences
     from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 
@@ -85,7 +85,7 @@ def synthetic_factory(cfg, split: str, **kwargs):
 
 def kitti_odometry_factory(cfg, split: str, **kwargs):
     _check_split(split)
-    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
+    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
     from featrecon.data.kitti_odometry import DEFAULT_TEST_SEQUENCES, DEFAULT_TRAIN_SEQUENCES, KittiOdometry
 
     if split == "train":
@@ -98,7 +98,7 @@ def kitti_odometry_factory(cfg, split: str, **kwargs):
 
 def kitti_raw_factory(cfg, split: str, **kwargs):
     _check_split(split)
-    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
+    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
     from featrecon.data.kitti_raw import KittiRaw
 
     kwargs.setdefault("split_file", cfg.split)
@@ -107,7 +107,7 @@ def kitti_raw_factory(cfg, split: str, **kwargs):
 
 def posed_rgbd_factory(cfg, split: str, **kwargs):
     _check_split(split)
-    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
+    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
     from featrecon.data.posed_rgbd import PosedRGBDPairs
 
     kwargs.setdefault("width", cfg.width)
@@ -117,7 +117,7 @@ def posed_rgbd_factory(cfg, split: str, **kwargs):
 
 def tum_factory(cfg, split: str, **kwargs):
     _check_split(split)
-    # lazy: keeps featrecon --help / plugins fast (the dataset modules import torch, cv2)
+    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
     from featrecon.data.tum import TumRGBDPairs
 
     kwargs.setdefault("width", cfg.width)

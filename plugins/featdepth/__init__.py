@@ -16,24 +16,29 @@ from __future__ import annotations
 from featrecon import hookimpl
 
 
+def _build_feature(options: dict, context):
+    from featrecon_plugins.featdepth.features import build  # lazy: torch only when a run builds the feature
+
+    return build(options, context)
+
+
 @hookimpl
 def featrecon_register_features(registry):
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
-    from featrecon_plugins.featdepth import features
-
-    features.register(registry)
+    registry.add("featdepth", _build_feature, channels=32, stride=2, trainable=False,
+                 description="FeatDepth auto-encoder feature, 32 ch at stride 2, from a train-featdepth checkpoint "
+                             "(feature.weights=PATH)")
 
 
 @hookimpl
 def featrecon_register_config_sections(registry):
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
+    # lazy: keeps featrecon --help free of torch (a hook module: each hook imports only what it registers)
     from featrecon_plugins.featdepth import config
 
     config.register(registry)
 
 
 def _command():
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
+    # lazy: keeps featrecon --help free of torch (a hook module: each hook imports only what it registers)
     from featrecon_plugins.featdepth import command
 
     return command
@@ -41,7 +46,7 @@ def _command():
 
 @hookimpl
 def featrecon_register_commands(registry):
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
+    # lazy: keeps featrecon --help free of torch (a hook module: each hook imports only what it registers)
     from featrecon_plugins.featdepth.command import HELP, NAME  # a light module: its run() imports the trainer
 
     registry.add(NAME, _command, help=HELP)

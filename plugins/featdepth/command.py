@@ -35,7 +35,7 @@ def add_arguments(p) -> None:
 
 def config_from_args(args):
     """Config file <- CLI flags <- --set, the dataset checked against the data root as for train."""
-    # lazy: keeps featrecon --help / plugins fast (the hook imports this module)
+    # lazy: keeps featrecon --help free of torch (the hook imports this module)
     from featrecon.cli.train import dataset_choice
     from featrecon.data.capabilities import require
     from featrecon.data.detect import resolve_dataset
@@ -57,7 +57,7 @@ def config_from_args(args):
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (the hook imports this module; the trainer: torch)
+    # lazy: keeps featrecon --help free of torch (the hook imports this module; the trainer: torch)
     from featrecon_plugins.featdepth.trainer import FeatDepthTrainer
 
     cfg = config_from_args(args)

@@ -82,9 +82,3 @@ def build(options: dict, context) -> FeatDepthFeature:  # noqa: ARG001 - frozen:
     if seed is not None:
         return FeatDepthFeature(untrained_autoencoder(seed))
     return FeatDepthFeature(load_autoencoder(weights))
-
-
-def register(registry) -> None:
-    registry.add(NAME, build, channels=32, stride=2, trainable=False,
-                 description="FeatDepth auto-encoder feature, 32 ch at stride 2, from a train-featdepth checkpoint "
-                             "(feature.weights=PATH)")

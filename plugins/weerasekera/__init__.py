@@ -17,24 +17,40 @@ from __future__ import annotations
 from featrecon import hookimpl
 
 
+#: the three feature names: the same net and metadata, their descriptions differ
+PRESETS = {
+    "weerasekera": "Weerasekera dense descriptor, 32 ch, from a train-descriptor checkpoint (feature.weights=PATH)",
+    "weerasekera_nyuv2": "Weerasekera descriptor trained with ground-truth depth+pose (paper's NYUv2 Feat.; "
+                         "feature.weights=PATH)",
+    "weerasekera_kitti": "Weerasekera descriptor trained on KITTI pseudo ground truth (paper's KITTI Feat.; "
+                         "feature.weights=PATH)",
+}
+
+
+def _feature(name: str):
+    def build(options: dict, context):
+        from featrecon_plugins.weerasekera.features import feature_factory  # lazy: torch when a run builds it
+
+        return feature_factory(name)(options, context)
+    return build
+
+
 @hookimpl
 def featrecon_register_features(registry):
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
-    from featrecon_plugins.weerasekera import features
-
-    features.register(registry)
+    for name, description in PRESETS.items():
+        registry.add(name, _feature(name), channels=32, stride=1, trainable=False, description=description)
 
 
 @hookimpl
 def featrecon_register_config_sections(registry):
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
+    # lazy: keeps featrecon --help free of torch (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera import config
 
     config.register(registry)
 
 
 def _command():
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
+    # lazy: keeps featrecon --help free of torch (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera import command
 
     return command
@@ -42,7 +58,7 @@ def _command():
 
 @hookimpl
 def featrecon_register_commands(registry):
-    # lazy: keeps featrecon --help / plugins fast (a hook module: each hook imports only what it registers)
+    # lazy: keeps featrecon --help free of torch (a hook module: each hook imports only what it registers)
     from featrecon_plugins.weerasekera.command import HELP, NAME  # a light module: its run() imports the trainer
 
     registry.add(NAME, _command, help=HELP)

@@ -47,7 +47,7 @@ def config_from_args(args):
 
 
 def run(args) -> int:
-    # lazy: keeps featrecon --help / plugins fast (the hook imports this module; the trainer: torch)
+    # lazy: keeps featrecon --help free of torch (the hook imports this module; the trainer: torch)
     from featrecon_plugins.weerasekera.trainer import DescriptorTrainer
 
     cfg = config_from_args(args)

@@ -33,15 +33,6 @@ from featrecon.features import untrained_seed
 from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 OPTIONS = ("weights",)
-PRESETS = {
-    "weerasekera": "Weerasekera dense descriptor, 32 ch, from a train-descriptor checkpoint (feature.weights=PATH)",
-    "weerasekera_nyuv2": "Weerasekera descriptor trained with ground-truth depth+pose (paper's NYUv2 Feat.; "
-                         "feature.weights=PATH)",
-    "weerasekera_kitti": "Weerasekera descriptor trained on KITTI pseudo ground truth (paper's KITTI Feat.; "
-                         "feature.weights=PATH)",
-}
-
-
 def _state_dict(path: str, name: str) -> dict:
     """The descriptor state dict in ``path`` (featrecon checkpoint or bare state dict)."""
     try:
@@ -102,7 +93,8 @@ def untrained_descriptor(seed: int) -> WeerasekeraDescriptor:
     return model
 
 
-def _factory(name: str):
+def feature_factory(name: str):
+    """``build(options, context)`` of feature ``name`` (one of the hook module's ``PRESETS``)."""
     def build(options: dict, context) -> WeerasekeraDescriptor:  # noqa: ARG001 - frozen: no context needed
         unknown = sorted(set(options) - set(OPTIONS))
         if unknown:
@@ -113,9 +105,3 @@ def _factory(name: str):
             return untrained_descriptor(seed)
         return load_descriptor(weights, name)
     return build
-
-
-def register(registry) -> None:
-    """The three feature names (same net, same metadata but their descriptions)."""
-    for name, description in PRESETS.items():
-        registry.add(name, _factory(name), channels=32, stride=1, trainable=False, description=description)

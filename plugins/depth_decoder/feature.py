@@ -52,7 +52,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from featrecon import hookimpl
 from featrecon.errors import FeatreconError, PluginError
 from featrecon.features import FeatureExtractor, flag_option
 from featrecon.models.loading import load_trained
@@ -150,10 +149,3 @@ def build(options: dict, context) -> DepthDecoderFeature:
         raise PluginError(f"feature {NAME!r} needs model.decoder=learnable; the depth network has decoder "
                           f"{decoder!r}, which returns no feature map")
     return DepthDecoderFeature(net, normalize, center, momentum)
-
-
-@hookimpl
-def featrecon_register_features(registry):
-    registry.add(NAME, build, channels=32, stride=1, trainable=True, requires={"model.decoder": "learnable"},
-                 description="32-ch feature map of the learnable depth decoder under training (detached by "
-                             "default; feature.detach=false lets the feature loss train it too)")

@@ -35,7 +35,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from featrecon import hookimpl
 from featrecon.errors import PluginError
 from featrecon.features import FeatureExtractor, flag_option
 from featrecon.models.depth_net import ImageNormalizer
@@ -150,10 +149,3 @@ def build(options: dict, context) -> ImageNetConv1:  # noqa: ARG001 - context un
     model.eval()
     model.requires_grad_(False)
     return model
-
-
-@hookimpl
-def featrecon_register_features(registry):
-    registry.add(NAME, build, channels=64, stride=2, trainable=False,
-                 description="conv1+BN+ReLU of an ImageNet ResNet50-1by2/ResNet-50 (feature.weights=PATH; "
-                             "stride 1 with feature.upsample=true)")

@@ -1,7 +1,6 @@
 """``rgb``: the identity feature (3 channels, stride 1): the photometric loss itself."""
 import torch
 
-from featrecon import hookimpl
 from featrecon.features import FeatureExtractor
 
 
@@ -12,9 +11,3 @@ class RGBFeature(FeatureExtractor):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return images
-
-
-@hookimpl
-def featrecon_register_features(registry):
-    registry.add("rgb", lambda options, context: RGBFeature(), channels=3, stride=1, trainable=False,
-                 description="identity (raw RGB)")

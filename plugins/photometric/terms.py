@@ -39,7 +39,6 @@ import math
 import torch
 import torch.nn.functional as F
 
-from featrecon import hookimpl
 from featrecon.errors import ConfigError
 from featrecon.losses import fill_out_of_view
 from featrecon.objective import LossTerm, StepData
@@ -176,7 +175,8 @@ class MultiScale(Photometric):
         return parts
 
 
-def _factory(name: str, combine: str):
+def term_factory(name: str, combine: str):
+    """``build(options, context) -> Photometric`` of term ``name`` (options checked)."""
     def build(options: dict, context) -> Photometric:
         allowed = {"error", "alpha", "window"} | ({"combine"} if name == "multiscale" else set())
         unknown = sorted(set(options) - allowed)
@@ -208,16 +208,3 @@ def _factory(name: str, combine: str):
         return Photometric(name, how, error, alpha, window, context.config.loss.reduction)
 
     return build
-
-
-@hookimpl
-def featrecon_register_loss_terms(registry) -> None:
-    registry.add("ssim_l1", _factory("ssim_l1", "sum"),
-                 description="0.85 SSIM (3x3) + 0.15 L1 photometric error, summed over the views")
-    registry.add("min_reprojection", _factory("min_reprojection", "min"),
-                 description="per-pixel minimum photometric error over the views (occlusions)")
-    registry.add("automask", _factory("automask", "automask"),
-                 description="minimum reprojection that also competes with the unwarped views (masks static pixels)")
-    registry.add("multiscale", _factory("multiscale", "min"),
-                 description="photometric error of the coarser depth outputs upsampled to full resolution "
-                             "(model.scales=2..4)")
