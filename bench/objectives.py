@@ -10,7 +10,6 @@ on them). Every row is measured in this one run and printed with its ratio to it
 row (best of ``--repeats`` steps after two warm-up steps).
 
     python -m bench.objectives [--device cpu|cuda] [--batch 2] [--repeats 3]
-    python -m bench.train_step --objectives   (the same table)
 """
 from __future__ import annotations
 

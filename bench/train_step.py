@@ -17,9 +17,9 @@ change: fused Adam with non-finite steps skipped on the device, malloc keeping f
 torch.compile (--compile) on top of the default.
 
     python bench/train_step.py [--device cpu|cuda] [--batch 4] [--repeats 5] [--compile] [--amp bf16]
-    python -m bench.train_step --objectives [--batch 2] [--repeats 3]
+    python -m bench.objectives [--batch 2] [--repeats 3]
 
-``--objectives`` prints instead what each objective option and feature costs: the step time
+``python -m bench.objectives`` prints what each objective option and feature costs: the step time
 relative to the paper's objective (:mod:`bench.objectives`).
 """
 from __future__ import annotations
@@ -163,16 +163,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--compile", action="store_true", help="also measure torch.compile'd networks")
     ap.add_argument("--amp", default=None, help="also measure autocast in this dtype (bf16|fp16; CUDA)")
-    ap.add_argument("--objectives", action="store_true",
-                    help="instead: the step time of each loss-term and feature option relative to the paper's "
-                         "objective (bench/objectives.py; takes --device, --batch, --width, --height, --repeats)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # internal: one variant, JSON out
     args = ap.parse_args(argv)
-    if args.objectives:
-        from bench import objectives
-
-        return objectives.main(["--device", args.device, "--batch", str(args.batch), "--width", str(args.width),
-                                "--height", str(args.height), "--repeats", str(args.repeats)])
     device = torch.device(args.device)
     B, H, W = args.batch, args.height, args.width
     if args.child:

@@ -4,43 +4,26 @@ A low module (stdlib, :mod:`featrecon.errors`, :mod:`featrecon.plugins`) so that
 line (:mod:`featrecon.cli`), the ablation (artefact kind ``command``) and the demo can all run
 a command without importing one another.
 
-Built-in commands: one module per command under ``featrecon.cli``, listed by module name in
-:data:`COMMANDS` and imported by that name (:func:`builtin_commands`); each defines ``NAME``,
-``HELP``, ``add_arguments(parser)`` and ``run(args) -> int`` (optionally ``EXAMPLE``, one line
-shown under ``--help``, and ``SET_HELP``, the command's own help text for ``--set``). Plugin commands: the ``featrecon_register_commands`` hook's registry
-holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)`` and
-``run(args) -> int`` (:func:`resolve_plugin_command` calls it and checks the result). Every
-command also gets ``--set key=value`` and ``--debug`` (:func:`add_common_arguments`).
+Every command, featrecon's own (registered by :mod:`featrecon.cli.builtin`) and a plugin's, comes
+from the ``featrecon_register_commands`` hook's registry: ``factory()`` -> an object or module
+with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int`` (optionally ``EXAMPLE``, one
+line shown under ``--help``, and ``SET_HELP``, the command's own help text for ``--set``);
+:func:`resolve_command` calls it and checks the result. Every command also gets ``--set
+key=value`` and ``--debug`` (:func:`add_common_arguments`).
 """
 from __future__ import annotations
 
 import argparse
 import difflib
-import importlib
 import shlex
 
 from featrecon.errors import ConfigError, PluginError
 from featrecon.plugins import plugin_context
 
-__all__ = ["COMMANDS", "CLI_PACKAGE", "builtin_commands", "resolve_plugin_command", "find_command", "run_command",
-           "add_common_arguments", "help_epilog"]
+__all__ = ["SHADOWED", "resolve_command", "find_command", "run_command", "add_common_arguments", "help_epilog"]
 
-#: the package that holds the built-in command modules
-CLI_PACKAGE = "featrecon.cli"
-
-#: Module names under :data:`CLI_PACKAGE`, in the order shown by ``featrecon --help``.
-COMMANDS = [
-    "config_cmd",
-    "plugins_cmd",
-    "synth",
-    "train",
-    "eval_depth",
-    "eval_vo",
-    "export_pseudo_gt",
-    "match",
-    "ablate",
-    "prepare",
-]
+#: why a plugin command named like one of featrecon's is skipped
+SHADOWED = "name already used by a built-in command"
 
 _COMMAND_ATTRS = ("HELP", "add_arguments", "run")
 
@@ -63,26 +46,11 @@ def help_epilog(command) -> str | None:
     return f"example:\n  {example}" if example else None
 
 
-def builtin_commands() -> list:
-    """The built-in command modules of :data:`COMMANDS` that this build has, in order."""
-    mods = []
-    for mod_name in COMMANDS:
-        try:
-            mods.append(importlib.import_module(f"{CLI_PACKAGE}.{mod_name}"))
-        except ModuleNotFoundError as exc:
-            if exc.name == f"{CLI_PACKAGE}.{mod_name}":
-                continue  # command not part of this build
-            raise
-    return mods
+def resolve_command(entry) -> tuple[object | None, str | None]:
+    """``(command object, None)`` for a registered command entry, or ``(None, why it is unusable)``.
 
-
-def resolve_plugin_command(entry, taken) -> tuple[object | None, str | None]:
-    """``(command object, None)`` for a registered command entry, or ``(None, why it is skipped)``.
-
-    ``taken``: the names already in use (the built-in commands). Calls ``entry.factory()``.
+    Calls ``entry.factory()`` and checks the result.
     """
-    if entry.name in taken:
-        return None, "name already used by a built-in command"
     try:
         obj = entry.factory()
     except Exception as exc:  # a broken plugin must not break the other commands
@@ -97,22 +65,18 @@ def resolve_plugin_command(entry, taken) -> tuple[object | None, str | None]:
 
 
 def find_command(name: str):
-    """The command called ``name``: a built-in command module, or the object a plugin registered.
+    """The command called ``name``: the object (or module) its registry entry's factory returns.
 
     ConfigError for an unknown name, PluginError for a registered command that is unusable.
     """
-    builtin = builtin_commands()
-    for mod in builtin:
-        if mod.NAME == name:
-            return mod
     registry = plugin_context().commands
     if name not in registry:
-        known = sorted([m.NAME for m in builtin] + registry.names())
+        known = registry.names()
         close = difflib.get_close_matches(name, known, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(f"unknown command {name!r}{hint}; known: {', '.join(known)}")
     entry = registry.get(name)
-    obj, problem = resolve_plugin_command(entry, {m.NAME for m in builtin})
+    obj, problem = resolve_command(entry)
     if problem:
         raise PluginError(f"command {name!r} ({entry.source}): {problem}")
     return obj

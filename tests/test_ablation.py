@@ -190,12 +190,12 @@ class _BuildPlugin:
 
 
 def test_command_artifact_runs_a_registered_command(tmp_path, monkeypatch, capsys):
-    import featrecon.commands as commands
     from featrecon.ablation.planner import artifact_output
     from featrecon.ablation.steps import execute_step
+    from featrecon.plugins import load_plugins, manager
 
-    real = commands.load_plugins
-    monkeypatch.setattr(commands, "load_plugins", lambda warn=True: real(extra=[("build", _BuildPlugin())], warn=warn))
+    # this process's plugin context, with one more plugin that registers a command
+    monkeypatch.setattr(manager, "_context", load_plugins(extra=[("build", _BuildPlugin())], warn=False))
     (tmp_path / "c.yaml").write_text("{}\n")
     doc = {"rows": {"nyuv2_feat": {"weights": "thing", "config": "c.yaml"}},
            "artifacts": {"gdata": {"kind": "render_posed_rgbd", "sequences": 1, "frames": 2, "width": 32,

@@ -12,6 +12,7 @@ for each of theirs as well.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,6 +33,9 @@ LAYERS = [
     ("featrecon.demo",),
 ]
 LAYER = {pkg: i for i, names in enumerate(LAYERS) for pkg in names}
+
+#: a string that is a whole dotted module name of featrecon: the checks count it as an import of that module
+MODULE_NAME = re.compile(r"^featrecon(_plugins)?(\.[A-Za-z_]\w*)+$")
 
 #: where function-local imports need no comment (they keep ``featrecon --help`` free of torch)
 LAZY_EXEMPT = ("featrecon/cli/", "featrecon/data/builtin.py")
@@ -83,6 +87,9 @@ def _imports(path: Path, base: Path):
                                for a in child.names]
                 for t in dict.fromkeys(targets):
                     out.append((t, child.lineno, in_function, ast.unparse(child)))
+            elif isinstance(child, ast.Constant) and isinstance(child.value, str) and MODULE_NAME.match(child.value):
+                # a module named by a string (importlib.import_module, a package prefix): an import all the same
+                out.append((child.value, child.lineno, in_function, repr(child.value)))
             visit(child, local)
 
     visit(tree, False)
@@ -161,6 +168,8 @@ def _unexplained_lazy_imports(base: Path, exempt=(), root: Path = ROOT) -> list[
         _, imports = _imports(path, base)
         for target, line, local, stmt in imports:
             if not local or target.split(".")[0] not in ("featrecon", "featrecon_plugins"):
+                continue
+            if stmt.startswith(("'", '"')):  # a module-name string: the layer and cycle checks see it
                 continue
             if (rel, _package_of(target)) in PENDING:
                 continue

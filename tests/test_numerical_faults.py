@@ -203,9 +203,10 @@ class FaultPlugin:
 
 @pytest.fixture
 def fault_plugin(monkeypatch):
-    """Trainers built by the CLI in this process see the 'fault' feature."""
-    import featrecon.training.trainer as trainer_mod
-    monkeypatch.setattr(trainer_mod, "load_plugins", lambda: load_plugins(extra=[("fault", FaultPlugin())]))
+    """The CLI in this process (its config, its trainer) sees the 'fault' feature: the process's plugin context
+    has the plugin too."""
+    from featrecon.plugins import manager
+    monkeypatch.setattr(manager, "_context", load_plugins(extra=[("fault", FaultPlugin())]))
 
 
 @pytest.mark.slow

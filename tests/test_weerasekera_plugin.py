@@ -275,9 +275,6 @@ def _old_config(**descriptor) -> dict:
 
 
 def test_train_descriptor_is_a_plugin_command(capsys):
-    from featrecon.commands import builtin_commands
-
-    assert "train-descriptor" not in {m.NAME for m in builtin_commands()}
     entry = load_plugins().commands.get("train-descriptor")
     assert entry.plugin == "weerasekera" and entry.factory().NAME == "train-descriptor"
     with pytest.raises(SystemExit) as exc:

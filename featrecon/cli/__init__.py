@@ -1,14 +1,13 @@
 """``featrecon <command>``: one module per built-in command in this package, plus plugin commands.
 
-Each built-in command module (listed in :data:`featrecon.commands.COMMANDS`, where the command
-lookup shared with the ablation and the demo lives) defines ``NAME``, ``HELP``,
-``add_arguments(parser)`` and ``run(args) -> int``. After them come the commands that plugins
-register through the ``featrecon_register_commands`` hook (:mod:`featrecon.plugins`): the
-registry holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)``
-and ``run(args) -> int``; the factory is called only here, while the parser is built. A plugin
-command whose name a built-in already has, whose factory raises, or whose object lacks one of
-those attributes is skipped with one line ``warning: plugin command NAME (DISTRIBUTION): reason``
-on stderr; the others still work. Every command, built-in or plugin, also gets
+Every command comes from the ``featrecon_register_commands`` hook's registry
+(:mod:`featrecon.plugins`): featrecon's own (:mod:`featrecon.cli.builtin`, one module each with
+``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``) first, then the plugins'.
+The registry holds ``factory()`` -> an object or module with ``HELP``, ``add_arguments(parser)``
+and ``run(args) -> int``; the factory is called while the parser is built. A plugin command
+whose name a built-in already has, whose factory raises, or whose object lacks one of those
+attributes is skipped with one line ``warning: plugin command NAME (DISTRIBUTION): reason`` on
+stderr; the others still work. Every command, built-in or plugin, also gets
 ``--set key=value`` (config overrides) and ``--debug`` (show tracebacks), and the same error
 handling: user errors (:class:`featrecon.errors.FeatreconError`) and OS errors (unwritable
 output, disk full) print one line ``error: ...`` and exit with status 2; a closed stdout pipe
@@ -21,7 +20,7 @@ import os
 import sys
 
 from featrecon import __version__
-from featrecon.commands import add_common_arguments, builtin_commands, help_epilog, resolve_plugin_command
+from featrecon.commands import SHADOWED, add_common_arguments, help_epilog, resolve_command
 from featrecon.errors import FeatreconError
 from featrecon.plugins import plugin_context
 from featrecon.runtime import configure_cpu
@@ -35,24 +34,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     parser.add_argument("--version", action="version", version=f"featrecon {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for mod in builtin_commands():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP, epilog=help_epilog(mod),
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
-        mod.add_arguments(p)
-        add_common_arguments(p, getattr(mod, "SET_HELP", None))
-        p.set_defaults(_run=mod.run)
-    _add_plugin_commands(sub)
+    _add_commands(sub)
     return parser
 
 
-def _add_plugin_commands(sub) -> None:
-    """Add the commands registered through ``featrecon_register_commands``, skipping bad ones."""
-    taken = set(sub.choices)  # the built-in commands
-    for entry in plugin_context().commands.entries():
+def _add_commands(sub) -> None:
+    """Add every registered command (featrecon's own first), skipping and warning about bad ones."""
+    registry = plugin_context().commands
+    for entry in registry.shadowed:
+        print(f"warning: plugin command {entry.name} ({entry.source}): {SHADOWED}", file=sys.stderr)
+    for entry in registry.entries():
         def skip(reason: str) -> None:
             print(f"warning: plugin command {entry.name} ({entry.source}): {reason}", file=sys.stderr)
 
-        obj, problem = resolve_plugin_command(entry, taken)
+        obj, problem = resolve_command(entry)
         if problem:
             skip(problem)
             continue
@@ -68,7 +63,6 @@ def _add_plugin_commands(sub) -> None:
             skip(f"add_arguments raised {type(exc).__name__}: {' '.join(str(exc).split())}")
             continue
         p.set_defaults(_run=obj.run)
-        taken.add(entry.name)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -1,6 +1,6 @@
 """``featrecon plugins``: list registered features, datasets, loss terms, commands and config sections with their
 origin."""
-from featrecon.commands import builtin_commands, resolve_plugin_command
+from featrecon.commands import SHADOWED, resolve_command
 from featrecon.plugins import plugin_context
 
 NAME = "plugins"
@@ -30,9 +30,9 @@ def _describe(entry) -> tuple:
     return md.get("channels", "?"), md.get("stride", "?"), md.get("trainable", "?")
 
 
-def _command_row(entry, builtin: set) -> tuple[tuple, bool]:
+def _command_row(entry, shadowed: bool = False) -> tuple[tuple, bool]:
     """((name, distribution, help text or why the command line skips it), skipped)."""
-    obj, problem = resolve_plugin_command(entry, builtin)
+    obj, problem = (None, SHADOWED) if shadowed else resolve_command(entry)
     text = f"(skipped: {problem})" if problem else str(entry.metadata.get("help", obj.HELP))
     return (entry.name, entry.source, " ".join(text.split())), problem is not None
 
@@ -62,11 +62,10 @@ def run(args) -> int:
     else:
         print("loss terms: none")
     print()
-    commands = plugins.commands.entries()
+    commands = [(e, False) for e in plugins.commands.entries()] + [(e, True) for e in plugins.commands.shadowed]
     skipped = False
     if commands:
-        builtin = {mod.NAME for mod in builtin_commands()}
-        cmd_rows, flags = zip(*(_command_row(e, builtin) for e in commands))
+        cmd_rows, flags = zip(*(_command_row(e, shadowed) for e, shadowed in commands))
         skipped = any(flags)  # the command line skips it (and warns): as worth a non-zero status as a failure
         _print_table([("command", "distribution", "description"), *cmd_rows])
     else:

@@ -78,9 +78,30 @@ class LossTermRegistry(_Registry):
 
 class CommandRegistry(_Registry):
     """``featrecon <name>`` sub-commands: ``factory()`` -> an object (or module) with ``HELP``,
-    ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.commands`)."""
+    ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.commands`).
+
+    Entries keep their registration order (featrecon's own first: the order of ``featrecon
+    --help``). A command of another distribution named like one of featrecon's is not an error
+    that stops its plugin's other commands: it is kept in :attr:`shadowed` (the command line warns
+    and skips it)."""
 
     kind = "command"
+    BUILTIN_SOURCE = "featrecon"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.shadowed: list[RegistryEntry] = []
+
+    def add(self, name: str, factory: Callable[..., Any], **metadata: Any) -> None:
+        other = self._entries.get(name) if isinstance(name, str) else None
+        if other is not None and other.source == self.BUILTIN_SOURCE and self._source[0] != self.BUILTIN_SOURCE:
+            if callable(factory):
+                self.shadowed.append(RegistryEntry(name, factory, self._source[0], self._source[1], dict(metadata)))
+                return
+        super().add(name, factory, **metadata)
+
+    def entries(self) -> list[RegistryEntry]:
+        return list(self._entries.values())
 
 
 class ConfigSectionRegistry(_Registry):
