@@ -85,6 +85,8 @@ def _imports(path: Path, base: Path):
                 if mod in ("featrecon", "featrecon_plugins"):  # `from featrecon import cli`: the submodule
                     targets = [f"{mod}.{a.name}" if mod == "featrecon" and _is_submodule(f"{mod}.{a.name}") else mod
                                for a in child.names]
+                if mod == "bench":  # `from bench import objectives`: the script module
+                    targets = [f"bench.{a.name}" for a in child.names]
                 for t in dict.fromkeys(targets):
                     out.append((t, child.lineno, in_function, ast.unparse(child)))
             elif isinstance(child, ast.Constant) and isinstance(child.value, str) and MODULE_NAME.match(child.value):
@@ -212,3 +214,24 @@ def test_the_checks_see_relative_and_function_local_imports(tmp_path):
         "featrecon/evaluation/x.py:5: from featrecon.training import loop"]
     (pkg / "x.py").write_text(body.replace("def f():\n", "def f():\n    # lazy: a reason\n"))
     assert _unexplained_lazy_imports(tmp_path / "featrecon", root=tmp_path) == []
+
+
+def test_bench_modules_import_no_circle():
+    """``bench/`` scripts may share helpers, but no two of them import each other (deferred imports included)."""
+    bench = ROOT / "bench"
+    succ: dict = {}
+    for path in sorted(bench.glob("*.py")):
+        module, imports = _imports(path, bench)
+        succ[module] = {t for t, *_ in imports if t.startswith("bench.") and t != module}
+    cycles = []
+
+    def walk(node, stack):
+        for nxt in sorted(succ.get(node, ())):
+            if nxt in stack:
+                cycles.append(" -> ".join(stack[stack.index(nxt):] + [nxt]))
+            elif len(stack) < len(succ):
+                walk(nxt, stack + [nxt])
+
+    for node in succ:
+        walk(node, [node])
+    assert len(succ) > 3 and not cycles, cycles
