@@ -138,6 +138,13 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | os.P
 
 # ------------------------------------------------------------------ RNG states
 
+def seed_all(seed: int) -> None:
+    """Seed torch, numpy and Python's ``random`` with ``seed``: every trainer starts the same way."""
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
 def rng_state() -> dict:
     """Torch, numpy and Python RNG states as plain types / tensors."""
     np_state = np.random.get_state()

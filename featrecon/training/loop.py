@@ -16,12 +16,14 @@ and plugin trainers alike).
   ``limit`` consecutive ones stop the run;
 * :class:`Throughput` and the cadence helpers :func:`every`, :func:`is_log_step`,
   :func:`is_ckpt_step`;
-* :func:`optimizer_step` and :func:`run_step_loop` -- the whole step loop of a plugin trainer
-  (progress bar, logs, non-finite steps, checkpoints, signals).
+* :class:`BufferSnapshot`, :func:`optimizer_step` and :func:`run_step_loop` -- the whole step loop
+  of a plugin trainer (progress bar, logs, non-finite steps with their BatchNorm statistics put
+  back, checkpoints, signals).
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -38,7 +40,8 @@ from featrecon.training.run_info import write_run_info
 from featrecon.training.tensorboard import EventLog
 
 __all__ = ["guard_run_dir", "open_run", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl",
-           "BadSteps", "Throughput", "every", "is_log_step", "is_ckpt_step", "optimizer_step", "run_step_loop"]
+           "BadSteps", "Throughput", "every", "is_log_step", "is_ckpt_step", "BufferSnapshot", "optimizer_step",
+           "run_step_loop"]
 
 
 # ------------------------------------------------------------------ run directory
@@ -214,13 +217,36 @@ def is_ckpt_step(step: int, ckpt_every: int, total: int) -> bool:
 
 # ------------------------------------------------------------------ a plugin trainer's loop
 
+class BufferSnapshot:
+    """The buffers of ``modules`` (BatchNorm statistics) saved before a forward pass with :meth:`save`
+    and put back with :meth:`restore` when its step is skipped: a non-finite batch must not poison
+    the running statistics."""
+
+    def __init__(self, *modules) -> None:
+        self.buffers = [b for m in modules for b in m.buffers()]
+        self._saved: list = []
+
+    def save(self) -> None:
+        self._saved = [b.detach().clone() for b in self.buffers]
+
+    def restore(self, keep=None) -> None:
+        """Put the saved values back (``keep``: a 0-d bool tensor; where true the new values stay,
+        without a host sync)."""
+        with torch.no_grad():
+            for b, old in zip(self.buffers, self._saved):
+                b.copy_(old if keep is None else torch.where(keep, b, old))
+
+
 def optimizer_step(loss, optimizer, params) -> bool:
-    """``backward`` and ``optimizer.step()`` when the loss and every gradient are finite; False (no step) otherwise."""
+    """``backward`` and ``optimizer.step()`` when the loss and the gradient are finite; False (no step)
+    otherwise. One host sync: the loss and the total gradient norm are checked together."""
     optimizer.zero_grad(set_to_none=True)
-    ok = bool(torch.isfinite(loss))
-    if ok:
-        loss.backward()
-        ok = all(bool(torch.isfinite(p.grad).all()) for p in params if p.grad is not None)
+    loss.backward()
+    params = [p for p in params if p.grad is not None]
+    ok = torch.isfinite(loss.detach())
+    if params:
+        ok = ok & torch.isfinite(torch.nn.utils.clip_grad_norm_(params, math.inf, foreach=True))
+    ok = bool(ok)
     if ok:
         optimizer.step()
     return ok
@@ -228,7 +254,7 @@ def optimizer_step(loss, optimizer, params) -> bool:
 
 def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step: int, log_every: int,
                   ckpt_every: int, step_fn, record_fn, postfix_fn=None, after_step=None,
-                  what: str = "loss") -> bool:
+                  what: str = "loss", buffers: BufferSnapshot | None = None) -> bool:
     """Run ``step_fn`` on every batch of ``loader``; True when a signal stopped it before ``total``.
 
     ``trainer`` has ``step`` and ``samples`` (advanced here), ``bad`` (:class:`BadSteps`),
@@ -239,7 +265,8 @@ def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step
     ones stop the run with an error naming ``what``. At log steps ``record_fn(stats, rate)`` gives the
     ``metrics.jsonl`` record (``step`` and ``bad_steps`` are added; ``rate``: samples/s) and
     ``postfix_fn(record)`` the progress bar's postfix. ``after_step()`` runs after every step
-    (e.g. validation), then the checkpoint cadence ``ckpt_every``.
+    (e.g. validation), then the checkpoint cadence ``ckpt_every``. ``buffers``: saved before every
+    step and restored when it was skipped (the depth-VO trainer's policy).
     """
     out = Path(trainer.out)
     speed = Throughput(trainer.step, samples_per_step)
@@ -250,7 +277,11 @@ def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step
             log = JsonlLog(out / "metrics.jsonl", events=EventLog(out))
             trainer.events = log.events
             for batch in loader:
+                if buffers is not None:
+                    buffers.save()
                 ok, stats = step_fn(batch)
+                if not ok and buffers is not None:
+                    buffers.restore()
                 if trainer.bad.record(ok, trainer.step + 1):
                     raise FeatreconError(f"{trainer.bad.streak} consecutive steps with a non-finite {what} or gradient "
                                          f"(step {trainer.step + 1}); last checkpoint: {out / LATEST}")

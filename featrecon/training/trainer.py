@@ -17,14 +17,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
+from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
                                            save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
@@ -38,8 +36,8 @@ from featrecon.plugins import plugin_context
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
 from featrecon.training.health import CollapseMonitor, training_health
-from featrecon.training.loop import (BadSteps, JsonlLog, StopSignals, Throughput, append_jsonl, every, guard_run_dir,
-                                     is_ckpt_step, is_log_step, progress_bar, start_run)
+from featrecon.training.loop import (BadSteps, BufferSnapshot, JsonlLog, StopSignals, Throughput, append_jsonl, every,
+                                     guard_run_dir, is_ckpt_step, is_log_step, progress_bar, start_run)
 from featrecon.training.panels import training_panel, write_png
 from featrecon.training.tensorboard import EventLog
 from featrecon.training.sampler import ResumableBatchSampler
@@ -76,9 +74,7 @@ class Trainer:
             torch.use_deterministic_algorithms(True)
             torch.backends.cudnn.benchmark = False
         flush_denormals(cfg.train.flush_denormal)
-        torch.manual_seed(cfg.train.seed + self.rank)
-        random.seed(cfg.train.seed + self.rank)  # numpy / python RNGs too: same seed, same run
-        np.random.seed(cfg.train.seed + self.rank)
+        seed_all(cfg.train.seed + self.rank)
         self.step = 0
         self.samples = 0  # global samples consumed (sampler position)
         self.bad = BadSteps(cfg.train.max_bad_steps)  # the checked path's streak; total = bad_steps
@@ -300,10 +296,10 @@ class Trainer:
         self._bad_base = self.bad_steps  # bad steps before this run segment (resume)
         speed = Throughput(self.step, gbs)
         self.system.train()
-        buffers = list(self.system.buffers())  # BatchNorm statistics: restored when a step is skipped
+        buffers = BufferSnapshot(self.system)  # BatchNorm statistics: restored when a step is skipped
         try:
             for batch in loader:
-                saved_buffers = [b.detach().clone() for b in buffers]
+                buffers.save()
                 batch = _to_device(batch, self.device)
                 if cfg.channels_last:
                     batch = {k: (v.contiguous(memory_format=torch.channels_last) if torch.is_tensor(v) and v.dim() == 4
@@ -311,9 +307,9 @@ class Trainer:
                 with autocast_context(self.device, cfg.amp):
                     total, terms, out = self.model(batch)
                 if self.sync_free:
-                    self._step_sync_free(total, terms, buffers, saved_buffers)
+                    self._step_sync_free(total, terms, buffers)
                 else:
-                    self._step_checked(total, terms, buffers, saved_buffers)
+                    self._step_checked(total, terms, buffers)
                 if isinstance(self.scheduler, (torch.optim.lr_scheduler.StepLR, torch.optim.lr_scheduler.LambdaLR)):
                     self.scheduler.step()
                 if is_log_step(self.step, cfg.log_every, cfg.steps):
@@ -364,25 +360,21 @@ class Trainer:
         self.step += 1
         self.samples += self.cfg.train.batch_size * self.world
 
-    def _step_sync_free(self, total, terms, buffers, saved_buffers) -> None:
+    def _step_sync_free(self, total, terms, buffers: BufferSnapshot) -> None:
         ok = self._apply_step_sync_free(total)
-        with torch.no_grad():  # a skipped step leaves the BatchNorm statistics as they were
-            for b, old in zip(buffers, saved_buffers):
-                b.copy_(torch.where(ok, b, old))
+        buffers.restore(keep=ok)  # a skipped step leaves the BatchNorm statistics as they were
         self._advance()
         self.health.update(ok, self.step)
         if self._is_check_step():
             self._check_health(terms)
 
-    def _step_checked(self, total, terms, buffers, saved_buffers) -> None:
+    def _step_checked(self, total, terms, buffers: BufferSnapshot) -> None:
         bad_term = self._apply_step(total, terms)
         self._advance()
         too_many = self.bad.record(bad_term is None, self.step)  # counts the bad step into bad_steps
         if bad_term is None:
             return
-        with torch.no_grad():  # a NaN batch must not poison the running statistics
-            for b, old in zip(buffers, saved_buffers):
-                b.copy_(old)
+        buffers.restore()  # a NaN batch must not poison the running statistics
         if too_many:
             raise NumericalFault(f"{self.bad.streak} consecutive steps with non-finite {bad_term} "
                                  f"(step {self.step}, last finite step {self.bad.last_good}); "

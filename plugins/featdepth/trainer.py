@@ -20,14 +20,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
+from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
                                   save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
-from featrecon.training.loop import BadSteps, StopSignals, open_run, optimizer_step, run_step_loop, start_run
+from featrecon.training.loop import (BadSteps, BufferSnapshot, StopSignals, open_run, optimizer_step, run_step_loop,
+                                     start_run)
 from featrecon.training.panels import colorize, label_tile, rgb_u8, write_png
 from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
@@ -53,7 +54,7 @@ class FeatDepthTrainer:
             raise ConfigError(f"data.dataset={cfg.data.dataset}: the training split has no samples")
         flush_denormals(cfg.train.flush_denormal)
         f = cfg.featdepth
-        torch.manual_seed(f.seed)
+        seed_all(f.seed)  # torch, numpy and random, as the depth-VO trainer
         self.net = FeatDepthAutoencoder(f.channels).to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=f.lr)
         self.step, self.samples, self.last = 0, 0, {}
@@ -112,7 +113,7 @@ class FeatDepthTrainer:
             return ok, {"loss": loss, **stats}
 
         interrupted = run_step_loop(
-            self, loader, total=f.steps, command=COMMAND, samples_per_step=f.batch_size,
+            self, loader, total=f.steps, command=COMMAND, samples_per_step=f.batch_size, buffers=BufferSnapshot(self.net),
             log_every=cfg.train.log_every, ckpt_every=cfg.train.ckpt_every, step_fn=step_fn,
             record_fn=lambda stats, rate: {**stats, "lr": f.lr, "samples_per_s": rate},
             postfix_fn=lambda r: {"rec": f"{r['rec']:.4f}", "dis": f"{r['dis']:.3f}", "cvt": f"{r['cvt']:.3f}",

@@ -47,7 +47,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import Subset
 
-from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state,
+from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
                                            save_checkpoint, set_rng_state)
 from featrecon.config import Config, to_dict
 from featrecon.data.loader import SignalSafeDataLoader
@@ -56,8 +56,8 @@ from featrecon.data.tum import TumRGBDPairs
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
-from featrecon.training.loop import (BadSteps, StopSignals, append_jsonl, every, open_run, optimizer_step,
-                                     run_step_loop, start_run)
+from featrecon.training.loop import (BadSteps, BufferSnapshot, StopSignals, append_jsonl, every, open_run,
+                                     optimizer_step, run_step_loop, start_run)
 from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon_plugins.weerasekera.loss import (COSTS, descriptor_loss, inverse_depth_hypotheses, matching_loss,
@@ -126,7 +126,7 @@ class DescriptorTrainer:
             k = min(int(val_pairs), n)
             self.val_ds = Subset(self.val_ds, sorted({round(i * (n - 1) / max(k - 1, 1)) for i in range(k)}))
         flush_denormals(cfg.train.flush_denormal)
-        torch.manual_seed(cfg.descriptor.seed)
+        seed_all(cfg.descriptor.seed)  # torch, numpy and random, as the depth-VO trainer
         self.net = WeerasekeraDescriptor().to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.descriptor.lr)
         self.gen = torch.Generator().manual_seed(cfg.descriptor.seed)
@@ -230,7 +230,7 @@ class DescriptorTrainer:
                 self._validate()
 
         interrupted = run_step_loop(
-            self, loader, total=d.steps, command=COMMAND, samples_per_step=d.batch_size,
+            self, loader, total=d.steps, command=COMMAND, samples_per_step=d.batch_size, buffers=BufferSnapshot(self.net),
             log_every=cfg.train.log_every, ckpt_every=cfg.train.ckpt_every, step_fn=step_fn,
             record_fn=lambda st, rate: {**st, "lr": d.lr, "pairs_per_s": rate}, after_step=after_step,
             postfix_fn=lambda r: {"loss": f"{r['loss']:.4g}", "acc": _fmt(r[f"acc_l{d.levels[0]}"]),
