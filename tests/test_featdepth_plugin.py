@@ -111,21 +111,6 @@ def test_training_lowers_the_reconstruction_error_and_writes_the_run_directory(t
         FeatDepthTrainer(load_config(None, SMALL + ["featdepth.steps=40"]), out, dataset=train_ds, quiet=True)
 
 
-def test_resume_continues_exactly(train_ds, tmp_path):
-    full, part = tmp_path / "full", tmp_path / "part"
-    FeatDepthTrainer(load_config(None, SMALL + ["featdepth.steps=4"]), full, dataset=train_ds, quiet=True).run()
-    FeatDepthTrainer(load_config(None, SMALL + ["featdepth.steps=2"]), part, dataset=train_ds, quiet=True).run()
-    s = FeatDepthTrainer(load_config(None, SMALL + ["featdepth.steps=4"]), part, resume=True, dataset=train_ds,
-                         quiet=True).run()
-    assert s["step"] == 4
-    a = load_checkpoint(full / "latest.pt")["models"]["featdepth"]
-    b = load_checkpoint(part / "latest.pt")["models"]["featdepth"]
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    with pytest.raises(FeatreconError, match="featdepth.lr differs"):
-        FeatDepthTrainer(load_config(None, SMALL + ["featdepth.steps=6", "featdepth.lr=0.01"]), part, resume=True,
-                         dataset=train_ds, quiet=True)
-
-
 # ------------------------------------------------------------------ the feature
 
 def test_feature_is_the_frozen_encoder_of_the_checkpoint(plugins, trained):

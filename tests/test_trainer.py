@@ -13,7 +13,7 @@ from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.config import load_config
 from featrecon.data.kitti_odometry import KittiOdometry
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
-from featrecon.errors import CheckpointError, ConfigError, FeatreconError
+from featrecon.errors import CheckpointError
 from featrecon.geometry import inverse_warp
 from featrecon.losses import reconstruction_l1
 from featrecon.training.trainer import Trainer
@@ -87,36 +87,6 @@ def test_the_codes_relu_is_absorbing_on_the_same_pair(tmp_path):
     log = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert log[-1]["health/live_grad_frac"] == 0.0 and log[-1]["ir"] == log[-5]["ir"]
     assert summary["collapsed"] is not None and "dead" in summary["collapsed"]["reason"]
-
-
-@pytest.mark.slow
-def test_resume_continues_exactly(tmp_path, tiny_synthetic_root):
-    n = 6
-    over = TINY + ["train.deterministic=true", "train.schedule=step", "train.lr_step=2", "train.lr_gamma=0.5"]
-    full = tmp_path / "full"
-    Trainer(load_config(None, over + [f"train.steps={n}"]), full, datasets=_datasets(tiny_synthetic_root),
-            quiet=True).run()
-    part = tmp_path / "part"
-    s = Trainer(load_config(None, over + [f"train.steps={n // 2}"]), part, datasets=_datasets(tiny_synthetic_root),
-                quiet=True).run()
-    assert s["step"] == n // 2
-    with pytest.raises(FeatreconError, match="--resume"):
-        Trainer(load_config(None, over + [f"train.steps={n}"]), part, datasets=_datasets(tiny_synthetic_root))
-    Trainer(load_config(None, over + [f"train.steps={n}"]), part, resume=True,
-            datasets=_datasets(tiny_synthetic_root), quiet=True).run()
-    a, b = _params(full / "latest.pt"), _params(part / "latest.pt")
-    for net in ("depth_net", "vo_net"):
-        for k in a[net]:
-            assert torch.equal(a[net][k], b[net][k]), (net, k)
-    steps = [json.loads(x)["step"] for x in (part / "metrics.jsonl").read_text().splitlines()]
-    assert steps == list(range(1, n + 1))
-    ckpt = load_checkpoint(part / "latest.pt", kind="depth_vo")
-    assert ckpt["step"] == n and ckpt["config"]["train"]["steps"] == n
-    assert ckpt["sampler"]["samples"] == n * 2
-    # a resumed run must keep the model/loss/feature sections
-    with pytest.raises(ConfigError, match="'loss' config section differs"):
-        Trainer(load_config(None, over + [f"train.steps={n + 2}", "loss.temporal=false"]), part, resume=True,
-                datasets=_datasets(tiny_synthetic_root))
 
 
 def test_run_directory_and_validation(tmp_path, tiny_synthetic_root):

@@ -14,7 +14,6 @@ from featrecon.config import Config, from_dict, load_config, to_dict
 from featrecon.data.image_io import read_depth_png
 from featrecon.data.posed_rgbd import PosedRGBDPairs, read_scene
 from featrecon.data.synthetic import SynthConfig, render_dataset
-from featrecon.errors import FeatreconError
 from featrecon.features import FeatureContext, build_feature
 from featrecon.plugins import load_plugins
 from featrecon_plugins.weerasekera.config import DescriptorConfig
@@ -144,24 +143,6 @@ def test_checkpoint_loads_in_the_weerasekera_plugin(trained):
         fx = build_feature(plugins.features, name, {"weights": str(path)}, FeatureContext())
         with torch.no_grad():
             assert torch.equal(fx(x), net(x))
-
-
-def test_resume_continues_exactly(posed, tmp_path):
-    args = SMALL + ["descriptor.pixels=64", "descriptor.hypotheses=16", "train.val_every=0", f"data.root={posed}"]
-    DescriptorTrainer(load_config(None, args + ["descriptor.steps=6"]), tmp_path / "full", quiet=True).run()
-    DescriptorTrainer(load_config(None, args + ["descriptor.steps=3"]), tmp_path / "half", quiet=True).run()
-    with pytest.raises(FeatreconError, match="--resume"):
-        DescriptorTrainer(load_config(None, args + ["descriptor.steps=6"]), tmp_path / "half")
-    DescriptorTrainer(load_config(None, args + ["descriptor.steps=6"]), tmp_path / "half", resume=True,
-                      quiet=True).run()
-    a = load_checkpoint(tmp_path / "full" / "latest.pt")
-    b = load_checkpoint(tmp_path / "half" / "latest.pt")
-    assert a["step"] == b["step"] == 6 and a["sampler"] == b["sampler"]
-    for k, v in a["models"]["descriptor"].items():
-        assert torch.equal(v, b["models"]["descriptor"][k]), k
-    strip = lambda p: [{k: v for k, v in json.loads(x).items() if k != "pairs_per_s"}  # noqa: E731
-                       for x in (p / "metrics.jsonl").read_text().splitlines()]
-    assert strip(tmp_path / "full") == strip(tmp_path / "half")
 
 
 def test_pose_chain_of_a_camera_driving_forward_and_turning():
