@@ -426,6 +426,28 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+def apply_override(cfg: Config, text: str, explicit: set | None = None) -> str:
+    """Apply one ``--set KEY=VALUE`` to ``cfg``: the one grammar of every command. Returns the key.
+
+    The value is YAML, except for a text field (kept as typed: sequence ``09`` stays ``"09"``, and
+    ``[01]`` for a list of names is ``["01"]``, not ``[1]``); ``feature.NAME`` of a key the core
+    feature section lacks goes to the feature's own options (``feature.options.NAME``).
+    """
+    key, value = parse_override(text)
+    typ = _field_type(key, cfg)
+    if typ in (str, list[str]):
+        raw = text.split("=", 1)[1].strip()
+        value = [v.strip().strip("'\"") for v in raw.strip("[]").replace(",", " ").split()] \
+            if typ == list[str] else raw
+    if key.startswith("feature.") and key.split(".")[1] not in _fields(FeatureConfig):
+        cfg.feature.options[key.split(".", 1)[1]] = value
+        if explicit is not None:
+            explicit.add(key)
+        return key
+    set_value(cfg, key, value, explicit, from_text=True)
+    return key
+
+
 # ------------------------------------------------------------- packaged configs
 
 #: The configs that ship with featrecon: the repository's configs/, installed as package featrecon_configs.
@@ -484,18 +506,7 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
     if updates:
         _merge(cfg, updates, "", "", explicit)
     for text in overrides or []:
-        key, value = parse_override(text)
-        typ = _field_type(key, cfg)
-        if typ in (str, list[str]):  # keep text as typed: sequence "09" stays "09"
-            raw = text.split("=", 1)[1].strip()
-            value = [v.strip().strip("'\"") for v in raw.strip("[]").replace(",", " ").split()] \
-                if typ == list[str] else raw
-        if key.startswith("feature.") and key.split(".")[1] not in _fields(FeatureConfig):
-            # plugin-specific feature options: feature.foo=1 -> feature.options.foo
-            cfg.feature.options[key.split(".", 1)[1]] = value
-            explicit.add(key)
-            continue
-        set_value(cfg, key, value, explicit, from_text=True)
+        apply_override(cfg, text, explicit)
     validate(cfg)
     cfg.explicit_keys = explicit  # type: ignore[attr-defined]
     return cfg

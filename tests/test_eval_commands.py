@@ -422,3 +422,18 @@ def test_results_are_written_before_pictures(setup, tmp_path, monkeypatch, capsy
     assert (tmp_path / "v" / "vo_metrics.json").is_file()
     err = capsys.readouterr().err
     assert "picture skipped (results written): depth_grid.png" in err and "00_trajectory.png" in err
+
+
+def test_eval_set_reads_text_as_train_set_does(setup):
+    """One --set grammar: ``data.test_sequences=[00]`` is sequence "00" for eval-depth as for train, not
+    the number 0 ("sequence(s) 0 not found")."""
+    from featrecon.config import load_config
+    from featrecon.evaluation.depth_eval import load_for_eval
+
+    text = "data.test_sequences=[00]"
+    cfg, *_ = load_for_eval(setup["ckpt"], overrides=[text, "eval.grid_frames=2"])
+    assert cfg.data.test_sequences == ["00"] == load_config(None, [text]).data.test_sequences
+    assert cfg.eval.grid_frames == 2
+    rc = main(["eval-depth", "--checkpoint", str(setup["ckpt"]), "--out", str(setup["base"] / "seq_set"),
+               "--set", text])
+    assert rc == 0

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from featrecon.config import parse_override, set_value, validate
+from featrecon.config import apply_override, parse_override, validate
 from featrecon.data.capabilities import capabilities, require
 from featrecon.data.detect import resolve_dataset
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
@@ -69,11 +69,10 @@ def load_for_eval(ckpt, device="cpu", overrides=None, dataset=None, data_root=No
     cfg, depth_net, vo_net = trained.cfg, trained.depth_net, trained.vo_net
     explicit: set = set()
     for text in overrides or []:
-        key, value = parse_override(text)
-        if not key.startswith(_OVERRIDABLE):
+        if not parse_override(text)[0].startswith(_OVERRIDABLE):
             raise ConfigError(f"--set {text}: only data.* and eval.* can be changed when evaluating "
                               f"{ckpt} (the networks come from the checkpoint)")
-        set_value(cfg, key, value, explicit, from_text=True)
+        apply_override(cfg, text, explicit)  # the same grammar as train's --set
     if dataset is not None:
         cfg.data.dataset = str(dataset)
         explicit.add("data.dataset")
