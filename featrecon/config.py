@@ -426,6 +426,40 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+ABSENT = object()  # a key one side of a config comparison lacks
+
+
+def first_difference(stored: Any, now: Any, defaults: Any = ABSENT, ignore: tuple = (),
+                     prefix: str = "") -> tuple[str, Any, Any] | None:
+    """The first dotted key whose value differs between two config trees (dicts as from :func:`to_dict`):
+    ``(key, stored value or ABSENT, value now)``, or None when they agree.
+
+    A key ``stored`` lacks counts as its value in ``defaults`` (the same tree for a fresh config, if
+    given): a field added to featrecon since is no difference. A key only ``stored`` has (a field
+    removed since) is ignored, and so are the top-level keys in ``ignore`` (e.g. ``steps``, which a
+    resume may raise). The one comparison of a resumed run and of the ablation's stale-run check.
+    """
+    if isinstance(stored, dict) and isinstance(now, dict):
+        defaults = defaults if isinstance(defaults, dict) else {}
+        for key in now:
+            if key in ignore:
+                continue
+            was = stored.get(key, defaults.get(key, ABSENT))
+            diff = first_difference(was, now[key], defaults.get(key, ABSENT), (), f"{prefix}{key}.")
+            if diff:
+                return diff
+        return None
+    if stored is ABSENT or stored != now:
+        return prefix[:-1], stored, now
+    return None
+
+
+def difference_text(diff: tuple[str, Any, Any], there: str = "there") -> str:
+    """``"key: X there, Y now"`` of a :func:`first_difference` result."""
+    key, was, now = diff
+    return f"{key}: {'absent' if was is ABSENT else repr(was)} {there}, {now!r} now"
+
+
 def apply_override(cfg: Config, text: str, explicit: set | None = None) -> str:
     """Apply one ``--set KEY=VALUE`` to ``cfg``: the one grammar of every command. Returns the key.
 

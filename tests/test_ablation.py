@@ -435,13 +435,21 @@ def test_quick_suite_end_to_end_killed_and_resumed(tmp_path, capsys):
 
 
 def test_stale_comparison_counts_a_missing_key_as_its_default():
-    from featrecon.ablation.steps import _first_difference
+    """The config comparison shared by resume and the stale-run check (featrecon.config.first_difference)."""
+    from featrecon.config import ABSENT, difference_text, first_difference
+
+    def _first_difference(stored, planned, defaults):
+        diff = first_difference(stored, planned, defaults)
+        return None if diff is None else difference_text(diff, "in the run")
 
     defaults = {"loss": {"terms": {"ir": 1}, "options": {}}, "featdepth": {"steps": 1000}}
     stored = {"loss": {"terms": {"ir": 1}, "options": {}}}  # written before the featdepth section existed
     assert _first_difference(stored, {**defaults}, defaults) is None
     planned = {"loss": {"terms": {"ir": 0, "automask": 1}, "options": {}}, "featdepth": {"steps": 1000}}
+    assert first_difference(stored, planned, defaults) == ("loss.terms.ir", 1, 0)
     assert _first_difference(stored, planned, defaults) == "loss.terms.ir: 1 in the run, 0 now"
     planned = {"loss": {"terms": {"ir": 1, "automask": 1}, "options": {}}}
+    assert first_difference(stored, planned, defaults) == ("loss.terms.automask", ABSENT, 1)
     assert _first_difference(stored, planned, defaults) == "loss.terms.automask: absent in the run, 1 now"
+    assert first_difference({"steps": 1, "lr": 2}, {"steps": 5, "lr": 2}, ignore=("steps",)) is None
     assert _first_difference({**stored, "gone": 3}, stored, defaults) is None  # a field removed since

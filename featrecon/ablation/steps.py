@@ -42,7 +42,7 @@ from featrecon.ablation.command_artifact import build_command_artifact
 from featrecon.ablation.log import LOG_NAME, log_event
 from featrecon.ablation.planner import artifact_output, dep_dir, run_dir
 from featrecon.ablation.suite import Suite
-from featrecon.config import dump_yaml, load_config
+from featrecon.config import difference_text, dump_yaml, first_difference, load_config
 from featrecon.data.capabilities import capabilities
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, FeatreconError
@@ -119,30 +119,6 @@ def _finished(path: Path) -> bool:
         return False
 
 
-_MISSING = object()
-
-
-def _first_difference(stored, planned, defaults, prefix: str = "") -> str | None:
-    """The first dotted key whose value differs between a stored and a planned config dict, or None.
-
-    A key the stored config lacks counts as its default (``defaults``, the same tree for a fresh
-    config): a field or section added to featrecon since is no difference, a loss term or option
-    added to the row is. A key only the stored config has (a field removed since) is ignored.
-    """
-    if isinstance(stored, dict) and isinstance(planned, dict):
-        defaults = defaults if isinstance(defaults, dict) else {}
-        for key in planned:
-            was = stored.get(key, defaults.get(key, _MISSING))
-            diff = _first_difference(was, planned[key], defaults.get(key, _MISSING), f"{prefix}{key}.")
-            if diff:
-                return diff
-        return None
-    if stored is _MISSING or stored != planned:
-        shown = "absent" if stored is _MISSING else repr(stored)
-        return f"{prefix[:-1]}: {shown} in the run, {planned!r} now"
-    return None
-
-
 def stale_runs(suite: Suite, out, steps) -> list[str]:
     """For each run step whose folder holds a run of another config: ``"<folder>: <first difference>"``.
 
@@ -160,9 +136,9 @@ def stale_runs(suite: Suite, out, steps) -> list[str]:
             planned = yaml.safe_load(dump_yaml(run_config(suite, out, step.row, step.seed)))
         except FeatreconError:
             continue  # not runnable now: reported as such
-        diff = _first_difference(yaml.safe_load(path.read_text()) or {}, planned, defaults)
+        diff = first_difference(yaml.safe_load(path.read_text()) or {}, planned, defaults)
         if diff:
-            found.append(f"{path.parent}: {diff}")
+            found.append(f"{path.parent}: {difference_text(diff, 'in the run')}")
     return found
 
 

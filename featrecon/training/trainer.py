@@ -24,7 +24,7 @@ import torch
 
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
                                            save_checkpoint, set_rng_state)
-from featrecon.config import Config, to_dict
+from featrecon.config import Config, difference_text, first_difference, to_dict
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.evaluation.vo_eval import dataset_vo_errors, has_sequences
@@ -186,9 +186,12 @@ class Trainer:
     def _load_resume(self, path: Path) -> None:
         ckpt = load_checkpoint(path, kind="depth_vo")
         stored = checkpoint_config(ckpt, path)
+        was, now = to_dict(stored), to_dict(self.cfg)
         for sec in _RESUME_SECTIONS:
-            if to_dict(stored)[sec] != to_dict(self.cfg)[sec]:
-                raise ConfigError(f"{path}: cannot resume: the '{sec}' config section differs from the stored run")
+            diff = first_difference(was[sec], now[sec], prefix=f"{sec}.")
+            if diff:
+                raise ConfigError(f"{path}: cannot resume: the '{sec}' config section differs from the stored run "
+                                  f"({difference_text(diff)})")
         load_state(self.system.depth_net, ckpt["models"]["depth_net"], "depth network", path)
         if self.system.vo_net is not None:
             load_state(self.system.vo_net, ckpt["models"]["vo_net"], "VO network", path)

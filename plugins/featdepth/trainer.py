@@ -22,7 +22,7 @@ import torch
 
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
                                   save_checkpoint, set_rng_state)
-from featrecon.config import Config, to_dict
+from featrecon.config import Config, difference_text, first_difference, to_dict
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
@@ -66,12 +66,10 @@ class FeatDepthTrainer:
 
     def _load_resume(self, path: Path) -> None:
         ckpt = load_checkpoint(path, kind=KIND)
-        stored = to_dict(checkpoint_config(ckpt, path))[KIND]
-        now = to_dict(self.cfg)[KIND]
-        for key in now:
-            if key != "steps" and stored[key] != now[key]:
-                raise ConfigError(f"{path}: cannot resume: featdepth.{key} differs from the stored run "
-                                  f"({stored[key]!r} there, {now[key]!r} now)")
+        diff = first_difference(to_dict(checkpoint_config(ckpt, path))[KIND], to_dict(self.cfg)[KIND],
+                                ignore=("steps",), prefix="featdepth.")  # a resume may only raise the steps
+        if diff:
+            raise ConfigError(f"{path}: cannot resume: {diff[0]} differs from the stored run ({difference_text(diff)})")
         load_state(self.net, ckpt["models"][KIND], KIND, path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         set_rng_state(ckpt["rng"])

@@ -49,7 +49,7 @@ from torch.utils.data import Subset
 
 from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
                                            save_checkpoint, set_rng_state)
-from featrecon.config import Config, to_dict
+from featrecon.config import Config, difference_text, first_difference, to_dict
 from featrecon.data.loader import SignalSafeDataLoader
 from featrecon.data.posed_rgbd import PosedRGBDPairs
 from featrecon.data.tum import TumRGBDPairs
@@ -139,12 +139,10 @@ class DescriptorTrainer:
 
     def _load_resume(self, path: Path) -> None:
         ckpt = load_checkpoint(path, kind="descriptor")
-        stored = to_dict(checkpoint_config(ckpt, path))["descriptor"]
-        now = to_dict(self.cfg)["descriptor"]
-        for key in now:
-            if key != "steps" and stored[key] != now[key]:
-                raise ConfigError(f"{path}: cannot resume: descriptor.{key} differs from the stored run "
-                                  f"({stored[key]!r} there, {now[key]!r} now)")
+        diff = first_difference(to_dict(checkpoint_config(ckpt, path))["descriptor"], to_dict(self.cfg)["descriptor"],
+                                ignore=("steps",), prefix="descriptor.")  # a resume may only raise the steps
+        if diff:
+            raise ConfigError(f"{path}: cannot resume: {diff[0]} differs from the stored run ({difference_text(diff)})")
         if ckpt.get("cost", "l1") != self.cost:
             raise ConfigError(f"{path}: cannot resume: the run used cost {ckpt.get('cost')!r}, not {self.cost!r}")
         load_state(self.net, ckpt["models"]["descriptor"], "descriptor", path)
