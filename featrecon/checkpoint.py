@@ -30,7 +30,9 @@ from featrecon.errors import CheckpointError, ConfigError
 from featrecon.io import atomic_write_bytes
 
 FORMAT = "featrecon-checkpoint"
-VERSION = 1
+#: 2 (2026-12-21): the stored config holds every field of its time, so a field it lacks takes today's
+#: default; version-1 checkpoints (earlier) get the rules of :func:`_migrate_config` first.
+VERSION = 2
 LATEST = "latest.pt"
 
 
@@ -80,8 +82,9 @@ def _unpickling_reason(exc: Exception) -> str:
     return next((ln for ln in lines if not ln.startswith(boiler)), lines[0] if lines else type(exc).__name__)
 
 
-def _migrate_config(stored: dict) -> dict:
-    """Stored configs of earlier versions -> the current keys (checkpoints stay loadable).
+def _migrate_config(stored: dict, version: int = 1) -> dict:
+    """The stored config of a checkpoint of format ``version`` -> the current keys (checkpoints stay
+    loadable). Version 2 needs nothing; a version-1 checkpoint was written while these changed:
 
     * ``loss.mask`` (bool) became ``loss.out_of_view``: true -> ``ignore``, false -> ``zeros``.
     * configs without ``model.bilinear_upsample`` / ``model.depth_activation`` were trained with the
@@ -89,6 +92,8 @@ def _migrate_config(stored: dict) -> dict:
       (``bilinear_gain=1``, plain ReLU) and a ReLU head on the learnable decoder (``relu``).
     * configs without ``model.vo_input`` fed the VO net ImageNet-normalised images (``imagenet``).
     """
+    if version >= 2:
+        return stored
     model = stored.get("model")
     if isinstance(model, dict) and "bilinear_upsample" not in model:
         stored = {**stored, "model": {**model, "bilinear_upsample": "interpolate", "bilinear_activation": "relu",
@@ -106,7 +111,8 @@ def _migrate_config(stored: dict) -> dict:
 
 def checkpoint_config(ckpt: dict, path: str | os.PathLike = "checkpoint") -> Config:
     try:
-        return from_dict(_migrate_config(ckpt["config"]), where=f"{path}: stored config: ")
+        return from_dict(_migrate_config(ckpt["config"], int(ckpt.get("version", 1))),
+                         where=f"{path}: stored config: ")
     except (KeyError, ConfigError) as exc:
         raise CheckpointError(f"{path}: stored config is unusable ({exc})") from None
 

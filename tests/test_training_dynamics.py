@@ -176,9 +176,24 @@ def test_old_checkpoint_configs_keep_their_decoder():
 
     stored = to_dict(Config())
     del stored["model"]["bilinear_upsample"], stored["model"]["depth_activation"]
-    migrated = _migrate_config(stored)["model"]
+    migrated = _migrate_config(stored, version=1)["model"]
     assert migrated["bilinear_upsample"] == "interpolate" and migrated["bilinear_gain"] == 1.0
     assert migrated["bilinear_activation"] == "relu" and migrated["depth_activation"] == "relu"
+    # the migration is keyed on the checkpoint's format version: a version-2 config is taken as written
+    assert _migrate_config(stored, version=2) == stored
+
+
+def test_checkpoint_config_migrates_by_the_stored_format_version(tmp_path):
+    from featrecon.checkpoint import VERSION, checkpoint_config, load_checkpoint, save_checkpoint
+    from featrecon.config import Config, to_dict
+
+    stored = to_dict(Config())
+    del stored["model"]["bilinear_gain"], stored["model"]["bilinear_upsample"]
+    save_checkpoint(tmp_path / "new.pt", {"kind": "depth_vo", "step": 0, "config": stored, "models": {}})
+    new = load_checkpoint(tmp_path / "new.pt")
+    assert new["version"] == VERSION == 2 and checkpoint_config(new).model.bilinear_gain == 2.0  # today's default
+    old = {**new, "version": 1}
+    assert checkpoint_config(old).model.bilinear_gain == 1.0  # the decoder of its time
 
 
 # ------------------------------------------------------------------ absorbing states
