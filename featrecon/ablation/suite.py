@@ -64,6 +64,7 @@ Errors are one line naming the suite file and the key.
 from __future__ import annotations
 
 import difflib
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,8 +99,6 @@ ARTIFACT_KINDS = {
 _TOP = ("suite", "description", "dataset", "device", "data_root", "seeds", "budget", "set", "rows", "artifacts",
         "eval")
 _ROW = ("config", "label", "set", "init_from", "weights", "reference", "start")
-_EVAL = {"depth": True, "caps": ["cap50", "cap80"], "set": [], "split_file": "", "batch_size": 4, "vo": "auto",
-         "vo_lengths": [], "vo_step": 10, "vo_sequences": [], "collapse_abs_rel": 1.0, "reference": ""}
 
 
 @dataclass
@@ -134,6 +133,11 @@ class EvalSpec:
     vo_sequences: list[str] = field(default_factory=list)
     collapse_abs_rel: float = 1.0
     reference: str = ""  # row of the paired comparison ("": each row's init_from, else the first row)
+
+
+def _eval_defaults() -> dict:
+    """``eval:`` keys of a suite file and their defaults: the fields of :class:`EvalSpec` (written once)."""
+    return dataclasses.asdict(EvalSpec())
 
 
 @dataclass
@@ -308,10 +312,11 @@ def _eval(path: Path, spec) -> EvalSpec:
         spec = {}
     if not isinstance(spec, dict):
         raise _err(path, "eval", f"expected a mapping, got {spec!r}")
+    defaults = _eval_defaults()
     for k in spec:
-        if k not in _EVAL:
-            raise _unknown(path, "eval.", k, _EVAL)
-    d = {**_EVAL, **spec}
+        if k not in defaults:
+            raise _unknown(path, "eval.", k, defaults)
+    d = {**defaults, **spec}
     if d["vo"] not in ("auto", True, False):
         raise _err(path, "eval.vo", f"expected auto, true or false, got {d['vo']!r}")
     lengths = d["vo_lengths"] or []
