@@ -2,7 +2,7 @@
 
 Writes ~20 KITTI-sized (1242x375) stereo frames of random-but-smooth texture in the
 kitti_odometry layout to a temp dir, then measures the samples/s that
-:class:`~featrecon.data.kitti_odometry.KittiOdometry` + :func:`make_dataloader` deliver
+:class:`~featrecon.data.kitti.odometry.KittiOdometry` + :func:`make_dataloader` deliver
 resized to 608x160 (batch 4) with 0 and 2 workers, and the samples/s one training step
 consumes: DepthNet (ResNet50-1by2 + bilinear decoder) on the reference view and VONet on
 (live, ref), forward + backward at batch 4, 608x160, on this CPU. Target: 2 workers
@@ -34,7 +34,7 @@ def _texture(rng: np.random.Generator) -> np.ndarray:
 
 def write_fixture(root: Path, frames: int = 20, seed: int = 0) -> Path:
     """KITTI odometry layout, one sequence "00" with ``frames`` stereo PNGs at 1242x375."""
-    from featrecon.data.kitti_files import write_calib, write_times
+    from featrecon.data.kitti.files import write_calib, write_times
 
     rng = np.random.default_rng(seed)
     d = root / "sequences" / "00"
@@ -51,7 +51,7 @@ def write_fixture(root: Path, frames: int = 20, seed: int = 0) -> Path:
 
 def loader_rate(root: Path, workers: int, epochs: int, batch: int = 4, width: int = 608, height: int = 160) -> float:
     """Samples/s of the seeded DataLoader over ``epochs`` passes (after one warm-up pass)."""
-    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.kitti.odometry import KittiOdometry
     from featrecon.data.loader import make_dataloader
 
     ds = KittiOdometry(root, ["00"], width=width, height=height)

@@ -14,7 +14,7 @@ from featrecon.cli import main
 from featrecon.config import load_config
 from featrecon.data.capabilities import DEFAULT, DatasetCapabilities, capabilities, require
 from featrecon.data.detect import detect_layouts, resolve_dataset
-from featrecon.data.kitti_files import read_poses
+from featrecon.data.kitti.files import read_poses
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, DataError, PluginError
 from featrecon.plugins import hookimpl, load_plugins
@@ -35,7 +35,7 @@ PLUGIN = """
 
 
     def factory(cfg, split, **kwargs):
-        from featrecon.data.kitti_odometry import KittiOdometry
+        from featrecon.data.kitti.odometry import KittiOdometry
 
         kwargs.setdefault("depth_gt", split != "train")
         return KittiOdometry(cfg.root, ["00"], cfg.width, cfg.height, name="fake_odo", **kwargs)

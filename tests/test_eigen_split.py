@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from featrecon.data import eigen_split
-from featrecon.data.kitti_raw import EIGEN_TEST_DRIVES, FrameRef, KittiRaw, parse_split_file
+from featrecon.data.kitti import eigen_split
+from featrecon.data.kitti.raw import EIGEN_TEST_DRIVES, FrameRef, KittiRaw, parse_split_file
 from featrecon.errors import DataError
 
 ROOT = Path(__file__).resolve().parents[1]

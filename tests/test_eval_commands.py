@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from featrecon.cli import main
 from featrecon.config import Config
-from featrecon.data.kitti_files import read_poses
+from featrecon.data.kitti.files import read_poses
 from featrecon.data.synthetic import SynthConfig, render_dataset
 
 FRAMES = 30
@@ -108,7 +108,7 @@ def test_eval_depth_cli(setup, capsys):
     assert float(row[4]) == pytest.approx(abs_rels[14], rel=1e-7)  # float32 evaluation vs float64 here
 
     # the saved prediction of frame 1 is the depth net's output on that frame
-    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.kitti.odometry import KittiOdometry
     from featrecon.models.loading import load_trained
 
     depth_net = load_trained(setup["ckpt"]).depth_net
@@ -152,7 +152,7 @@ def test_eval_vo_cli(setup, capsys):
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
 
     # direct VO-net calls on pairs (0,1), (1,2): T_1->0 and T_1->0 @ T_2->1 (P0 = P2 here, C = I)
-    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.kitti.odometry import KittiOdometry
 
     vo_net = load_trained(setup["ckpt"]).vo_net
     ds = KittiOdometry(root, ["00"], 128, 40, depth_gt=False)
@@ -326,8 +326,8 @@ def test_trajectory_from_relative_matches_gt_with_camera_offset(setup, tmp_path)
     also with a KITTI-like calib.txt where camera 2 sits 6 cm from camera 0 (C != I)."""
     import shutil
 
-    from featrecon.data.kitti_files import read_calib, write_calib
-    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.kitti.files import read_calib, write_calib
+    from featrecon.data.kitti.odometry import KittiOdometry
     from featrecon.evaluation.vo_eval import camera_offset, trajectory_from_relative
 
     root = tmp_path / "odo"

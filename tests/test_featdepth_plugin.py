@@ -10,7 +10,7 @@ import torch
 from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.cli import main
 from featrecon.config import load_config
-from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.kitti.odometry import KittiOdometry
 from featrecon.errors import FeatreconError, PluginError
 from featrecon.features import FeatureContext, build_feature
 from featrecon.plugins import load_plugins

@@ -15,7 +15,7 @@ import torchvision
 
 from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.config import Config, load_config, to_dict
-from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.kitti.odometry import KittiOdometry
 from featrecon.errors import ConfigError, PluginError
 from featrecon.features import FeatureContext, FeatureExtractor, build_feature
 from featrecon.models import DepthNet, ResNet50Half, VONet

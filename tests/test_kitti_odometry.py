@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from featrecon.data.image_io import write_depth_png
-from featrecon.data.kitti_files import write_calib, write_poses, write_times
-from featrecon.data.kitti_odometry import KittiOdometry, find_sequences
+from featrecon.data.kitti.files import write_calib, write_poses, write_times
+from featrecon.data.kitti.odometry import KittiOdometry, find_sequences
 from featrecon.data.schema import validate_sample
 from featrecon.errors import DataError
 

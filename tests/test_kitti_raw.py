@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from featrecon.data.kitti_raw import (
+from featrecon.data.kitti.raw import (
     EIGEN_TEST_DRIVES, FrameRef, KittiRaw, parse_split_file, read_raw_calib, read_velodyne, stereo_extrinsics,
     velodyne_depth,
 )

@@ -6,7 +6,7 @@ subpackage or a top-level module). The graph must have no cycle, no import may g
 layer order :data:`LAYERS`, and a function-local import (which could hide either) is allowed
 only with a ``# lazy: why`` comment, outside the command modules (``featrecon/cli/``) and the
 dataset registration module (``featrecon/data/builtin.py``), whose lazy imports keep
-``featrecon --help`` free of torch (``tests/test_cli_help.py`` measures it). The built-in plugins (``plugins/``) say why
+``featrecon --help`` free of torch (``tests/test_cli_help.py`` measures it). The built-in plugins (``featrecon_plugins/``) say why
 for each of theirs as well.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "featrecon"
-PLUGINS = ROOT / "plugins"
+PLUGINS = ROOT / "featrecon_plugins"
 
 #: Package-level layers, lowest first: a package imports its own layer and the layers below only.
 LAYERS = [
@@ -196,7 +196,7 @@ def test_function_local_imports_say_why():
 
 def test_plugin_local_imports_say_why():
     bad = _unexplained_lazy_imports(PLUGINS)
-    assert not bad, "function-local imports in plugins/ without a `# lazy: why` comment:\n  " + "\n  ".join(bad)
+    assert not bad, "function-local imports in featrecon_plugins/ without a `# lazy: why` comment:\n  " + "\n  ".join(bad)
 
 
 def test_the_checks_see_relative_and_function_local_imports(tmp_path):

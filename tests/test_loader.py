@@ -10,8 +10,8 @@ from torch.utils.data import Dataset
 
 from featrecon.cli import main as cli_main
 from featrecon.config import Config, DataConfig
-from featrecon.data.kitti_odometry import KittiOdometry
-from featrecon.data.kitti_raw import KittiRaw
+from featrecon.data.kitti.odometry import KittiOdometry
+from featrecon.data.kitti.raw import KittiRaw
 from featrecon.data.loader import build_dataset, make_dataloader
 from featrecon.data.schema import PREPARED_MANIFEST, validate_sample
 from featrecon.errors import ConfigError, DataError, PluginError

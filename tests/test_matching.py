@@ -11,7 +11,7 @@ from featrecon.checkpoint import save_checkpoint
 from featrecon.cli import main
 from featrecon.config import Config, to_dict
 from featrecon.data.image_io import write_depth_png, write_rgb
-from featrecon.data.kitti_files import write_calib
+from featrecon.data.kitti.files import write_calib
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_dataset, render_frame
 from featrecon.evaluation.matching import (cost_volume, disparity_quality, gt_disparity_from_depth,
                                            match_features, matchable_mask, occlusion_mask, read_disparity, read_pfm,

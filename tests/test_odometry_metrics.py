@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from featrecon.cli import main
-from featrecon.data.kitti_files import read_poses, write_poses
+from featrecon.data.kitti.files import read_poses, write_poses
 from featrecon.errors import DataError
 from featrecon.evaluation.odometry import (
     KITTI_LENGTHS, ate, chain_relative_poses, kitti_odometry_errors, kitti_odometry_errors_loop,

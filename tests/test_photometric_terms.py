@@ -186,7 +186,7 @@ def test_training_with_the_later_methods_objective(tmp_path):
     """Two steps with {ir: 0, automask: 1, multiscale: 1} at 4 scales: every part logged and finite."""
     import json
 
-    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.kitti.odometry import KittiOdometry
     from featrecon.data.synthetic import render_dataset
     from featrecon.training.trainer import Trainer
 

@@ -253,7 +253,7 @@ def test_cli_train_stops_with_one_line_when_the_disk_fills(tmp_path, monkeypatch
 
 
 def test_cli_report_write_failure_keeps_the_old_report(tmp_path, monkeypatch, capfd):
-    from featrecon.data.kitti_files import write_poses
+    from featrecon.data.kitti.files import write_poses
     t = np.linspace(0, 20, 30)
     poses = np.tile(np.eye(4), (30, 1, 1))
     poses[:, 2, 3] = t

@@ -8,7 +8,7 @@ import torch
 from featrecon.cli import main as cli_main
 from featrecon.data import synthetic
 from featrecon.data.image_io import read_depth_png, read_rgb
-from featrecon.data.kitti_files import calib_matrix, read_calib, read_poses, read_times
+from featrecon.data.kitti.files import calib_matrix, read_calib, read_poses, read_times
 from featrecon.data.synthetic import (SynthConfig, apply_nuisances, build_sequence, ensure_synthetic_dataset,
                                       render_dataset, render_frame)
 from featrecon.errors import ConfigError
@@ -165,7 +165,7 @@ def test_temporal_warp_agrees_with_renderer():
 def test_footprint_steps_are_the_hits_of_the_neighbouring_rays():
     """Ray differentials: the footprint axes of a ground hit are exactly the moves of the hit point
     to the hits of the rays one pixel to the right and one pixel down (the ground is a plane)."""
-    from featrecon.data.synthetic_shading import _MAX_STRETCH, _surface_steps
+    from featrecon.data.synthetic.shading import _MAX_STRETCH, _surface_steps
     # K: fx = fy = 300, cx = 160, cy = 50; camera 1.65 m above the ground (y down), level
     o = np.array([0.3, -1.65, 2.0])
     uv = np.array([[10.0, 70], [160, 99], [300, 62]])  # 12 rows below the horizon (v = 50) at most
@@ -192,7 +192,7 @@ def test_anisotropic_texture_filter_keeps_detail_across_the_major_axis():
     """A footprint 4 texels long in u and 1 texel wide in v averages a u-stripe pattern away but keeps
     v-stripes 4 texels apart (an isotropic filter of the major axis blurs both); a linear ramp
     comes back exactly whatever the footprint."""
-    from featrecon.data.synthetic_textures import MAX_TAPS, Texture
+    from featrecon.data.synthetic.textures import MAX_TAPS, Texture
     assert MAX_TAPS >= 2
     n = 64
     yy, xx = np.mgrid[0:n, 0:n].astype(np.float64)
@@ -212,14 +212,14 @@ def test_anisotropic_texture_filter_keeps_detail_across_the_major_axis():
 
 
 def test_lens_blur_kernel_has_its_sigma_and_borders_see_beyond_the_image():
-    from featrecon.data.synthetic_render import gaussian_kernel
+    from featrecon.data.synthetic.render import gaussian_kernel
     k = gaussian_kernel(0.8)
     x = np.arange(len(k)) - len(k) // 2
     assert k.sum() == pytest.approx(1.0) and np.sqrt((k * x ** 2).sum()) == pytest.approx(0.8, rel=0.01)
     assert gaussian_kernel(0.0).tolist() == [1.0]
     # a view rendered with the blur equals the centre of a wider blurred view: no padding at the border
     seq = build_sequence(1, 0, 2, 64, 24, CLEAN)
-    from featrecon.data.synthetic_render import render_view
+    from featrecon.data.synthetic.render import render_view
     T = seq.T_scene_left[1]
     img, _ = render_view(seq.scene, T, seq.K, 64, 24, 2, 0.0, 0.8)
     K2 = seq.K.copy()

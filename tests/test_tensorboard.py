@@ -6,7 +6,7 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from featrecon.config import load_config
-from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.kitti.odometry import KittiOdometry
 from featrecon.training.tensorboard import EVENTS_DIR
 from featrecon.training.trainer import Trainer
 

@@ -11,7 +11,7 @@ import torch.multiprocessing as mp
 
 from featrecon.checkpoint import load_checkpoint, save_checkpoint
 from featrecon.config import load_config
-from featrecon.data.kitti_odometry import KittiOdometry
+from featrecon.data.kitti.odometry import KittiOdometry
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_frame
 from featrecon.errors import CheckpointError
 from featrecon.geometry import inverse_warp

@@ -303,7 +303,7 @@ def test_collapse_monitor_warns_once_after_a_streak():
 
 
 def test_training_logs_health_and_summary(tmp_path, tiny_synthetic_root):
-    from featrecon.data.kitti_odometry import KittiOdometry
+    from featrecon.data.kitti.odometry import KittiOdometry
 
     cfg = load_config("configs/rows/temporal.yaml", [
         "data.width=128", "data.height=40", "train.batch_size=2", "data.num_workers=0", "train.log_every=2",

@@ -1,5 +1,5 @@
 # Beyond the paper on the synthetic data: the paper's objective against the later methods'
-# options (loss-term plugins of plugins/photometric/), seed by seed.
+# options (loss-term plugins of featrecon_plugins/photometric/), seed by seed.
 #   featrecon ablate --suite synthetic_beyond --out runs/ablation_beyond --jobs 2
 # Same data, sizes and budget as synthetic_full (its Baseline / Baseline2 are trained here too);
 # every row fine-tunes from its baseline of the same seed; the report's paired differences

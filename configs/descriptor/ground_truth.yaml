@@ -1,5 +1,5 @@
 # Descriptor from GROUND-TRUTH depth and pose (the paper's "NYUv2 Feat." recipe; loss:
-# plugins/weerasekera/trainer.py). Data: posed RGB-D pairs, e.g. the synthetic renderer
+# featrecon_plugins/weerasekera/trainer.py). Data: posed RGB-D pairs, e.g. the synthetic renderer
 #   featrecon synth --format posed_rgbd --out data/synth_posed --sequences 6 --frames 100
 # or NYUv2/TUM-style sequences (--format tum). NYUv2/TUM images are 4:3: there use
 #   --set descriptor.width=320 --set descriptor.height=240

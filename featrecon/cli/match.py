@@ -179,7 +179,7 @@ def dataset_frames(root, sequences: str | None, frames: int) -> list[tuple[Path,
     ``sequences``: comma list, default the last sequence (held out by the synthetic split).
     """
     # lazy: keeps featrecon --help free of torch (torch, cv2)
-    from featrecon.data.kitti_odometry import find_sequences
+    from featrecon.data.kitti.odometry import find_sequences
     from featrecon.evaluation.matching import stereo_from_calib
 
     if frames < 1:

@@ -41,7 +41,7 @@ def add_arguments(parser) -> None:
 def _scaled_raw_calib(path: Path, width: int, height: int) -> tuple[dict, dict]:
     """calib_cam_to_cam.txt -> (scaled entries, {cam: (W0, H0)})."""
     # lazy: keeps featrecon --help free of torch (cv2, numpy)
-    from featrecon.data.kitti_files import calib_matrix, read_calib
+    from featrecon.data.kitti.files import calib_matrix, read_calib
     from featrecon.data.schema import scale_K
 
     c = read_calib(path)
@@ -58,8 +58,8 @@ def _scaled_raw_calib(path: Path, width: int, height: int) -> tuple[dict, dict]:
 
 def _raw_plan(src: Path, out: Path, width: int, height: int):
     # lazy: keeps featrecon --help free of torch (cv2, numpy)
-    from featrecon.data.kitti_files import write_calib
-    from featrecon.data.kitti_raw import CAMERAS, find_drives
+    from featrecon.data.kitti.files import write_calib
+    from featrecon.data.kitti.raw import CAMERAS, find_drives
 
     jobs, sizes = [], {}
     drives = find_drives(src)
@@ -88,8 +88,8 @@ def _raw_plan(src: Path, out: Path, width: int, height: int):
 
 def _odometry_plan(src: Path, out: Path, width: int, height: int):
     # lazy: keeps featrecon --help free of torch (cv2, numpy)
-    from featrecon.data.kitti_files import calib_matrix, read_calib, write_calib
-    from featrecon.data.kitti_odometry import find_sequences, image_size
+    from featrecon.data.kitti.files import calib_matrix, read_calib, write_calib
+    from featrecon.data.kitti.odometry import find_sequences, image_size
     from featrecon.data.schema import scale_K
 
     jobs, sizes = [], {}

@@ -14,7 +14,7 @@ Splits ("val" = held-out frames used for validation during training):
 * ``kitti_odometry``: train = ``data.train_sequences`` (default 00-08), val and test =
   ``data.test_sequences`` (default 09, 10).
 * ``kitti_raw``: train = Eigen training drives, val = frames held out of them
-  (:data:`featrecon.data.kitti_raw.VAL_EVERY`), test = the Eigen split file ``data.split``
+  (:data:`featrecon.data.kitti.raw.VAL_EVERY`), test = the Eigen split file ``data.split``
   in eval mode.
 * ``posed_rgbd`` / ``tum``: descriptor-training pairs (pair schema), see their modules.
   These formats carry no split: every split reads every scene/sequence under
@@ -64,7 +64,7 @@ def default_cache_dir(cfg) -> Path:
 def synthetic_factory(cfg, split: str, **kwargs):
     _check_split(split)
     # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
-    from featrecon.data.kitti_odometry import KittiOdometry, find_sequences
+    from featrecon.data.kitti.odometry import KittiOdometry, find_sequences
     from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 
     sc = cfg.synthetic
@@ -86,7 +86,7 @@ def synthetic_factory(cfg, split: str, **kwargs):
 def kitti_odometry_factory(cfg, split: str, **kwargs):
     _check_split(split)
     # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
-    from featrecon.data.kitti_odometry import DEFAULT_TEST_SEQUENCES, DEFAULT_TRAIN_SEQUENCES, KittiOdometry
+    from featrecon.data.kitti.odometry import DEFAULT_TEST_SEQUENCES, DEFAULT_TRAIN_SEQUENCES, KittiOdometry
 
     if split == "train":
         seqs = list(cfg.train_sequences) or list(DEFAULT_TRAIN_SEQUENCES)
@@ -99,7 +99,7 @@ def kitti_odometry_factory(cfg, split: str, **kwargs):
 def kitti_raw_factory(cfg, split: str, **kwargs):
     _check_split(split)
     # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
-    from featrecon.data.kitti_raw import KittiRaw
+    from featrecon.data.kitti.raw import KittiRaw
 
     kwargs.setdefault("split_file", cfg.split)
     return KittiRaw(_root(cfg, "kitti_raw"), split, cfg.width, cfg.height, **kwargs)

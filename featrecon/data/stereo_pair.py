@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from featrecon.data.image_io import write_depth_png, write_rgb
-from featrecon.data.kitti_files import write_calib, write_poses, write_times
+from featrecon.data.kitti.files import write_calib, write_poses, write_times
 from featrecon.errors import DataError
 
 __all__ = ["write_stereo_pair_sequence", "depth_from_disparity", "skimage_motorcycle", "MOTORCYCLE_CALIB"]

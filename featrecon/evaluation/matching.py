@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from featrecon.data.kitti_files import calib_matrix, read_calib
+from featrecon.data.kitti.files import calib_matrix, read_calib
 from featrecon.errors import DataError
 from featrecon.evaluation.plots import _figure, _save
 from featrecon.io import atomic_write_bytes

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from featrecon.data.kitti_files import calib_matrix, read_calib, write_poses
-from featrecon.data.kitti_odometry import KittiOdometry
-from featrecon.data.kitti_raw import stereo_extrinsics
+from featrecon.data.kitti.files import calib_matrix, read_calib, write_poses
+from featrecon.data.kitti.odometry import KittiOdometry
+from featrecon.data.kitti.raw import stereo_extrinsics
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import CheckpointError, ConfigError, DataError
 from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
@@ -184,7 +184,7 @@ def _test_dataset(cfg, sequences, plugins=None):
     if missing:
         raise ConfigError(f"data.dataset={cfg.data.dataset}: its test split ({type(ds).__name__}) lacks the "
                           f"sequence API that VO evaluation reads ({', '.join(missing)}; see "
-                          "featrecon.data.kitti_odometry.KittiOdometry), although the dataset declares poses")
+                          "featrecon.data.kitti.odometry.KittiOdometry), although the dataset declares poses")
     if sequences and list(ds.sequences) != [str(s) for s in sequences]:
         if not isinstance(ds, KittiOdometry):
             raise DataError(f"{cfg.data.dataset}: cannot select sequences {', '.join(map(str, sequences))}")

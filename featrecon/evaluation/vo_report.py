@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from featrecon.data.kitti_files import read_poses
+from featrecon.data.kitti.files import read_poses
 from featrecon.errors import DataError, FeatreconError
 from featrecon.evaluation import plots
 from featrecon.evaluation.odometry import align_trajectory, ate, kitti_odometry_errors

@@ -16,7 +16,7 @@ cache has images and calib.txt at the target size: nothing is resized).
 
 Poses are of camera 0 (the KITTI convention); ``pose_gt`` is for the left colour camera
 (camera 2) that the images come from: ``pose_gt = C inv(P_t) P_t+1 inv(C)`` with
-``C = T_cam0_to_cam2`` from P0/P2 (:func:`~featrecon.data.kitti_raw.stereo_extrinsics`;
+``C = T_cam0_to_cam2`` from P0/P2 (:func:`~featrecon.data.kitti.raw.stereo_extrinsics`;
 identity when calib.txt has no P0). :meth:`KittiOdometry.poses` returns the file's
 camera-0 poses unchanged (what the KITTI odometry devkit evaluates).
 
@@ -33,8 +33,8 @@ from torch.utils.data import Dataset
 
 from featrecon.data import schema
 from featrecon.data.image_io import KITTI_DEPTH_SCALE, read_depth_png, read_rgb
-from featrecon.data.kitti_files import calib_matrix, read_calib, read_poses, read_times
-from featrecon.data.kitti_raw import stereo_extrinsics
+from featrecon.data.kitti.files import calib_matrix, read_calib, read_poses, read_times
+from featrecon.data.kitti.raw import stereo_extrinsics
 from featrecon.errors import DataError
 
 __all__ = ["DEFAULT_TRAIN_SEQUENCES", "DEFAULT_TEST_SEQUENCES", "find_sequences", "image_size", "KittiOdometry"]

@@ -1,11 +1,11 @@
 """The Eigen split of KITTI raw, shipped with the package.
 
-``featrecon/data/splits/eigen_test_files.txt`` is the Eigen et al. (NIPS 2014) depth test
+``featrecon/data/kitti/splits/eigen_test_files.txt`` is the Eigen et al. (NIPS 2014) depth test
 list: 697 frames (left colour camera, ``image_02``) of 28 KITTI raw drives, one line per
 frame as ``<date>/<date>_drive_NNNN_sync <frame> l``. Its frames are those of
 ``data/depth_evaluation/kitti_eigen/test_files_eigen.txt`` of the released Depth-VO-Feat
 code (there each line starts with the drive's category folder); only the line format
-differs, and :func:`featrecon.data.kitti_raw.parse_split_file` reads both.
+differs, and :func:`featrecon.data.kitti.raw.parse_split_file` reads both.
 
 * :func:`test_files` -- the packaged test list (:data:`TEST_FILES` is its path);
 * :func:`test_drives` -- the 28 drives it covers, as ``<date>_drive_NNNN``;
@@ -13,13 +13,13 @@ differs, and :func:`featrecon.data.kitti_raw.parse_split_file` reads both.
   every drive there that is not a test drive (the 28 test drives are never trained on).
 
 ``featrecon eval-depth --dataset kitti_raw`` uses the packaged list when no split file
-is given and the data root holds every frame of it (:class:`~featrecon.data.kitti_raw.KittiRaw`).
+is given and the data root holds every frame of it (:class:`~featrecon.data.kitti.raw.KittiRaw`).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-from featrecon.data.kitti_raw import EIGEN_TEST_FILES, FrameRef, _frames_of, eigen_test_frames, find_drives
+from featrecon.data.kitti.raw import EIGEN_TEST_FILES, FrameRef, _frames_of, eigen_test_frames, find_drives
 
 __all__ = ["TEST_FILES", "test_files", "test_drives", "training_files", "split_lines"]
 
@@ -29,7 +29,7 @@ TEST_FILES = EIGEN_TEST_FILES
 
 def test_files() -> list:
     """The 697 frames of the Eigen test split, in file order, as
-    :class:`~featrecon.data.kitti_raw.FrameRef` (drive ``<date>_drive_NNNN``, frame, camera ``02``)."""
+    :class:`~featrecon.data.kitti.raw.FrameRef` (drive ``<date>_drive_NNNN``, frame, camera ``02``)."""
     return list(eigen_test_frames())
 
 
@@ -42,8 +42,8 @@ def training_files(kitti_raw_root: str | Path) -> list:
     """Every frame of every drive under ``kitti_raw_root`` that is not an Eigen test drive.
 
     ``kitti_raw_root`` has the KITTI raw layout (``<date>/<date>_drive_NNNN_sync/image_02/data/
-    <frame>.png``, see :mod:`featrecon.data.kitti_raw`). Returns
-    :class:`~featrecon.data.kitti_raw.FrameRef` of the left colour camera (``02``), sorted by
+    <frame>.png``, see :mod:`featrecon.data.kitti.raw`). Returns
+    :class:`~featrecon.data.kitti.raw.FrameRef` of the left colour camera (``02``), sorted by
     drive and frame; the right image of a frame is ``fr.image(root, "03")``. Raises
     :class:`~featrecon.errors.DataError` when the root does not exist.
     """

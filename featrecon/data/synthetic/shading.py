@@ -1,6 +1,6 @@
 """Surface shading of the synthetic scenes: albedo, painted features, Lambert light.
 
-Called by :func:`featrecon.data.synthetic_render.render_view` with the hits of the colour
+Called by :func:`featrecon.data.synthetic.render.render_view` with the hits of the colour
 samples. Anti-aliasing: each sample's footprint on the surface comes from ray differentials
 (the hits of the rays one sample to the right and one below, on the tangent plane,
 :func:`_surface_steps`); textures are looked up with it anisotropically (mip-mapped,
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from featrecon.data.synthetic_scene import BOX, CYL, GROUND, NONE, WALL, Scene
-from featrecon.data.synthetic_textures import box_coverage, hash01
+from featrecon.data.synthetic.scene import BOX, CYL, GROUND, NONE, WALL, Scene
+from featrecon.data.synthetic.textures import box_coverage, hash01
 
 __all__ = ["shade_samples"]
 

@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from featrecon.data.synthetic_textures import make_textures
+from featrecon.data.synthetic.textures import make_textures
 
 __all__ = ["SynthConfig", "RoadPath", "Scene", "build_scene", "NONE", "GROUND", "CYL", "WALL", "BOX"]
 
-NONE, GROUND, CYL, WALL, BOX = 0, 1, 2, 3, 4  # primitive kinds of a ray hit (see synthetic_render.cast_rays)
+NONE, GROUND, CYL, WALL, BOX = 0, 1, 2, 3, 4  # primitive kinds of a ray hit (see render.cast_rays)
 
 
 @dataclass(frozen=True)

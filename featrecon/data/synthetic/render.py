@@ -1,19 +1,19 @@
-"""Ray caster and camera model for the synthetic scenes of :mod:`featrecon.data.synthetic_scene`.
+"""Ray caster and camera model for the synthetic scenes of :mod:`featrecon.data.synthetic.scene`.
 
 One view = one ray per colour sample (``s x s`` per pixel, box-filtered) plus one ray per
 pixel centre for the ground-truth depth. Ray directions are ``R @ K^-1 [u, v, 1]`` with
 z = 1 in the camera, so the ray parameter of a hit *is* its camera depth z. Primitives:
 the ground plane, a far cylinder, vertical wall rectangles and yawed boxes; walls and
 boxes are only tested inside the image rectangle their projection covers. Colours come
-from :mod:`featrecon.data.synthetic_shading` (anti-aliased with each sample's footprint);
+from :mod:`featrecon.data.synthetic.shading` (anti-aliased with each sample's footprint);
 an optional Gaussian lens blur (``psf_sigma`` pixels) is applied last.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from featrecon.data.synthetic_scene import BOX, CYL, GROUND, WALL, Scene
-from featrecon.data.synthetic_shading import shade_samples
+from featrecon.data.synthetic.scene import BOX, CYL, GROUND, WALL, Scene
+from featrecon.data.synthetic.shading import shade_samples
 
 __all__ = ["render_view", "cast_rays", "grid_intrinsics", "gaussian_kernel"]
 

@@ -1,7 +1,7 @@
 """Built-in synthetic stereo driving dataset: the default data of every featrecon command.
 
-Each sequence is a procedural street (:mod:`featrecon.data.synthetic_scene`) ray cast in
-numpy (:mod:`featrecon.data.synthetic_render`): textured road with lane markings,
+Each sequence is a procedural street (:mod:`featrecon.data.synthetic.scene`) ray cast in
+numpy (:mod:`featrecon.data.synthetic.render`): textured road with lane markings,
 sidewalks, facades with windows, parked cars, poles, a far skyline. A stereo rig
 (KITTI intrinsics scaled to the output size, right camera at ``+baseline`` along the
 left camera's x) drives at 0.5-1.5 m per frame (10 Hz) with smooth turns and small
@@ -9,7 +9,7 @@ pitch/roll. Photometric nuisances (exposure changes, also between left and right
 frame, sensor noise, vignetting) are on by default; ``SynthConfig(clean=True)`` removes
 them. Output is bit-identical for a given seed.
 
-On-disk layout (``format="kitti_odometry"``, what :mod:`featrecon.data.kitti_odometry`
+On-disk layout (``format="kitti_odometry"``, what :mod:`featrecon.data.kitti.odometry`
 reads)::
 
     DIR/sequences/NN/image_2/%06d.png   left RGB          image_3/  right RGB
@@ -41,9 +41,9 @@ import numpy as np
 from tqdm import tqdm
 
 from featrecon.data.image_io import write_depth_png, write_rgb
-from featrecon.data.kitti_files import write_calib, write_poses, write_times
-from featrecon.data.synthetic_render import render_view
-from featrecon.data.synthetic_scene import Scene, SynthConfig, build_scene
+from featrecon.data.kitti.files import write_calib, write_poses, write_times
+from featrecon.data.synthetic.render import render_view
+from featrecon.data.synthetic.scene import Scene, SynthConfig, build_scene
 from featrecon.errors import ConfigError, DataError
 from featrecon.io import atomic_write_text
 

@@ -14,7 +14,7 @@ a number other than 33); ``val`` = the pairs of those drives whose reference fra
 ``f`` has ``f % VAL_EVERY == VAL_OFFSET`` (held out of ``train``); ``test`` = the frames of
 an Eigen split file in eval mode (``ref``, ``K``, ``depth_gt``, ``meta``; see
 :func:`parse_split_file` for the accepted line formats); with no split file, the packaged
-Eigen list (:mod:`featrecon.data.eigen_split`, 697 frames) when the root holds every frame of
+Eigen list (:mod:`featrecon.data.kitti.eigen_split`, 697 frames) when the root holds every frame of
 it, else every frame of the test drives found (with a warning). Samples follow
 :mod:`featrecon.data.schema`.
 
@@ -32,7 +32,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from featrecon.data import schema
-from featrecon.data.kitti_files import calib_matrix, read_calib
+from featrecon.data.kitti.files import calib_matrix, read_calib
 from featrecon.errors import DataError
 
 __all__ = [
@@ -43,13 +43,13 @@ __all__ = [
 
 _D26 = ("0002", "0009", "0013", "0020", "0023", "0027", "0029", "0036", "0046", "0048", "0052", "0056",
         "0059", "0064", "0084", "0086", "0093", "0096", "0101", "0106", "0117")
-#: The 28 drives of the Eigen test split (the drives of :data:`featrecon.data.eigen_split.TEST_FILES`),
+#: The 28 drives of the Eigen test split (the drives of :data:`featrecon.data.kitti.eigen_split.TEST_FILES`),
 #: as ``<date>_drive_NNNN``.
 EIGEN_TEST_DRIVES = tuple(f"2011_09_26_drive_{d}" for d in _D26) + (
     "2011_09_28_drive_0002", "2011_09_29_drive_0071", "2011_09_30_drive_0016", "2011_09_30_drive_0018",
     "2011_09_30_drive_0027", "2011_10_03_drive_0027", "2011_10_03_drive_0047")
 EIGEN_TRAIN_DRIVE_COUNT = 33
-#: the packaged Eigen test list (697 frames; :mod:`featrecon.data.eigen_split` builds on it)
+#: the packaged Eigen test list (697 frames; :mod:`featrecon.data.kitti.eigen_split` builds on it)
 EIGEN_TEST_FILES = Path(__file__).resolve().parent / "splits" / "eigen_test_files.txt"
 VAL_EVERY = 50  # val = reference frames f with f % VAL_EVERY == VAL_OFFSET (not in train)
 VAL_OFFSET = 25
