@@ -16,7 +16,7 @@ import torch
 
 from featrecon.cli import main
 from featrecon.data.kitti.odometry import KittiOdometry
-from featrecon.data.stereo_pair import MOTORCYCLE_CALIB, skimage_motorcycle, write_stereo_pair_sequence
+from stereo_pair import MOTORCYCLE_CALIB, skimage_motorcycle, write_stereo_pair_sequence
 from featrecon.geometry import inverse_warp
 from featrecon.models.loading import load_trained
 
