@@ -39,7 +39,7 @@ from featrecon.ablation.paper import PAPER_DEPTH, PAPER_LABEL, PAPER_VO
 from featrecon.ablation.planner import Plan, plan, row_command, run_dir, run_id
 from featrecon.ablation.suite import Suite
 from featrecon.errors import FeatreconError
-from featrecon.evaluation.plots import _figure, _save
+from featrecon.evaluation.plots import new_figure, save_figure
 from featrecon.io import atomic_write_text
 
 __all__ = ["mean_std", "mean_ci", "t975", "paired_difference", "collect", "aggregate", "write_report",
@@ -517,7 +517,7 @@ def _plot(suite: Suite, agg: dict, path: Path) -> None:
     rows = list(suite.rows)
     means = [agg[r][cap]["abs_rel"][0] for r in rows]
     stds = [agg[r][cap].get("abs_rel_ci") or 0.0 for r in rows]  # 95 % interval half-widths
-    fig = _figure(max(6.0, 0.9 * len(rows)), 4.0)
+    fig = new_figure(max(6.0, 0.9 * len(rows)), 4.0)
     ax = fig.add_subplot(1, 1, 1)
     xs = list(range(len(rows)))
     ax.bar(xs, [m if m is not None else 0.0 for m in means], yerr=stds, capsize=4, color="tab:blue", alpha=0.8)
@@ -537,7 +537,7 @@ def _plot(suite: Suite, agg: dict, path: Path) -> None:
     ax.set_title(f"{suite.name}: abs rel per row, mean and 95 % CI over the converged seeds that did not collapse",
                  fontsize=10)
     ax.grid(True, axis="y", alpha=0.3)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def curve_band(curves) -> tuple | None:
@@ -580,7 +580,7 @@ def _plot_curves(suite: Suite, per: dict, path: Path) -> None:
     if any("t_err_curve" in e for r in per for e in per[r].values()):
         metrics.append(("t_err_curve", "VO t_err (%)"))
     groups = _curve_groups(suite)
-    fig = _figure(6.5 * len(groups), 3.6 * len(metrics) + 1.2)
+    fig = new_figure(6.5 * len(groups), 3.6 * len(metrics) + 1.2)
     for j, group in enumerate(groups):
         for i, (key, ylabel) in enumerate(metrics):
             ax = fig.add_subplot(len(metrics), len(groups), i * len(groups) + j + 1)
@@ -605,7 +605,7 @@ def _plot_curves(suite: Suite, per: dict, path: Path) -> None:
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
     fig.suptitle(f"{suite.name}: held-out validation, mean over the seeds and their range (min..max)", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _paired_json(suite: Suite, per: dict) -> dict:

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from featrecon.data.kitti.files import calib_matrix, read_calib
 from featrecon.errors import DataError
-from featrecon.evaluation.plots import _figure, _save
+from featrecon.evaluation.plots import new_figure, save_figure
 from featrecon.io import atomic_write_bytes
 
 __all__ = [
@@ -361,7 +361,7 @@ def plot_cost_curves(result: dict, path: str | os.PathLike, gt_disp=None, title:
     n = max(len(pixels), 1)
     cols = min(n, 4)
     rows = -(-n // cols)
-    fig = _figure(4.0 * cols, 3.0 * rows + 0.3)
+    fig = new_figure(4.0 * cols, 3.0 * rows + 0.3)
     for i, (u, v) in enumerate(pixels):
         ax = fig.add_subplot(rows, cols, i + 1)
         for label in labels:
@@ -382,7 +382,7 @@ def plot_cost_curves(result: dict, path: str | os.PathLike, gt_disp=None, title:
             ax.legend(loc="best", fontsize=8)
     if title:
         fig.suptitle(title, y=1.0 + 0.06 / rows)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_disparity_maps(left, result: dict, path: str | os.PathLike, gt_disp=None, valid=None,
@@ -395,7 +395,7 @@ def plot_disparity_maps(left, result: dict, path: str | os.PathLike, gt_disp=Non
     H, W = img.shape[:2]
     panels = [("left image", None)] + ([("ground truth", gt_disp)] if gt_disp is not None else [])
     panels += [(label, r["disparity"]) for label, r in result.items()]
-    fig = _figure(6.0, len(panels) * (6.0 * H / max(W, 1) + 0.35))
+    fig = new_figure(6.0, len(panels) * (6.0 * H / max(W, 1) + 0.35))
     for i, (name, disp) in enumerate(panels):
         ax = fig.add_subplot(len(panels), 1, i + 1)
         if disp is None:
@@ -412,4 +412,4 @@ def plot_disparity_maps(left, result: dict, path: str | os.PathLike, gt_disp=Non
         ax.set_title(name if i else "left image", fontsize=8)
         ax.set_xticks([])
         ax.set_yticks([])
-    _save(fig, path)
+    save_figure(fig, path)

@@ -13,10 +13,10 @@ import numpy as np
 from featrecon.errors import FeatreconError
 from featrecon.io import atomic_write_bytes
 
-__all__ = ["plot_trajectories", "plot_errors_by_length", "plot_depth_grid"]
+__all__ = ["new_figure", "save_figure", "plot_trajectories", "plot_errors_by_length", "plot_depth_grid"]
 
 
-def _figure(w: float, h: float):
+def new_figure(w: float, h: float):
     """A new matplotlib Figure on an Agg canvas (lazy import)."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -28,7 +28,8 @@ def _figure(w: float, h: float):
     return fig
 
 
-def _save(fig, path) -> None:
+def save_figure(fig, path) -> None:
+    """Write ``fig`` as a PNG to ``path`` atomically (a failed write keeps the old file)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", bbox_inches="tight")
     atomic_write_bytes(path, buf.getvalue())
@@ -37,7 +38,7 @@ def _save(fig, path) -> None:
 def plot_trajectories(gt: np.ndarray, pred: np.ndarray, path: str | os.PathLike,
                       title: str | None = None) -> None:
     """Top view (x right, z forward) of (N, 4, 4) gt and estimated poses -> PNG at ``path``."""
-    fig = _figure(6, 6)
+    fig = new_figure(6, 6)
     ax = fig.add_subplot(1, 1, 1)
     g = np.asarray(gt)[:, :3, 3]
     p = np.asarray(pred)[:, :3, 3]
@@ -51,7 +52,7 @@ def plot_trajectories(gt: np.ndarray, pred: np.ndarray, path: str | os.PathLike,
     ax.legend(loc="best")
     if title:
         ax.set_title(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_errors_by_length(per_length: dict, path: str | os.PathLike, title: str | None = None) -> None:
@@ -61,7 +62,7 @@ def plot_errors_by_length(per_length: dict, path: str | os.PathLike, title: str 
     lengths without segments are left out.
     """
     items = sorted(((float(L), v) for L, v in per_length.items() if v.get("n")), key=lambda x: x[0])
-    fig = _figure(10, 4)
+    fig = new_figure(10, 4)
     axes = [fig.add_subplot(1, 2, i) for i in (1, 2)]
     xs = [L for L, _ in items]
     for ax, key, label in ((axes[0], "t_err", "translation error [%]"),
@@ -73,7 +74,7 @@ def plot_errors_by_length(per_length: dict, path: str | os.PathLike, title: str 
         ax.set_ylim(bottom=0)
     if title:
         fig.suptitle(title)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _inv(depth: np.ndarray) -> np.ndarray:
@@ -102,7 +103,7 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
     no_data = "0.6"
     cm = colormaps[cmap].with_extremes(bad=no_data)
     h0, w0 = np.asarray(images[0]).shape[:2]
-    fig = _figure(4.0 * cols + 0.8, n * (4.0 * h0 / max(w0, 1) + 0.4))  # 4 in per panel + colour bars
+    fig = new_figure(4.0 * cols + 0.8, n * (4.0 * h0 / max(w0, 1) + 0.4))  # 4 in per panel + colour bars
     for r in range(n):
         inv_p = _inv(preds[r])
         g_valid = np.asarray(gts[r], dtype=np.float64) if gts is not None else None
@@ -135,4 +136,4 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
         for ax in fig.axes[r * (cols + 1):r * (cols + 1) + cols]:
             ax.set_xticks([])
             ax.set_yticks([])
-    _save(fig, path)
+    save_figure(fig, path)
