@@ -19,7 +19,7 @@ def _net():
 
 
 def _trainer(tmp_path):
-    return SimpleNamespace(step=0, samples=0, bad=BadSteps(limit=10), stop=StopSignals(), out=tmp_path, quiet=True,
+    return SimpleNamespace(step=0, samples=0, skipped=BadSteps(limit=10), stop=StopSignals(), out=tmp_path, quiet=True,
                            save=lambda: None, events=None)
 
 
@@ -51,7 +51,7 @@ def test_a_skipped_step_keeps_parameters_adam_state_and_batchnorm_statistics(tmp
     stopped = run_step_loop(trainer, batches, total=3, command="test", samples_per_step=2, log_every=1,
                             ckpt_every=100, step_fn=step_fn, record_fn=lambda stats, rate: stats,
                             buffers=BufferSnapshot(net))
-    assert not stopped and trainer.step == 3 and trainer.bad.total == 1
+    assert not stopped and trainer.step == 3 and trainer.skipped.total == 1
     after_good, after_bad, end = seen[1], seen[2], state()
     for a, b in zip(after_good["params"], after_bad["params"]):
         assert torch.equal(a, b)

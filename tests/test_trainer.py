@@ -160,7 +160,7 @@ def test_steps_read_nothing_back_between_logging_steps(tmp_path, monkeypatch, ti
     """With fused Adam no host read (item/bool/float/int/tolist of a tensor) happens in the step
     (forward, backward, optimiser, step bookkeeping); the counters are read at logging steps
     only. The checked path (train.fused_adam=false) reads every step: the probe sees it."""
-    from featrecon.training import step_health
+    from featrecon.training import nonfinite_counters
     from featrecon.training.system import DepthVOSystem
 
     reads, active = [], [False]
@@ -184,10 +184,10 @@ def test_steps_read_nothing_back_between_logging_steps(tmp_path, monkeypatch, ti
     monkeypatch.setattr(DepthVOSystem, "forward", counted(DepthVOSystem.forward))
     monkeypatch.setattr(Trainer, "_apply_step_sync_free", counted(Trainer._apply_step_sync_free))
     monkeypatch.setattr(Trainer, "_apply_step", counted(Trainer._apply_step))
-    monkeypatch.setattr(step_health.StepHealth, "update", counted(step_health.StepHealth.update))
+    monkeypatch.setattr(nonfinite_counters.NonFiniteCounters, "update", counted(nonfinite_counters.NonFiniteCounters.update))
     checks = []
-    read = step_health.StepHealth.read
-    monkeypatch.setattr(step_health.StepHealth, "read", lambda self: checks.append(1) or read(self))
+    read = nonfinite_counters.NonFiniteCounters.read
+    monkeypatch.setattr(nonfinite_counters.NonFiniteCounters, "read", lambda self: checks.append(1) or read(self))
 
     cfg = load_config(None, TINY + ["train.steps=6", "train.log_every=3", f"train.fused_adam={str(fused).lower()}"])
     trainer = Trainer(cfg, tmp_path, datasets=_datasets(tiny_synthetic_root), quiet=True)

@@ -257,11 +257,11 @@ def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step
                   what: str = "loss", buffers: BufferSnapshot | None = None) -> bool:
     """Run ``step_fn`` on every batch of ``loader``; True when a signal stopped it before ``total``.
 
-    ``trainer`` has ``step`` and ``samples`` (advanced here), ``bad`` (:class:`BadSteps`),
+    ``trainer`` has ``step`` and ``samples`` (advanced here), ``skipped`` (:class:`BadSteps`),
     ``stop`` (:class:`StopSignals`), ``out``, ``quiet`` and ``save()``; ``trainer.events`` is the
     run's :class:`~featrecon.training.tensorboard.EventLog` while the loop runs (None after).
     ``step_fn(batch) -> (ok, stats)``: one optimisation step, ``ok`` False when it was skipped
-    for a non-finite loss or gradient (:func:`optimizer_step`); ``trainer.bad.limit`` consecutive
+    for a non-finite loss or gradient (:func:`optimizer_step`); ``trainer.skipped.limit`` consecutive
     ones stop the run with an error naming ``what``. At log steps ``record_fn(stats, rate)`` gives the
     ``metrics.jsonl`` record (``step`` and ``bad_steps`` are added; ``rate``: samples/s) and
     ``postfix_fn(record)`` the progress bar's postfix. ``after_step()`` runs after every step
@@ -282,14 +282,15 @@ def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step
                 ok, stats = step_fn(batch)
                 if not ok and buffers is not None:
                     buffers.restore()
-                if trainer.bad.record(ok, trainer.step + 1):
-                    raise FeatreconError(f"{trainer.bad.streak} consecutive steps with a non-finite {what} or gradient "
+                if trainer.skipped.record(ok, trainer.step + 1):
+                    raise FeatreconError(f"{trainer.skipped.streak} consecutive steps with a non-finite {what} or "
+                                         f"gradient "
                                          f"(step {trainer.step + 1}); last checkpoint: {out / LATEST}")
                 trainer.step += 1
                 trainer.samples += samples_per_step
                 if is_log_step(trainer.step, log_every, total):
                     rate = speed.rate(trainer.step)
-                    record = {"step": trainer.step, **record_fn(stats, rate), "bad_steps": trainer.bad.total}
+                    record = {"step": trainer.step, **record_fn(stats, rate), "bad_steps": trainer.skipped.total}
                     log.write(record)
                     if bar is not None and postfix_fn is not None:
                         bar.set_postfix(**postfix_fn(record))

@@ -42,7 +42,7 @@ from featrecon.training.panels import training_panel, write_png
 from featrecon.training.tensorboard import EventLog
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon.training.schedule import lr_factor, lr_period
-from featrecon.training.step_health import StepHealth
+from featrecon.training.nonfinite_counters import NonFiniteCounters
 from featrecon.training.system import DepthVOSystem, autocast_context
 from featrecon.training.validation import validate
 
@@ -77,7 +77,7 @@ class Trainer:
         seed_all(cfg.train.seed + self.rank)
         self.step = 0
         self.samples = 0  # global samples consumed (sampler position)
-        self.bad = BadSteps(cfg.train.max_bad_steps)  # the checked path's streak; total = bad_steps
+        self.skipped = BadSteps(cfg.train.max_bad_steps)  # the checked path's streak; total = bad_steps
         self.metrics: dict = {}
         self.saved_step: int | None = None  # step of the checkpoint in out_dir/latest.pt, when known
         self.stop = StopSignals()
@@ -88,11 +88,11 @@ class Trainer:
     @property
     def bad_steps(self) -> int:
         """Non-finite (skipped) steps of the whole run, resumed segments included."""
-        return self.bad.total
+        return self.skipped.total
 
     @bad_steps.setter
     def bad_steps(self, n: int) -> None:
-        self.bad.total = int(n)
+        self.skipped.total = int(n)
 
     @property
     def _stop_signal(self) -> int | None:
@@ -175,7 +175,7 @@ class Trainer:
 
     def _init_from(self, path: str) -> None:
         ckpt = load_checkpoint(path, kind="depth_vo")
-        net = _plain(self.system.depth_net)
+        net = unwrapped(self.system.depth_net)
         fresh = load_state(net, ckpt["models"]["depth_net"], "depth network", path, may_lack=net.new_on_fine_tune)
         if fresh and self.is_main:
             print(f"train.init_from={path}: {len(fresh)} depth-network tensors it lacks keep their initialisation "
@@ -241,9 +241,9 @@ class Trainer:
 
     # ------------------------------------------------------------------ state
     def state(self) -> dict:
-        models = {"depth_net": _plain(self.system.depth_net).state_dict()}
+        models = {"depth_net": unwrapped(self.system.depth_net).state_dict()}
         if self.system.vo_net is not None:
-            models["vo_net"] = _plain(self.system.vo_net).state_dict()
+            models["vo_net"] = unwrapped(self.system.vo_net).state_dict()
         fx = self.system.feature
         if fx is not None and fx.trainable and any(True for _ in fx.parameters()):
             models["feature"] = fx.state_dict()
@@ -289,15 +289,15 @@ class Trainer:
 
     def _loop(self, loader, val_loader) -> dict:
         cfg = self.cfg.train
-        gbs = cfg.batch_size * self.world
+        global_batch = cfg.batch_size * self.world
         bar = progress_bar(cfg.steps, self.step, "train", enabled=self.is_main and not self.quiet)
         log = JsonlLog(self.out / "metrics.jsonl", enabled=self.is_main, events=EventLog(self.out, self.is_main))
         self._events = log.events
-        self.bad.streak, self.bad.last_good = 0, None  # checked path: consecutive bad steps, last good step
-        self.health = StepHealth(self.device)
-        self.collapse = CollapseMonitor()
+        self.skipped.streak, self.skipped.last_good = 0, None  # checked path: consecutive bad steps, last good step
+        self.nonfinite = NonFiniteCounters(self.device)
+        self.collapse_monitor = CollapseMonitor()
         self._bad_base = self.bad_steps  # bad steps before this run segment (resume)
-        speed = Throughput(self.step, gbs)
+        speed = Throughput(self.step, global_batch)
         self.system.train()
         buffers = BufferSnapshot(self.system)  # BatchNorm statistics: restored when a step is skipped
         try:
@@ -317,13 +317,13 @@ class Trainer:
                     self.scheduler.step()
                 if is_log_step(self.step, cfg.log_every, cfg.steps):
                     rate = speed.rate(self.step)
-                    rec = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
+                    record = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
                            "lr": self._base_lr(), "samples_per_s": rate, "bad_steps": self.bad_steps}
-                    rec.update(training_health(batch, out, _plain(self.system.depth_net)))
-                    warning = self.collapse.update(self.step, rec)
+                    record.update(training_health(batch, out, unwrapped(self.system.depth_net)))
+                    warning = self.collapse_monitor.update(self.step, record)
                     if warning and self.is_main:
                         (bar.write if bar is not None else print)(warning, file=sys.stderr)
-                    log.write(rec)  # a skipped step logs its non-finite terms as null
+                    log.write(record)  # a skipped step logs its non-finite terms as null
                     if bar is not None:
                         bar.set_postfix(loss=f"{float(total.detach()):.4g}", img_s=f"{rate:.1f}")
                 if bar is not None:
@@ -352,8 +352,8 @@ class Trainer:
         path = self.save()
         summary = {"step": self.step, "steps": cfg.steps, "finished": self.step >= cfg.steps and not interrupted,
                    "interrupted_by": self._stop_signal if interrupted else None, "bad_steps": self.bad_steps,
-                   "checkpoint": str(path), "metrics": self.metrics, "collapsed": self.collapse.verdict,
-                   "collapse_episodes": self.collapse.episodes}
+                   "checkpoint": str(path), "metrics": self.metrics, "collapsed": self.collapse_monitor.verdict,
+                   "collapse_episodes": self.collapse_monitor.episodes}
         if self.is_main and summary["finished"]:
             atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
         return summary
@@ -367,20 +367,20 @@ class Trainer:
         ok = self._apply_step_sync_free(total)
         buffers.restore(keep=ok)  # a skipped step leaves the BatchNorm statistics as they were
         self._advance()
-        self.health.update(ok, self.step)
+        self.nonfinite.update(ok, self.step)
         if self._is_check_step():
             self._check_health(terms)
 
     def _step_checked(self, total, terms, buffers: BufferSnapshot) -> None:
         bad_term = self._apply_step(total, terms)
         self._advance()
-        too_many = self.bad.record(bad_term is None, self.step)  # counts the bad step into bad_steps
+        too_many = self.skipped.record(bad_term is None, self.step)  # counts the bad step into bad_steps
         if bad_term is None:
             return
         buffers.restore()  # a NaN batch must not poison the running statistics
         if too_many:
-            raise NumericalFault(f"{self.bad.streak} consecutive steps with non-finite {bad_term} "
-                                 f"(step {self.step}, last finite step {self.bad.last_good}); "
+            raise NumericalFault(f"{self.skipped.streak} consecutive steps with non-finite {bad_term} "
+                                 f"(step {self.step}, last finite step {self.skipped.last_good}); "
                                  f"{self._last_checkpoint()}")
 
     def _last_checkpoint(self) -> str:
@@ -416,7 +416,7 @@ class Trainer:
 
     def _check_health(self, terms: dict | None) -> None:
         """Read the bad-step counters (one sync); NumericalFault after max_bad_steps in a row."""
-        rep = self.health.read()
+        rep = self.nonfinite.read()
         self.bad_steps = self._bad_base + rep.total
         if rep.worst < self.cfg.train.max_bad_steps:
             return
@@ -464,7 +464,7 @@ class Trainer:
     def _validate(self, val_loader) -> None:
         res = validate(self.system, val_loader, self.device, self.cfg.train.val_batches * self.cfg.train.batch_size,
                        caps=self.cfg.eval.caps, crop=None if self.cfg.eval.crop == "none" else self.cfg.eval.crop)
-        vo_net = _plain(self.system.vo_net) if self.system.vo_net is not None else None
+        vo_net = unwrapped(self.system.vo_net) if self.system.vo_net is not None else None
         if vo_net is not None and has_sequences(val_loader.dataset):  # the VO net on whole held-out sequences
             vo = dataset_vo_errors(vo_net, val_loader.dataset, self.device, self.cfg.eval.vo_lengths or None,
                                    self.cfg.eval.vo_step, self.cfg.train.batch_size)
@@ -488,7 +488,7 @@ class Trainer:
                 print(f"\n[val step {self.step}] loss {res['loss']:.4g}{extra}", file=sys.stderr)
 
 
-def _plain(module):
+def unwrapped(module):
     """The original module behind torch.compile / DDP wrappers."""
     return getattr(module, "_orig_mod", module)
 

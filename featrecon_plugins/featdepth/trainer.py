@@ -58,7 +58,7 @@ class FeatDepthTrainer:
         self.net = FeatDepthAutoencoder(f.channels).to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=f.lr)
         self.step, self.samples, self.last = 0, 0, {}
-        self.bad = BadSteps(cfg.train.max_bad_steps)
+        self.skipped = BadSteps(cfg.train.max_bad_steps)
         self.stop = StopSignals()
         self.events = None  # the run's EventLog while the step loop runs
         if resume_from is not None:
@@ -74,13 +74,13 @@ class FeatDepthTrainer:
         self.optimizer.load_state_dict(ckpt["optimizer"])
         set_rng_state(ckpt["rng"])
         self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
-        self.bad.total, self.last = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
+        self.skipped.total, self.last = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
 
     def state(self) -> dict:
         return {"kind": KIND, "step": self.step, "config": to_dict(self.cfg),
                 "models": {KIND: self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
                 "rng": rng_state(), "sampler": {"samples": self.samples, "world_size": 1},
-                "bad_steps": self.bad.total, "metrics": self.last}
+                "bad_steps": self.skipped.total, "metrics": self.last}
 
     def save(self) -> Path:
         save_checkpoint(self.out / LATEST, self.state())
@@ -119,7 +119,7 @@ class FeatDepthTrainer:
             what="auto-encoder loss")
         path = self.save()
         summary = {"step": self.step, "steps": f.steps, "finished": self.step >= f.steps and not interrupted,
-                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.bad.total,
+                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.skipped.total,
                    "checkpoint": str(path), "metrics": self.last}
         if summary["finished"]:
             write_png(self.out / "panel.png", self.panel(self.dataset[0]))

@@ -131,7 +131,7 @@ class DescriptorTrainer:
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.descriptor.lr)
         self.gen = torch.Generator().manual_seed(cfg.descriptor.seed)
         self.step, self.samples, self.metrics = 0, 0, {}
-        self.bad = BadSteps(cfg.train.max_bad_steps)
+        self.skipped = BadSteps(cfg.train.max_bad_steps)
         self.stop = StopSignals()
         self.events = None  # the run's EventLog while the step loop runs
         if resume_from is not None:
@@ -150,13 +150,13 @@ class DescriptorTrainer:
         set_rng_state(ckpt["rng"])
         self.gen.set_state(ckpt["rng"]["sampling"])
         self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
-        self.bad.total, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
+        self.skipped.total, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
 
     def state(self) -> dict:
         return {"kind": "descriptor", "step": self.step, "config": to_dict(self.cfg), "cost": self.cost,
                 "models": {"descriptor": self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
                 "rng": {**rng_state(), "sampling": self.gen.get_state()},
-                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.bad.total,
+                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.skipped.total,
                 "metrics": self.metrics}
 
     def save(self) -> Path:
@@ -238,7 +238,7 @@ class DescriptorTrainer:
             self._validate()
         path = self.save()
         summary = {"step": self.step, "steps": d.steps, "finished": self.step >= d.steps and not interrupted,
-                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.bad.total,
+                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.skipped.total,
                    "checkpoint": str(path), "cost": self.cost, "metrics": self.metrics}
         if summary["finished"]:
             text = json.dumps(json_safe(summary), indent=2, default=str)

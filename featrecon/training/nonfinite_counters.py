@@ -2,7 +2,7 @@
 
 A step is *bad* when its loss or its gradient norm is not finite; the optimiser then
 skips it (fused Adam's ``found_inf``: parameters, moments and step count untouched). The
-trainer learns about bad steps only when it calls :meth:`StepHealth.read` -- at logging,
+trainer learns about bad steps only when it calls :meth:`NonFiniteCounters.read` -- at logging,
 checkpoint and validation steps -- so the training step itself has no host-device sync.
 
 All counters are 0-d tensors on the training device:
@@ -22,7 +22,7 @@ import torch
 
 @dataclass
 class HealthReport:
-    """What :meth:`StepHealth.read` returns (host integers)."""
+    """What :meth:`NonFiniteCounters.read` returns (host integers)."""
 
     total: int
     streak: int
@@ -30,7 +30,7 @@ class HealthReport:
     last_good: int
 
 
-class StepHealth:
+class NonFiniteCounters:
     """``update(ok, step)`` after every step (no sync), ``read()`` at check points (one sync)."""
 
     def __init__(self, device: torch.device, last_good: int = -1) -> None:
