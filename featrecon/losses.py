@@ -21,16 +21,15 @@ pixel that projects outside the live view has nothing to be compared with.
   mean-subtracted (``loss.options.fr.fill``; ``mean``: each live map's per-channel mean).
   Every pixel counts; an out-of-view pixel costs its distance from
   the mean colour, which is still more than a far depth whose tap lands inside the view
-  costs, so the stereo pair's left margin is still pulled far (measured: Baseline abs rel
-  0.66-0.82 at 150 iterations on the synthetic suite, against 0.24-0.29 with ``live``).
+  costs, so the stereo pair's left margin is still pulled far (docs/design_notes.md).
   :class:`~featrecon.training.system.DepthVOSystem` passes the fill to :func:`inverse_warp`.
 * ``"zeros"``: it is compared with the zeros the bilinear sampler returns there (black in
   [0, 1] RGB). The error pulls depth at the image margins (stereo: the left margin)
   towards values that keep the tap inside the view.
 * ``"ignore"``: it is masked out. This has a degenerate optimum: a pose that moves the whole
   live view out of frame leaves no valid pixel and a loss of 0, below the true pose's
-  (``tests/test_losses.py`` shows it on rendered frames); a Full-NYUv2 run measured exactly
-  that, its VO net drove the temporal terms to 0 within 20 steps.
+  (``tests/test_losses.py`` shows it on rendered frames; a training run that found it:
+  docs/design_notes.md).
 * ``"live"``: it is compared with the live view's own pixel at the same place (the error of
   not warping at all). That costs as much as no motion, so leaving the frame gains nothing,
   and it gives no gradient, so it pulls on nothing.

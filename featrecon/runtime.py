@@ -1,21 +1,13 @@
 """Process-level settings that make CPU training faster: denormal floats, allocator caching.
 
-Denormals (:func:`flush_denormals`): x86 CPUs compute with subnormal floats (|x| < 1.2e-38)
-10-100x slower than with normal ones, and small gradients and Adam moments produce them:
-measured on a Full-Depth checkpoint (learnable decoder, 256x80 batch 4, one thread), the
-depth net's forward+backward took 10.7 s with denormals and 0.9 s with them flushed to
-zero. Flushing changes values below 1.2e-38 only. ``train.flush_denormal`` (default true)
-controls it in the trainers; the CLI turns it on for every command.
+* :func:`flush_denormals`: subnormal floats (|x| < 1.2e-38, from small gradients and Adam
+  moments) are 10-100x slower on x86; flushing them changes nothing above 1.2e-38.
+  ``train.flush_denormal`` (default true) in the trainers; the CLI turns it on for every command.
+* :func:`keep_freed_memory`: glibc's ``malloc`` hands large freed blocks back to the system, so
+  every step's activations page-fault in again; raising its thresholds with ``mallopt`` keeps
+  them for reuse (the process keeps its peak heap). ``FEATRECON_MALLOC=system`` opts out.
 
-Allocator:
-PyTorch on the CPU allocates its large tensors with ``malloc``; glibc serves blocks above
-its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh ``mmap`` pages and gives
-freed memory back to the system, so every step's activations page-fault in again (a
-4.7 MB tensor is ~1200 faults). :func:`keep_freed_memory` raises both thresholds with
-``mallopt`` so freed blocks are reused: measured with bench/warp.py on the 2-core machine,
-the C=32 warp forward went from 40 ms to 17 ms. The cost is that the process keeps its
-peak heap (it does not shrink between steps), which a training process reaches every
-step anyway. Set ``FEATRECON_MALLOC=system`` to keep the allocator's defaults.
+The measurements behind both: docs/design_notes.md.
 """
 from __future__ import annotations
 

@@ -106,10 +106,7 @@ class BilinearDecoder(nn.Module):
     * ``"deconv"`` (the released code exactly): Caffe's ``Deconvolution`` (k4, s2, p1) with the
       bilinear filler, :func:`caffe_upsample2x`. It zero-pads, so every level darkens its
       border: the initial map is 0.0016 inside but ``0.01 * (2 * 0.5625)^4 * 0.5625 * 0.01 =
-      9.0e-5`` in the corners. Measured with Baseline on the synthetic suite at 256x80 (a 3x8
-      coarsest map, all border), abs rel at 50 m: with the mean-colour fill 1.08 at 150
-      iterations (interpolation: 0.69) and 1.31 at 450; with ``loss.out_of_view=live`` at 450
-      iterations 0.69 (interpolation: 0.36). The README's results section has the table.
+      9.0e-5`` in the corners, which costs accuracy on small maps (docs/design_notes.md).
 
     ``activation``: the output is the released code's ReLU in the forward pass either way.
     ``"relu_st"`` (default) passes the gradient straight through where the ReLU clips, so a map
@@ -225,8 +222,8 @@ class LearnableDecoder(nn.Module):
       does not move (``tests/test_training_dynamics.py``).
     * ``"sigmoid"``: the same forward with the exact sigmoid gradient.
     * A ReLU head can die for good: once every pre-activation is negative, inverse depth is
-      0 everywhere and no loss term has a gradient (measured: one of two seeds of Baseline2
-      and of Depth Feat. in the synthetic ablation).
+      0 everywhere and no loss term has a gradient (it happened in the synthetic ablation:
+      docs/design_notes.md).
     * ``"relu"`` (the paper's text): ``relu(0.01 * x)``; the 0.01 keeps Adam's
       lr-sized steps from moving the pre-activation across zero everywhere at once.
 

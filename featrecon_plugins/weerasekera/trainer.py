@@ -19,10 +19,9 @@ WHY. L1 on RAW (not L2-normalised) descriptors is the metric the feature reconst
 and ``featrecon match`` use, so the net is trained where it is used. Dividing by s_l makes
 the cross-entropy invariant to the level's scale (the net cannot sharpen the softmax by
 inflating its output; the temperature keeps one meaning). Scale invariance alone lets the
-coarse levels grow (measured: mean |F| x20 at 1/16 in 40 steps) until the top-down sum makes
-the full-resolution map a blurred copy of them, and fine matching got WORSE; the log-scale
-penalty pins every supervised level near unit magnitude, which also keeps the feature loss's
-size predictable. ``cost="cosine"`` (1 - cosine of L2-normalised descriptors) is the
+coarse levels grow until the full-resolution map is a blurred copy of them
+(docs/design_notes.md); the log-scale penalty pins every supervised level near unit
+magnitude, which also keeps the feature loss's size predictable. ``cost="cosine"`` (1 - cosine of L2-normalised descriptors) is the
 alternative. ACCURACY = fraction of pixels whose true hypothesis costs strictly less than
 every negative (winner-take-all along the line), per level, on training batches and on
 held-out pairs (``val.jsonl``; step 0 = the untrained net).
