@@ -289,7 +289,6 @@ class Trainer:
 
     def _loop(self, loader, val_loader) -> dict:
         cfg = self.cfg.train
-        global_batch = cfg.batch_size * self.world
         bar = progress_bar(cfg.steps, self.step, "train", enabled=self.is_main and not self.quiet)
         log = JsonlLog(self.out / "metrics.jsonl", enabled=self.is_main, events=EventLog(self.out, self.is_main))
         self._events = log.events
@@ -297,42 +296,24 @@ class Trainer:
         self.nonfinite = NonFiniteCounters(self.device)
         self.collapse_monitor = CollapseMonitor()
         self._bad_base = self.bad_steps  # bad steps before this run segment (resume)
-        speed = Throughput(self.step, global_batch)
+        speed = Throughput(self.step, cfg.batch_size * self.world)
         self.system.train()
         buffers = BufferSnapshot(self.system)  # BatchNorm statistics: restored when a step is skipped
         try:
             for batch in loader:
-                buffers.save()
-                batch = _to_device(batch, self.device)
-                if cfg.channels_last:
-                    batch = {k: (v.contiguous(memory_format=torch.channels_last) if torch.is_tensor(v) and v.dim() == 4
-                                 else v) for k, v in batch.items()}
-                with autocast_context(self.device, cfg.amp):
-                    total, terms, out = self.model(batch)
-                if self.sync_free:
-                    self._step_sync_free(total, terms, buffers)
-                else:
-                    self._step_checked(total, terms, buffers)
-                if isinstance(self.scheduler, (torch.optim.lr_scheduler.StepLR, torch.optim.lr_scheduler.LambdaLR)):
-                    self.scheduler.step()
+                batch, total, terms, out = self._train_step(batch, buffers)
                 if is_log_step(self.step, cfg.log_every, cfg.steps):
-                    rate = speed.rate(self.step)
-                    record = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
-                           "lr": self._base_lr(), "samples_per_s": rate, "bad_steps": self.bad_steps}
-                    record.update(training_health(batch, out, unwrapped(self.system.depth_net)))
+                    record = self._log_record(batch, total, terms, out, speed.rate(self.step))
                     warning = self.collapse_monitor.update(self.step, record)
                     if warning and self.is_main:
                         (bar.write if bar is not None else print)(warning, file=sys.stderr)
                     log.write(record)  # a skipped step logs its non-finite terms as null
                     if bar is not None:
-                        bar.set_postfix(loss=f"{float(total.detach()):.4g}", img_s=f"{rate:.1f}")
+                        bar.set_postfix(loss=f"{record['loss']:.4g}", img_s=f"{record['samples_per_s']:.1f}")
                 if bar is not None:
                     bar.update(1)
                 if self.is_main and every(self.step, cfg.panel_every):
-                    panel = training_panel(batch, out, self.step)
-                    write_png(self.out / "panels" / f"step_{self.step:07d}.png", panel)
-                    if self._events is not None:
-                        self._events.image("panel", panel, self.step)
+                    self._write_panel(batch, out)
                 if val_loader is not None and every(self.step, cfg.val_every):
                     self._validate(val_loader)
                 if is_ckpt_step(self.step, cfg.ckpt_every, cfg.steps):
@@ -349,7 +330,43 @@ class Trainer:
         interrupted = self._stop_signal is not None and self.step < cfg.steps
         if val_loader is not None and cfg.val_every and not interrupted and self.step % cfg.val_every != 0:
             self._validate(val_loader)
-        path = self.save()
+        return self._finish(self.save(), interrupted)
+
+    def _train_step(self, batch: dict, buffers: BufferSnapshot):
+        """One optimisation step (applied or skipped) and the schedule's step: ``(batch on the device,
+        total loss, terms, network outputs)``."""
+        cfg = self.cfg.train
+        buffers.save()
+        batch = _to_device(batch, self.device)
+        if cfg.channels_last:
+            batch = {k: (v.contiguous(memory_format=torch.channels_last) if torch.is_tensor(v) and v.dim() == 4
+                         else v) for k, v in batch.items()}
+        with autocast_context(self.device, cfg.amp):
+            total, terms, out = self.model(batch)
+        if self.sync_free:
+            self._step_sync_free(total, terms, buffers)
+        else:
+            self._step_checked(total, terms, buffers)
+        if isinstance(self.scheduler, (torch.optim.lr_scheduler.StepLR, torch.optim.lr_scheduler.LambdaLR)):
+            self.scheduler.step()
+        return batch, total, terms, out
+
+    def _log_record(self, batch, total, terms, out, rate: float) -> dict:
+        """The ``metrics.jsonl`` line of this step: losses, learning rate, throughput, bad steps, health."""
+        record = {"step": self.step, "loss": float(total.detach()), **{k: float(v.detach()) for k, v in terms.items()},
+                  "lr": self._base_lr(), "samples_per_s": rate, "bad_steps": self.bad_steps}
+        record.update(training_health(batch, out, unwrapped(self.system.depth_net)))
+        return record
+
+    def _write_panel(self, batch, out) -> None:
+        panel = training_panel(batch, out, self.step)
+        write_png(self.out / "panels" / f"step_{self.step:07d}.png", panel)
+        if self._events is not None:
+            self._events.image("panel", panel, self.step)
+
+    def _finish(self, path: Path, interrupted: bool) -> dict:
+        """The run's summary; ``summary.json`` too when it finished."""
+        cfg = self.cfg.train
         summary = {"step": self.step, "steps": cfg.steps, "finished": self.step >= cfg.steps and not interrupted,
                    "interrupted_by": self._stop_signal if interrupted else None, "bad_steps": self.bad_steps,
                    "checkpoint": str(path), "metrics": self.metrics, "collapsed": self.collapse_monitor.verdict,
