@@ -92,8 +92,11 @@ def _spec(name: str, value: Any, source: str = "") -> SectionSpec:
     meta = {}
     if hasattr(value, "factory") and hasattr(value, "metadata"):  # a registry entry
         meta, source, value = dict(value.metadata), value.source, value.factory
-    return SectionSpec(name, value, dict(meta.get("choices") or {}), tuple(meta.get("positive") or ()),
-                       tuple(meta.get("non_negative") or ()), meta.get("validate"), source)
+    choices, positive, non_negative = field_constraints(value) if dataclasses.is_dataclass(value) else ({}, (), ())
+    return SectionSpec(name, value, {**choices, **dict(meta.get("choices") or {})},
+                       tuple(dict.fromkeys(positive + tuple(meta.get("positive") or ()))),
+                       tuple(dict.fromkeys(non_negative + tuple(meta.get("non_negative") or ()))),
+                       meta.get("validate"), source)
 
 
 def plugin_sections(registry: Any = None) -> dict[str, SectionSpec]:
@@ -138,29 +141,33 @@ def _top_fields(cfg: Config) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- checks
 
-_CHOICES = {
-    "model.encoder": ("resnet50_1by2", "resnet18", "resnet50"),
-    "model.decoder": ("bilinear", "learnable"),
-    "model.pose_convention": ("se3", "caffe", "rt"),
-    "loss.reduction": ("sum", "mean"),
-    "loss.smoothness": ("paper", "caffe"),
-    "loss.out_of_view": ("mean", "zeros", "ignore", "live"),
-    "model.vo_init": ("caffe", "kaiming"),
-    "model.vo_input": ("imagenet", "caffe"),
-    "model.bilinear_upsample": ("interpolate", "deconv"),
-    "model.bilinear_activation": ("relu_st", "relu"),
-    "model.depth_activation": ("sigmoid_st", "sigmoid", "relu"),
-    "train.schedule": ("plateau", "step", "none"),
-    "train.amp": ("none", "bf16", "fp16"),
-    "eval.crop": ("garg", "none"),
-}
-_POSITIVE = ("data.width", "data.height", "train.batch_size", "train.lr", "train.eps", "train.lr_step",
-             "data.synthetic.sequences", "data.synthetic.frames", "train.log_every", "train.ckpt_every",
-             "train.max_bad_steps", "train.val_batches", "eval.vo_step", "model.min_depth", "model.max_depth",
-             "train.bias_lr_mult", "model.bilinear_gain")
-_NON_NEGATIVE = ("train.steps", "train.lr_step_fraction", "train.warmup_steps", "data.num_workers",
-                 "train.weight_decay", "train.panel_every", "train.val_every", "data.synthetic.test_sequences",
-                 "train.grad_clip", "eval.grid_frames")
+def field_constraints(cls: type, prefix: str = "") -> tuple[dict, tuple, tuple]:
+    """``(choices, positive, non_negative)`` of a config dataclass, by dotted key, from its fields'
+    metadata (:func:`~featrecon.defaults.one_of`, :func:`~featrecon.defaults.positive`,
+    :func:`~featrecon.defaults.non_negative`), nested sections included: the constraints live with
+    the fields they constrain."""
+    choices: dict = {}
+    positive: list = []
+    non_negative: list = []
+    instance = cls()
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}{f.name}"
+        if "choices" in f.metadata:
+            choices[key] = f.metadata["choices"]
+        check = f.metadata.get("check")
+        (positive if check == "positive" else non_negative if check == "non_negative" else []).append(key)
+        value = getattr(instance, f.name)
+        if dataclasses.is_dataclass(value):
+            c, pos, nn = field_constraints(type(value), f"{key}.")
+            choices.update(c)
+            positive += pos
+            non_negative += nn
+    return choices, tuple(positive), tuple(non_negative)
+
+
+#: the core sections' constraints, read once from their fields
+_CHOICES, _POSITIVE, _NON_NEGATIVE = field_constraints(
+    dataclasses.make_dataclass("CoreSections", [(f.name, f.type, f) for f in dataclasses.fields(Config)]))
 
 
 def _check_ranges(cfg: Any, choices: dict, positive, non_negative, prefix: str = "") -> None:

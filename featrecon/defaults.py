@@ -8,13 +8,29 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 __all__ = ["SyntheticConfig", "DataConfig", "ModelConfig", "LossConfig", "FeatureConfig", "TrainConfig",
-           "EvalConfig"]
+           "EvalConfig", "one_of", "positive", "non_negative"]
+
+
+def one_of(default, choices: tuple):
+    """A field whose value must be one of ``choices`` (checked by :func:`featrecon.config.validate`)."""
+    assert default in choices, (default, choices)
+    return field(default=default, metadata={"choices": tuple(choices)})
+
+
+def positive(default):
+    """A field whose value must be > 0."""
+    return field(default=default, metadata={"check": "positive"})
+
+
+def non_negative(default):
+    """A field whose value must be >= 0."""
+    return field(default=default, metadata={"check": "non_negative"})
 
 @dataclass
 class SyntheticConfig:
-    sequences: int = 6  # rendered sequences; the last `test_sequences` are held out
-    frames: int = 60  # frames per sequence (10 Hz)
-    test_sequences: int = 2  # held-out sequences for validation / evaluation
+    sequences: int = positive(6)  # rendered sequences; the last `test_sequences` are held out
+    frames: int = positive(60)  # frames per sequence (10 Hz)
+    test_sequences: int = non_negative(2)  # held-out sequences for validation / evaluation
     seed: int = 0  # renderer seed (deterministic output)
     clean: bool = False  # switch off every photometric nuisance (exposure, noise, vignetting)
 
@@ -23,41 +39,45 @@ class SyntheticConfig:
 class DataConfig:
     dataset: str = "synthetic"  # registered dataset: synthetic | kitti_raw | kitti_odometry | posed_rgbd | tum
     root: str = ""  # dataset root; empty for synthetic = render into cache_dir once
-    width: int = 608  # network input width (images are resized, K scaled)
-    height: int = 160  # network input height
+    width: int = positive(608)  # network input width (images are resized, K scaled)
+    height: int = positive(160)  # network input height
     split: str = ""  # split file or name (kitti_raw: Eigen split file; empty = dataset default)
-    train_sequences: list[str] = field(default_factory=list)  # odometry sequences (empty = 00-08 / synthetic train)
+    # odometry sequences (empty = 00-08 / synthetic train)
+    train_sequences: list[str] = field(default_factory=list)
     test_sequences: list[str] = field(default_factory=list)  # odometry sequences (empty = 09, 10 / synthetic test)
-    num_workers: int = 2  # DataLoader worker processes
+    num_workers: int = non_negative(2)  # DataLoader worker processes
     cache_dir: str = ""  # synthetic render cache (empty = $FEATRECON_CACHE or ~/.cache/featrecon)
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
 
 
 @dataclass
 class ModelConfig:
-    encoder: str = "resnet50_1by2"  # resnet50_1by2 | resnet18 | resnet50
-    decoder: str = "bilinear"  # bilinear (released FCN decoder) | learnable (32-ch feature decoder)
+    encoder: str = one_of("resnet50_1by2", ("resnet50_1by2", "resnet18", "resnet50"))
+    # bilinear (released FCN decoder) | learnable (32-ch feature decoder)
+    decoder: str = one_of("bilinear", ("bilinear", "learnable"))
     encoder_weights: str = ""  # local torch state dict for the encoder (no downloads)
-    pose_convention: str = "se3"  # se3 (exp map, paper) | caffe ([R | R v]) | rt ([R | v])
+    # se3 (exp map, paper) | caffe ([R | R v]) | rt ([R | v])
+    pose_convention: str = one_of("se3", ("se3", "caffe", "rt"))
     vo_output_scale: float = 1.0  # multiplies the VO net's raw 6-vector (1.0 = paper)
     # bilinear decoder x2 steps: interpolate (paper: bilinear interpolation, border replicated) | deconv
     # (released code: Caffe's zero-padded bilinear deconvolution; darkens every level's border)
-    bilinear_upsample: str = "interpolate"
-    bilinear_gain: float = 2.0  # bilinear decoder: fixed scale after each of the four x2 steps (code: 2)
+    bilinear_upsample: str = one_of("interpolate", ("interpolate", "deconv"))
+    bilinear_gain: float = positive(2.0)  # bilinear decoder: fixed scale after each of the four x2 steps (code: 2)
     # bilinear decoder output, the code's ReLU in the forward pass: relu_st (gradient passed straight
     # through where it clips: a map at 0 is not dead) | relu (the code's gradient; 0 is absorbing)
-    bilinear_activation: str = "relu_st"
+    bilinear_activation: str = one_of("relu_st", ("relu_st", "relu"))
     # VO net input: imagenet (ImageNet mean/std, as the depth net) | caffe (released code: BGR in
     # 0..255 minus its mean, ~57x the magnitude; docs/training.md has the measurement)
-    vo_input: str = "imagenet"
-    vo_init: str = "caffe"  # VO conv/FC init: caffe (xavier, uniform +-sqrt(3/fan_in), released code) | kaiming
+    vo_input: str = one_of("imagenet", ("imagenet", "caffe"))
+    # VO conv/FC init: caffe (xavier, uniform +-sqrt(3/fan_in), released code) | kaiming
+    vo_init: str = one_of("caffe", ("caffe", "kaiming"))
     # learnable decoder output: sigmoid_st (inverse depth in [1/max_depth, 1/min_depth]; the gradient
     # back inside floored, so a saturated head recovers) | sigmoid (exact gradient: saturation is
     # absorbing) | relu (paper; an all-negative head is dead for good). The bilinear decoder is the
     # released ReLU one.
-    depth_activation: str = "sigmoid_st"
-    min_depth: float = 0.1  # sigmoid head: nearest depth (m)
-    max_depth: float = 100.0  # sigmoid head: farthest depth (m)
+    depth_activation: str = one_of("sigmoid_st", ("sigmoid_st", "sigmoid", "relu"))
+    min_depth: float = positive(0.1)  # sigmoid head: nearest depth (m)
+    max_depth: float = positive(100.0)  # sigmoid head: farthest depth (m)
     checkpoint_encoder: bool = False  # gradient checkpointing of encoder stages
     # inverse depth at this many scales (1 = the paper's single scale; 2..4 add outputs at strides
     # 2, 4, 8 of the learnable decoder, which the loss term multiscale reads)
@@ -73,13 +93,15 @@ class LossConfig:
     options: dict = field(default_factory=dict)  # per-term options: loss.options.NAME.KEY
     stereo: bool = True  # stereo reconstruction (I_R,t+1 -> I_L,t+1)
     temporal: bool = True  # temporal reconstruction (I_L,t -> I_L,t+1, pose from the VO net)
-    reduction: str = "sum"  # sum (released code: sum over C*H*W / batch) | mean (per pixel)
-    smoothness: str = "paper"  # paper (|dD| exp(-|dI|)) | caffe (central diff, exp(-0.33 sum|dI|))
+    # sum (released code: sum over C*H*W / batch) | mean (per pixel)
+    reduction: str = one_of("sum", ("sum", "mean"))
+    # paper (|dD| exp(-|dI|)) | caffe (central diff, exp(-0.33 sum|dI|))
+    smoothness: str = one_of("paper", ("paper", "caffe"))
     # reference pixels that project outside the live view (see featrecon/losses.py):
     # mean (released code: the tap samples the mean colour, fill_rgb; features: their mean) |
     # zeros (black / zero features) | ignore (masked out; a pose that leaves the frame then costs 0) |
     # live (compared with the live view's pixel at the same place)
-    out_of_view: str = "mean"
+    out_of_view: str = one_of("mean", ("mean", "zeros", "ignore", "live"))
     # out_of_view=mean: RGB in [0, 1] of the fill, the released code's BGR mean (104, 117, 123) / 255
     fill_rgb: list[float] = field(default_factory=lambda: [123 / 255, 117 / 255, 104 / 255])
 
@@ -98,38 +120,41 @@ class FeatureConfig:
 
 @dataclass
 class TrainConfig:
-    steps: int = 200000  # total iterations
-    batch_size: int = 8  # samples per step (per process under DDP)
-    lr: float = 1e-3  # Adam learning rate
+    steps: int = non_negative(200000)  # total iterations
+    batch_size: int = positive(8)  # samples per step (per process under DDP)
+    lr: float = positive(1e-3)  # Adam learning rate
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam betas
-    eps: float = 1e-8  # Adam epsilon
-    weight_decay: float = 0.0  # L2 weight decay (released code: 1e-4)
+    eps: float = positive(1e-8)  # Adam epsilon
+    weight_decay: float = non_negative(0.0)  # L2 weight decay (released code: 1e-4)
     # per-layer learning-rate multipliers the networks declare (released code: VO pose layer 0.1 / 0.2,
     # decoder skip scales 0.01) and the bias rule below; false = every parameter at train.lr
     lr_mult: bool = True
-    bias_lr_mult: float = 2.0  # conv/FC biases: lr x this and no weight decay (released code: 2)
-    schedule: str = "plateau"  # plateau | step | none
-    lr_step: int = 80000  # step schedule: multiply lr by lr_gamma every lr_step iterations
-    lr_step_fraction: float = 0.0  # > 0: the step schedule's period is this fraction of train.steps instead
+    bias_lr_mult: float = positive(2.0)  # conv/FC biases: lr x this and no weight decay (released code: 2)
+    schedule: str = one_of("plateau", ("plateau", "step", "none"))
+    lr_step: int = positive(80000)  # step schedule: multiply lr by lr_gamma every lr_step iterations
+    # > 0: the step schedule's period is this fraction of train.steps instead
+    lr_step_fraction: float = non_negative(0.0)
     # linear learning-rate warm-up over the first N iterations (schedules step / none; 0 = off, the code)
-    warmup_steps: int = 0
+    warmup_steps: int = non_negative(0)
     lr_gamma: float = 0.1  # step/plateau decay factor
     plateau_patience: int = 3  # plateau: validation rounds without improvement before decay
     min_lr: float = 1e-6  # plateau: lower bound
     seed: int = 0  # RNG seed (data order, init)
     device: str = "cpu"  # cpu | cuda | cuda:N
-    amp: str = "none"  # none | bf16 | fp16 (CUDA only)
-    channels_last: bool = True  # NHWC memory format for the nets and batches (CPU: 1.22-1.40x images/s, bench/train_step.py)
+    amp: str = one_of("none", ("none", "bf16", "fp16"))  # none | bf16 | fp16 (CUDA only)
+    # NHWC memory format for the nets and batches (CPU: 1.22-1.40x images/s, bench/train_step.py)
+    channels_last: bool = True
     compile: bool = False  # torch.compile the networks (falls back when unsupported)
     deterministic: bool = False  # bit-identical runs on CPU for the same seed
     init_from: str = ""  # fine-tune: load model weights from this checkpoint
-    log_every: int = 10  # JSONL log / progress-bar update interval (steps)
-    ckpt_every: int = 500  # checkpoint interval (steps); a final one is always written
-    panel_every: int = 500  # PNG panel interval (steps); 0 = off
-    val_every: int = 500  # validation interval (steps); 0 = off
-    val_batches: int = 4  # batches per validation round
-    max_bad_steps: int = 10  # stop after this many consecutive NaN/Inf steps (checked at log/ckpt/val steps)
-    grad_clip: float = 0.0  # clip gradient norm (0 = off)
+    log_every: int = positive(10)  # JSONL log / progress-bar update interval (steps)
+    ckpt_every: int = positive(500)  # checkpoint interval (steps); a final one is always written
+    panel_every: int = non_negative(500)  # PNG panel interval (steps); 0 = off
+    val_every: int = non_negative(500)  # validation interval (steps); 0 = off
+    val_batches: int = positive(4)  # batches per validation round
+    # stop after this many consecutive NaN/Inf steps (checked at log/ckpt/val steps)
+    max_bad_steps: int = positive(10)
+    grad_clip: float = non_negative(0.0)  # clip gradient norm (0 = off)
     # fused Adam kernel: faster, and it skips a non-finite step on the device (found_inf), so the
     # step has no host sync; bad steps are counted and max_bad_steps checked at log/ckpt steps
     fused_adam: bool = True
@@ -141,9 +166,9 @@ class TrainConfig:
 class EvalConfig:
     caps: list[str] = field(default_factory=lambda: ["cap50", "cap80"])  # cap50 (1-50 m), cap80 (1e-3-80 m)
     median_scaling: bool = False  # per-image median scaling (monocular models only)
-    crop: str = "garg"  # garg | none
-    grid_frames: int = 4  # frames shown in the depth PNG grid
+    crop: str = one_of("garg", ("garg", "none"))
+    grid_frames: int = non_negative(4)  # frames shown in the depth PNG grid
     # VO segment lengths (m) of the KITTI odometry metric; empty: KITTI's 100..800 m, or -- when
     # a test sequence is too short for them -- lengths that fit it (featrecon/evaluation/vo_eval.py)
     vo_lengths: list[float] = field(default_factory=list)
-    vo_step: int = 10  # start frames of the segments, every vo_step frames
+    vo_step: int = positive(10)  # start frames of the segments, every vo_step frames

@@ -151,3 +151,33 @@ def test_installed_plugin_section_descriptor(tmp_path, capsys):
         load_config(None, ["descriptor.levels=[0, 5]"])
     with pytest.raises(ConfigError, match="descriptor.format: must be one of posed_rgbd, tum, kitti_pseudo"):
         load_config(None, ["descriptor.format=nyu"])
+
+
+def test_constraints_live_on_the_fields():
+    """A field declared with one_of / positive / non_negative is checked like the core's, with no table."""
+    from dataclasses import dataclass
+
+    from featrecon.config import field_constraints
+    from featrecon.defaults import ModelConfig, non_negative, one_of, positive
+
+    @dataclass
+    class Probe2Config:
+        mode: str = one_of("a", ("a", "b"))
+        rate: float = positive(0.5)
+        steps: int = non_negative(0)
+        free: int = -3  # no constraint
+
+    assert field_constraints(Probe2Config) == ({"mode": ("a", "b")}, ("rate",), ("steps",))
+    assert field_constraints(ModelConfig)[0]["encoder"] == ("resnet50_1by2", "resnet18", "resnet50")
+
+    class Probe2Plugin:
+        @hookimpl
+        def featrecon_register_config_sections(self, registry):
+            registry.add("probe2", Probe2Config)
+
+    secs = load_plugins(extra=[("probe2", Probe2Plugin())], autoload=False, warn=False).config_sections
+    for text, msg in (("probe2.mode=c", "probe2.mode: must be one of a, b"), ("probe2.rate=0", "probe2.rate: must be > 0"),
+                      ("probe2.steps=-1", "probe2.steps: must be >= 0")):
+        with pytest.raises(ConfigError, match=msg):
+            load_config(None, [text], sections=secs)
+    assert load_config(None, ["probe2.free=-9"], sections=secs).probe2.free == -9

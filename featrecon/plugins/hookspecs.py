@@ -74,7 +74,8 @@ class FeatreconSpecs:
     def featrecon_register_config_sections(self, registry: "ConfigSectionRegistry") -> None:
         """Register top-level config sections that a plugin's own code reads.
 
-        Call ``registry.add(name, cls, choices=..., positive=..., non_negative=..., validate=...)``
+        Call ``registry.add(name, cls, validate=...)`` (checks on ``cls``'s fields, or ``choices=...``,
+        ``positive=...``, ``non_negative=...``)
         where ``cls`` is a dataclass with a typed default for every field. The core config
         (:mod:`featrecon.config`) then accepts ``NAME:`` in YAML files and ``--set NAME.KEY=VALUE``
         with the strictness of its own sections (unknown keys rejected, types coerced), stores

@@ -109,9 +109,10 @@ class ConfigSectionRegistry(_Registry):
 
     ``cls`` is a dataclass whose every field has a typed default (nested dataclasses
     allowed); :mod:`featrecon.config` then treats ``NAME:`` in YAML files, ``--set NAME.KEY=V``,
-    ``cfg.NAME`` and the stored config exactly like its own sections. Optional checks, run by
-    :func:`featrecon.config.validate` with the same messages as the core's:
-    ``choices={"key": (allowed, ...)}``, ``positive=("key", ...)`` (> 0),
+    ``cfg.NAME`` and the stored config exactly like its own sections. Checks, run by
+    :func:`featrecon.config.validate` with the same messages as the core's: on the fields, as the
+    core declares its own (``featrecon.defaults.one_of`` / ``positive`` / ``non_negative``), and
+    optionally here: ``choices={"key": (allowed, ...)}``, ``positive=("key", ...)`` (> 0),
     ``non_negative=("key", ...)`` (>= 0), and ``validate=fn`` (``fn(section)`` raises
     :class:`featrecon.errors.ConfigError` naming ``NAME.key``). Keys are relative to the section.
     """

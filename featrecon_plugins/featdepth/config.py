@@ -11,27 +11,26 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from featrecon.defaults import non_negative, positive
+
 SECTION = "featdepth"
 
 
 @dataclass
 class FeatDepthConfig:
-    steps: int = 1000  # training iterations
-    batch_size: int = 4  # training samples per step (each gives its 3 views)
-    lr: float = 1e-3
-    channels: int = 32  # feature channels C
-    reconstruction: float = 1.0  # weight of L_rec
-    discriminative: float = 1e-3  # weight of L_dis (FeatDepth's alpha)
-    convergent: float = 1e-3  # weight of L_cvt (FeatDepth's beta)
-    scale: float = 0.01  # weight of log(mean |F|)^2 (not in FeatDepth; see loss.py)
+    steps: int = non_negative(1000)  # training iterations
+    batch_size: int = positive(4)  # training samples per step (each gives its 3 views)
+    lr: float = positive(1e-3)
+    channels: int = positive(32)  # feature channels C
+    reconstruction: float = non_negative(1.0)  # weight of L_rec
+    discriminative: float = non_negative(1e-3)  # weight of L_dis (FeatDepth's alpha)
+    convergent: float = non_negative(1e-3)  # weight of L_cvt (FeatDepth's beta)
+    scale: float = non_negative(0.01)  # weight of log(mean |F|)^2 (not in FeatDepth; see loss.py)
     seed: int = 0
 
 
-POSITIVE = ("batch_size", "lr", "channels")
-NON_NEGATIVE = ("steps", "reconstruction", "discriminative", "convergent", "scale")
 
 
 def register(registry) -> None:
-    """``registry.add("featdepth", FeatDepthConfig, ...)`` with the section's checks."""
-    registry.add(SECTION, FeatDepthConfig, positive=POSITIVE, non_negative=NON_NEGATIVE,
-                 description="FeatDepth auto-encoder training (train-featdepth)")
+    """``registry.add("featdepth", FeatDepthConfig, ...)`` (its checks are on the fields)."""
+    registry.add(SECTION, FeatDepthConfig, description="FeatDepth auto-encoder training (train-featdepth)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from featrecon.defaults import non_negative, one_of, positive
 from featrecon.errors import ConfigError
 
 SECTION = "descriptor"
@@ -18,23 +19,20 @@ FORMATS = ("posed_rgbd", "tum", "kitti_pseudo")
 
 @dataclass
 class DescriptorConfig:
-    format: str = "posed_rgbd"  # posed_rgbd | tum | kitti_pseudo
-    steps: int = 2000  # training iterations
-    batch_size: int = 4
-    lr: float = 1e-3
-    width: int = 256  # training resolution
-    height: int = 80
-    hypotheses: int = 32  # depth hypotheses sampled along the epipolar line
-    pixels: int = 512  # reference pixels sampled per image
+    format: str = one_of("posed_rgbd", FORMATS)  # posed_rgbd | tum | kitti_pseudo
+    steps: int = non_negative(2000)  # training iterations
+    batch_size: int = positive(4)
+    lr: float = positive(1e-3)
+    width: int = positive(256)  # training resolution
+    height: int = positive(80)
+    hypotheses: int = positive(32)  # depth hypotheses sampled along the epipolar line
+    pixels: int = positive(512)  # reference pixels sampled per image
     min_offset_px: float = 3.0  # negatives at least this far (pixels) from the true match
-    temperature: float = 0.1  # softmax temperature of the matching cost cross-entropy
+    temperature: float = positive(0.1)  # softmax temperature of the matching cost cross-entropy
     levels: list[int] = field(default_factory=lambda: [0, 1, 2])  # supervised levels (0 = full res)
     seed: int = 0
 
 
-CHOICES = {"format": FORMATS}
-POSITIVE = ("batch_size", "lr", "width", "height", "hypotheses", "pixels", "temperature")
-NON_NEGATIVE = ("steps",)
 
 
 def validate(section: DescriptorConfig) -> None:
@@ -44,6 +42,5 @@ def validate(section: DescriptorConfig) -> None:
 
 
 def register(registry) -> None:
-    """``registry.add("descriptor", DescriptorConfig, ...)`` with the section's checks."""
-    registry.add(SECTION, DescriptorConfig, choices=CHOICES, positive=POSITIVE, non_negative=NON_NEGATIVE,
-                 validate=validate, description="descriptor training (train-descriptor)")
+    """``registry.add("descriptor", DescriptorConfig, ...)`` (its checks are on the fields)."""
+    registry.add(SECTION, DescriptorConfig, validate=validate, description="descriptor training (train-descriptor)")
