@@ -13,9 +13,10 @@ from featrecon.config import Config, to_dict
 from featrecon.data.image_io import write_depth_png, write_rgb
 from featrecon.data.kitti.files import write_calib
 from featrecon.data.synthetic import SynthConfig, build_sequence, render_dataset, render_frame
+from featrecon.data.disparity_files import read_disparity, read_pfm, stereo_from_calib, write_pfm
 from featrecon.evaluation.matching import (cost_volume, disparity_quality, gt_disparity_from_depth,
-                                           match_features, matchable_mask, occlusion_mask, read_disparity, read_pfm,
-                                           stereo_from_calib, upsample_to_image, write_pfm, wta_disparity)
+                                           match_features, matchable_mask, occlusion_mask, upsample_to_image,
+                                           wta_disparity)
 from featrecon.features import FeatureContext, FeatureExtractor, build_feature
 from featrecon.models import DepthNet
 from featrecon.plugins import load_plugins

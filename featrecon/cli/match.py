@@ -152,7 +152,8 @@ def load_pair(args) -> dict:
     """Pair mode inputs: {"left", "right", "gt" (or None), "valid" (or None), "name"}."""
     # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.data.image_io import read_depth_png
-    from featrecon.evaluation.matching import gt_disparity_from_depth, read_disparity, stereo_from_calib
+    from featrecon.data.disparity_files import read_disparity, stereo_from_calib
+    from featrecon.evaluation.matching import gt_disparity_from_depth
 
     left, right = _rgb(args.left, "left"), _rgb(args.right, "right")
     _check_size(right, left, args.right, "right image")
@@ -180,7 +181,7 @@ def dataset_frames(root, sequences: str | None, frames: int) -> list[tuple[Path,
     """
     # lazy: keeps featrecon --help free of torch (torch, cv2)
     from featrecon.data.kitti.odometry import find_sequences
-    from featrecon.evaluation.matching import stereo_from_calib
+    from featrecon.data.disparity_files import stereo_from_calib
 
     if frames < 1:
         raise ConfigError(f"--frames: must be >= 1, got {frames}")
@@ -257,8 +258,8 @@ def markdown(table: dict, specs, header: str) -> str:
 
 def run(args) -> int:
     # lazy: keeps featrecon --help free of torch (torch, cv2)
-    from featrecon.evaluation.matching import (QUALITY_KEYS, match_features, matchable_mask, plot_cost_curves,
-                                               plot_disparity_maps)
+    from featrecon.evaluation.matching import QUALITY_KEYS, match_features, matchable_mask
+    from featrecon.evaluation.plots import plot_cost_curves, plot_disparity_maps
 
     if args.max_disp < 1:
         raise ConfigError(f"--max-disp: must be >= 1, got {args.max_disp}")

@@ -9,28 +9,20 @@ it scales K by ``w / W``: image pixel ``x`` reads feature coordinate ``x * w / W
 (integer pixel centres). Disparities are therefore always in full-resolution pixels.
 
 Costs are per pixel (no window aggregation): the mean absolute difference over the
-channels, i.e. the quantity a feature reconstruction loss sees. Plots go through the Agg
-canvas and are written atomically, as in :mod:`featrecon.evaluation.plots`.
+channels, i.e. the quantity a feature reconstruction loss sees. The pictures of the analysis are
+:func:`featrecon.evaluation.plots.plot_cost_curves` and ``plot_disparity_maps``; the disparity
+and calibration files it reads, :mod:`featrecon.data.disparity_files`.
 """
 from __future__ import annotations
-
-import os
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from featrecon.data.kitti.files import calib_matrix, read_calib
-from featrecon.errors import DataError
-from featrecon.evaluation.plots import new_figure, save_figure
-from featrecon.io import atomic_write_bytes
-
 __all__ = [
     "cost_volume", "wta_disparity", "disparity_quality", "gt_disparity_from_depth", "matchable_mask",
     "occlusion_mask", "upsample_to_image", "extract_features", "choose_pixels", "match_features",
-    "QUALITY_KEYS", "read_pfm", "write_pfm", "read_disparity", "stereo_from_calib", "plot_cost_curves",
-    "plot_disparity_maps",
+    "QUALITY_KEYS",
 ]
 
 QUALITY_KEYS = ("epe", "within_1px", "within_3px")
@@ -236,180 +228,3 @@ def match_features(left, right, features: dict, max_disp: int, gt_disp=None, pix
 
 
 # ------------------------------------------------------------------ ground-truth files
-
-def read_pfm(path) -> np.ndarray:
-    """PFM -> float32 (H, W) ("Pf") or (H, W, 3) ("PF"), rows top to bottom.
-
-    Header: type, ``W H``, scale (negative = little endian); rows are stored bottom to top.
-    """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise DataError(f"{path}: cannot read PFM file ({exc.strerror or exc})") from None
-    tokens, pos = [], 0
-    while len(tokens) < 4:
-        while pos < len(data) and data[pos:pos + 1].isspace():
-            pos += 1
-        start = pos
-        while pos < len(data) and not data[pos:pos + 1].isspace():
-            pos += 1
-        if start == pos:
-            raise DataError(f"{path}: truncated PFM header")
-        tokens.append(data[start:pos].decode("latin-1"))
-    pos += 1  # the single whitespace after the scale
-    if tokens[0] not in ("PF", "Pf"):
-        raise DataError(f"{path}: not a PFM file (header {tokens[0][:8]!r}, expected PF or Pf)")
-    try:
-        w, h, scale = int(tokens[1]), int(tokens[2]), float(tokens[3])
-    except ValueError:
-        raise DataError(f"{path}: bad PFM header (width, height, scale: {' '.join(tokens[1:])})") from None
-    c = 3 if tokens[0] == "PF" else 1
-    n = w * h * c
-    if w <= 0 or h <= 0 or scale == 0 or len(data) - pos < 4 * n:
-        raise DataError(f"{path}: truncated or invalid PFM ({w}x{h}x{c} floats expected)")
-    arr = np.frombuffer(data, dtype="<f4" if scale < 0 else ">f4", count=n, offset=pos)
-    arr = arr.reshape(h, w, c)[::-1].astype(np.float32)
-    return arr[..., 0] if c == 1 else arr
-
-
-def write_pfm(path, array) -> None:
-    """(H, W) or (H, W, 3) float -> PFM (little endian, scale -1, rows bottom to top), atomically."""
-    a = np.asarray(array, dtype=np.float32)
-    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
-        raise ValueError(f"write_pfm: need (H, W) or (H, W, 3), got {a.shape}")
-    head = f"{'PF' if a.ndim == 3 else 'Pf'}\n{a.shape[1]} {a.shape[0]}\n-1.0\n".encode()
-    atomic_write_bytes(path, head + np.ascontiguousarray(a[::-1]).astype("<f4").tobytes())
-
-
-def read_disparity(path) -> np.ndarray:
-    """Disparity file -> float32 (H, W) pixels, 0 = invalid (.npy, .pfm, KITTI uint16 .png = d x 256)."""
-    import cv2
-
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if not path.is_file():
-        raise DataError(f"{path}: disparity file not found")
-    if suffix == ".npy":
-        try:
-            d = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise DataError(f"{path}: not a readable .npy array ({exc})") from None
-    elif suffix == ".pfm":
-        d = read_pfm(path)
-    elif suffix == ".png":
-        d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if d is None or d.dtype != np.uint16 or d.ndim != 2:
-            raise DataError(f"{path}: expected a single-channel 16-bit disparity PNG (disparity x 256)")
-        d = d.astype(np.float32) / 256.0
-    else:
-        raise DataError(f"{path}: unknown disparity format {suffix!r} (expected .npy, .pfm or .png)")
-    d = np.asarray(d, dtype=np.float32)
-    if d.ndim == 3 and 1 in (d.shape[0], d.shape[-1]):  # (1, H, W) or (H, W, 1)
-        d = d[0] if d.shape[0] == 1 else d[..., 0]
-    if d.ndim != 2:
-        raise DataError(f"{path}: disparity must be a single-channel (H, W) map, got shape {d.shape}")
-    return np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
-
-
-def stereo_from_calib(path, width: int | None = None) -> tuple[float, float, float]:
-    """(fx [px], baseline [m], principal-point offset cx_L - cx_R [px]) of the left colour camera
-    from a KITTI calibration file.
-
-    Odometry ``calib.txt``: P2, P3. Raw ``calib_cam_to_cam.txt``: P_rect_02/03, with fx and
-    the offset scaled by ``width / S_rect_02[0]`` when the image width differs from the
-    calibrated one. The offset enters the disparity (:func:`gt_disparity_from_depth`).
-    """
-    calib = read_calib(path)
-    keys = ("P2", "P3") if "P2" in calib else ("P_rect_02", "P_rect_03")
-    if keys[0] not in calib:
-        raise DataError(f"{path}: no P2/P3 (calib.txt) or P_rect_02/P_rect_03 (calib_cam_to_cam.txt) entries")
-    P2, P3 = (calib_matrix(calib, k, (3, 4), path) for k in keys)
-    fx = float(P2[0, 0])
-    if fx <= 0:
-        raise DataError(f"{path}: {keys[0]}[0,0] (fx) must be positive, got {fx}")
-    baseline = float(P2[0, 3] - P3[0, 3]) / fx
-    if baseline <= 0:
-        raise DataError(f"{path}: stereo baseline (P2[0,3] - P3[0,3]) / fx = {baseline:.4g} m, expected > 0")
-    offset = float(P2[0, 2] - P3[0, 2])
-    size = calib.get("S_rect_02")
-    if width and keys[0] == "P_rect_02" and isinstance(size, np.ndarray) and size.size == 2 and size[0] != width:
-        fx *= width / float(size[0])
-        offset *= width / float(size[0])
-    return fx, baseline, offset
-
-
-# ------------------------------------------------------------------ figures
-
-def _normalised(c: np.ndarray) -> np.ndarray:
-    """Min-max normalise the finite part of one cost curve to [0, 1] (NaN elsewhere)."""
-    c = np.where(np.isfinite(c), c, np.nan)
-    if np.all(np.isnan(c)):
-        return c
-    lo, hi = np.nanmin(c), np.nanmax(c)
-    return (c - lo) / (hi - lo) if hi > lo else c - lo
-
-
-def plot_cost_curves(result: dict, path: str | os.PathLike, gt_disp=None, title: str | None = None) -> None:
-    """One panel per pixel, one line per feature: cost (min-max normalised per curve) vs disparity.
-
-    ``result``: :func:`match_features` output; ``gt_disp``: (H, W) gt disparity (its value at
-    each pixel is drawn as a dashed vertical line, when > 0).
-    """
-    labels = list(result)
-    pixels = result[labels[0]]["pixels"] if labels else []
-    n = max(len(pixels), 1)
-    cols = min(n, 4)
-    rows = -(-n // cols)
-    fig = new_figure(4.0 * cols, 3.0 * rows + 0.3)
-    for i, (u, v) in enumerate(pixels):
-        ax = fig.add_subplot(rows, cols, i + 1)
-        for label in labels:
-            c = result[label]["curves"][i]
-            line, = ax.plot(np.arange(len(c)), _normalised(c), lw=1.3, label=label)
-            d = int(np.nanargmin(np.where(np.isfinite(c), c, np.nan))) if np.isfinite(c).any() else None
-            if d is not None:
-                ax.plot([d], [_normalised(c)[d]], "o", ms=4, color=line.get_color())
-        sub = f"pixel (u={u}, v={v})"
-        if gt_disp is not None and gt_disp[v, u] > 0:
-            ax.axvline(float(gt_disp[v, u]), color="k", ls="--", lw=1.0, label="ground truth")
-            sub += f", gt d={float(gt_disp[v, u]):.1f}"
-        ax.set_title(sub, fontsize=9)
-        ax.set_xlabel("disparity [px]")
-        ax.set_ylabel("matching cost (normalised)")
-        ax.grid(True, alpha=0.3)
-        if i == 0:
-            ax.legend(loc="best", fontsize=8)
-    if title:
-        fig.suptitle(title, y=1.0 + 0.06 / rows)
-    save_figure(fig, path)
-
-
-def plot_disparity_maps(left, result: dict, path: str | os.PathLike, gt_disp=None, valid=None,
-                        max_disp: int = 64, cmap: str = "magma") -> None:
-    """Rows: left image, gt disparity (if given; invalid masked), each feature's WTA disparity.
-
-    All maps share the colour scale [0, max_disp - 1]; feature titles carry their scores.
-    """
-    img = _as_chw(left).permute(1, 2, 0).cpu().numpy()
-    H, W = img.shape[:2]
-    panels = [("left image", None)] + ([("ground truth", gt_disp)] if gt_disp is not None else [])
-    panels += [(label, r["disparity"]) for label, r in result.items()]
-    fig = new_figure(6.0, len(panels) * (6.0 * H / max(W, 1) + 0.35))
-    for i, (name, disp) in enumerate(panels):
-        ax = fig.add_subplot(len(panels), 1, i + 1)
-        if disp is None:
-            ax.imshow(np.clip(img, 0, 1))
-        elif name == "ground truth":
-            g = np.asarray(disp, dtype=np.float64)
-            ax.imshow(np.ma.masked_where(~(g > 0) if valid is None else ~valid, g), cmap=cmap, vmin=0,
-                      vmax=max_disp - 1)
-        else:
-            ax.imshow(np.asarray(disp), cmap=cmap, vmin=0, vmax=max_disp - 1)
-            q = result[name]["quality"]
-            if q is not None and q["n"]:
-                name += f"  (EPE {q['epe']:.2f} px, {q['within_1px']:.1f} % <= 1 px, {q['within_3px']:.1f} % <= 3 px)"
-        ax.set_title(name if i else "left image", fontsize=8)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    save_figure(fig, path)

@@ -13,7 +13,8 @@ import numpy as np
 from featrecon.errors import FeatreconError
 from featrecon.io import atomic_write_bytes
 
-__all__ = ["new_figure", "save_figure", "plot_trajectories", "plot_errors_by_length", "plot_depth_grid"]
+__all__ = ["new_figure", "save_figure", "plot_trajectories", "plot_errors_by_length", "plot_depth_grid",
+           "plot_cost_curves", "plot_disparity_maps"]
 
 
 def new_figure(w: float, h: float):
@@ -136,4 +137,85 @@ def plot_depth_grid(images, preds, gts=None, path: str | os.PathLike = "depth.pn
         for ax in fig.axes[r * (cols + 1):r * (cols + 1) + cols]:
             ax.set_xticks([])
             ax.set_yticks([])
+    save_figure(fig, path)
+
+
+def _normalised(c: np.ndarray) -> np.ndarray:
+    """Min-max normalise the finite part of one cost curve to [0, 1] (NaN elsewhere)."""
+    c = np.where(np.isfinite(c), c, np.nan)
+    if np.all(np.isnan(c)):
+        return c
+    lo, hi = np.nanmin(c), np.nanmax(c)
+    return (c - lo) / (hi - lo) if hi > lo else c - lo
+
+
+def plot_cost_curves(result: dict, path: str | os.PathLike, gt_disp=None, title: str | None = None) -> None:
+    """One panel per pixel, one line per feature: cost (min-max normalised per curve) vs disparity.
+
+    ``result``: :func:`match_features` output; ``gt_disp``: (H, W) gt disparity (its value at
+    each pixel is drawn as a dashed vertical line, when > 0).
+    """
+    labels = list(result)
+    pixels = result[labels[0]]["pixels"] if labels else []
+    n = max(len(pixels), 1)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig = new_figure(4.0 * cols, 3.0 * rows + 0.3)
+    for i, (u, v) in enumerate(pixels):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        for label in labels:
+            c = result[label]["curves"][i]
+            line, = ax.plot(np.arange(len(c)), _normalised(c), lw=1.3, label=label)
+            d = int(np.nanargmin(np.where(np.isfinite(c), c, np.nan))) if np.isfinite(c).any() else None
+            if d is not None:
+                ax.plot([d], [_normalised(c)[d]], "o", ms=4, color=line.get_color())
+        sub = f"pixel (u={u}, v={v})"
+        if gt_disp is not None and gt_disp[v, u] > 0:
+            ax.axvline(float(gt_disp[v, u]), color="k", ls="--", lw=1.0, label="ground truth")
+            sub += f", gt d={float(gt_disp[v, u]):.1f}"
+        ax.set_title(sub, fontsize=9)
+        ax.set_xlabel("disparity [px]")
+        ax.set_ylabel("matching cost (normalised)")
+        ax.grid(True, alpha=0.3)
+        if i == 0:
+            ax.legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title, y=1.0 + 0.06 / rows)
+    save_figure(fig, path)
+
+
+def _as_hwc(img) -> np.ndarray:
+    """(H, W, 3) array, or a (3, H, W) tensor (anything with ``permute``), -> (H, W, 3) float array."""
+    if hasattr(img, "permute"):
+        img = img.detach().float().permute(1, 2, 0).cpu().numpy()
+    return np.asarray(img, dtype=np.float32)
+
+
+def plot_disparity_maps(left, result: dict, path: str | os.PathLike, gt_disp=None, valid=None,
+                        max_disp: int = 64, cmap: str = "magma") -> None:
+    """Rows: left image, gt disparity (if given; invalid masked), each feature's WTA disparity.
+
+    All maps share the colour scale [0, max_disp - 1]; feature titles carry their scores.
+    """
+    img = _as_hwc(left)
+    H, W = img.shape[:2]
+    panels = [("left image", None)] + ([("ground truth", gt_disp)] if gt_disp is not None else [])
+    panels += [(label, r["disparity"]) for label, r in result.items()]
+    fig = new_figure(6.0, len(panels) * (6.0 * H / max(W, 1) + 0.35))
+    for i, (name, disp) in enumerate(panels):
+        ax = fig.add_subplot(len(panels), 1, i + 1)
+        if disp is None:
+            ax.imshow(np.clip(img, 0, 1))
+        elif name == "ground truth":
+            g = np.asarray(disp, dtype=np.float64)
+            ax.imshow(np.ma.masked_where(~(g > 0) if valid is None else ~valid, g), cmap=cmap, vmin=0,
+                      vmax=max_disp - 1)
+        else:
+            ax.imshow(np.asarray(disp), cmap=cmap, vmin=0, vmax=max_disp - 1)
+            q = result[name]["quality"]
+            if q is not None and q["n"]:
+                name += f"  (EPE {q['epe']:.2f} px, {q['within_1px']:.1f} % <= 1 px, {q['within_3px']:.1f} % <= 3 px)"
+        ax.set_title(name if i else "left image", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
     save_figure(fig, path)
