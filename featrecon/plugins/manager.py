@@ -1,8 +1,8 @@
 """Load plugins from entry points and collect their registrations.
 
 Built-ins and third parties come in through the same door, the ``featrecon`` entry-point group:
-featrecon's own entry points (its datasets and loss terms, then the built-in plugins of
-``featrecon_plugins``) always load; ``FEATRECON_DISABLE_PLUGIN_AUTOLOAD=1`` skips only those of
+featrecon's own entry points (its datasets, loss terms and commands, then the built-in plugins
+of ``featrecon_plugins``) always load; ``FEATRECON_DISABLE_PLUGIN_AUTOLOAD=1`` skips only those of
 other distributions. Each hook implementation is called on its own so that the registry knows
 which distribution registered what, and so that one broken plugin cannot stop the others.
 
@@ -132,7 +132,7 @@ def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: 
     return Plugins(pm, features, datasets, failures, sources, loss_terms, commands, config_sections)
 
 
-_context = None  # the process's Plugins (plugin_context)
+_context: Plugins | None = None  # the process's plugins (plugin_context)
 
 
 def plugin_context() -> Plugins:
