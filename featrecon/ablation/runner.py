@@ -133,6 +133,93 @@ def refuse_stale(suite: Suite, out, steps) -> None:
                              "gives it; delete the folder to train it again, or use another --out")
 
 
+class _Steps:
+    """The state of a suite's steps while it runs: ``status`` (complete | done | failed | not run |
+    interrupted), ``reason`` and ``elapsed`` per step id, the ``running`` processes."""
+
+    def __init__(self, suite: Suite, out: Path, p, threads: int, echo) -> None:
+        self.suite, self.out, self.p, self.threads, self.echo = suite, out, p, threads, echo
+        self.status: dict[str, str] = {}
+        self.reason: dict[str, str] = {}
+        self.elapsed: dict[str, float] = {}
+        self.running: dict[str, tuple] = {}
+        self.by_id = p.by_id()
+        self.done_count = 0
+        for st in p.steps:
+            if st.blocked:
+                self.status[st.id], self.reason[st.id] = "not run", st.blocked
+            elif step_complete(suite, out, st):
+                self.status[st.id] = "complete"
+                log_event(out, st.id, "skip", reason="complete")
+        self.n_todo = sum(1 for st in p.steps if st.id not in self.status)
+
+    def block_dependents(self) -> None:
+        """A step whose dependency failed or could not run is not run either (with the reason)."""
+        for st in self.p.steps:
+            if st.id not in self.status:
+                bad = [d for d in st.deps if self.status.get(d) in ("failed", "not run")]
+                if bad:
+                    self.status[st.id] = "not run"
+                    self.reason[st.id] = f"dependency {bad[0]} " + \
+                        ("failed" if self.status[bad[0]] == "failed" else f"not run ({self.reason[bad[0]]})")
+                    log_event(self.out, st.id, "blocked", reason=self.reason[st.id])
+
+    def ready(self) -> list:
+        return [st for st in self.p.steps if st.id not in self.status and st.id not in self.running
+                and all(self.status.get(d) in ("complete", "done") for d in st.deps)]
+
+    def start(self, st) -> None:
+        """Run step ``st`` in a child process (its log in ``OUT/logs``)."""
+        logf = open(self.out / "logs" / (st.id.replace("/", "__") + ".log"), "ab")
+        proc = subprocess.Popen(step_command(self.suite, self.out, st.id, self.threads), stdout=logf,
+                                stderr=subprocess.STDOUT,
+                                env={**os.environ, "OMP_NUM_THREADS": str(self.threads),
+                                     "MKL_NUM_THREADS": str(self.threads)},
+                                preexec_fn=_child_setup if sys.platform.startswith("linux") else None)
+        self.running[st.id] = (proc, time.time(), logf)
+        log_event(self.out, st.id, "start", child=proc.pid)
+        self.echo(f"[{self.done_count + len(self.running)}/{self.n_todo}] start {st.id} (pid {proc.pid}, "
+                  f"log {logf.name})")
+
+    def reap(self) -> None:
+        """Record every child that has exited."""
+        for sid, (proc, t0, logf) in list(self.running.items()):
+            rc = proc.poll()
+            if rc is None:
+                continue
+            logf.close()
+            del self.running[sid]
+            self.done_count += 1
+            self.elapsed[sid] = time.time() - t0
+            n = f"[{self.done_count}/{self.n_todo}]"
+            if rc == 0:
+                self.status[sid] = "done"
+                log_event(self.out, sid, "done", seconds=self.elapsed[sid])
+                self.echo(f"{n} done {sid} in {_fmt_time(self.elapsed[sid])}{_result_line(self.out, self.by_id[sid])}")
+            else:
+                self.status[sid], self.reason[sid] = "failed", f"exit status {rc}, log {logf.name}"
+                log_event(self.out, sid, "failed", rc=rc, log=logf.name)
+                self.echo(f"{n} FAILED {sid} (exit {rc}); see {logf.name}")
+
+    def interrupt(self) -> None:
+        """Pass SIGTERM on to the running children and wait for them (they save and stop)."""
+        for proc, _, _ in self.running.values():
+            proc.send_signal(signal.SIGTERM)
+        for sid, (proc, _, logf) in self.running.items():
+            proc.wait()
+            logf.close()
+            self.status[sid], self.reason[sid] = "interrupted", "interrupted"
+        self.running.clear()
+
+    def summary(self, seconds: float) -> None:
+        self.echo(f"summary ({_fmt_time(seconds)}):")
+        for st in self.p.steps:
+            s = self.status.get(st.id, "not run")
+            extra = f" in {_fmt_time(self.elapsed[st.id])}" if st.id in self.elapsed else ""
+            why = f": {self.reason[st.id]}" if st.id in self.reason and s != "done" else ""
+            self.echo(f"  {st.id:<32} {s}{extra}{why}")
+
+
 def run_suite(suite: Suite, out, rows=None, seeds=None, jobs: int = 1, progress_every: float = 15.0,
               echo=print, report: bool = True) -> int:
     """Plan, skip finished steps, run the rest with ``jobs`` processes, write the report.
@@ -148,93 +235,41 @@ def run_suite(suite: Suite, out, rows=None, seeds=None, jobs: int = 1, progress_
     log_event(out, "suite", "suite_start", suite=str(suite.path), overrides=suite.overrides, rows=p.rows,
               seeds=p.seeds, jobs=jobs)
     cmds = _write_commands(suite, out, p)
-    status: dict[str, str] = {}
-    reason: dict[str, str] = {}
-    elapsed: dict[str, float] = {}
-    for st in p.steps:
-        if st.blocked:
-            status[st.id], reason[st.id] = "not run", st.blocked
-        elif step_complete(suite, out, st):
-            status[st.id] = "complete"
-            log_event(out, st.id, "skip", reason="complete")
-    n_todo = sum(1 for st in p.steps if st.id not in status)
+    steps = _Steps(suite, out, p, threads, echo)
+    status = steps.status
     echo(f"ablate {suite.name}: {len(p.steps)} steps ({len(p.rows)} rows x {len(p.seeds)} seeds + dependencies): "
          f"{sum(v == 'complete' for v in status.values())} already complete, "
-         f"{sum(v == 'not run' for v in status.values())} not runnable, {n_todo} to run with {jobs} job(s) x "
+         f"{sum(v == 'not run' for v in status.values())} not runnable, {steps.n_todo} to run with {jobs} job(s) x "
          f"{threads} thread(s)")
     echo(f"single runs: {cmds} (e.g. {row_command(suite, out, p.rows[0], p.seeds[0])})")
     for st in p.steps:
         if status.get(st.id) == "not run" and st.selected:
-            echo(f"  not run {st.id}: {reason[st.id]}")
-    running: dict[str, tuple] = {}
+            echo(f"  not run {st.id}: {steps.reason[st.id]}")
     stop: list[int] = []
     old = {s: signal.signal(s, lambda signum, frame: stop.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     (out / "logs").mkdir(exist_ok=True)
-    done_count, t_suite, last_progress = 0, time.time(), time.time()
-    by_id = p.by_id()
+    t_suite = last_progress = time.time()
     try:
         while True:
-            for st in p.steps:  # propagate failures to dependents
-                if st.id not in status:
-                    bad = [d for d in st.deps if status.get(d) in ("failed", "not run")]
-                    if bad:
-                        status[st.id], reason[st.id] = "not run", f"dependency {bad[0]} " + \
-                            ("failed" if status[bad[0]] == "failed" else f"not run ({reason[bad[0]]})")
-                        log_event(out, st.id, "blocked", reason=reason[st.id])
-            ready = [st for st in p.steps if st.id not in status and st.id not in running
-                     and all(status.get(d) in ("complete", "done") for d in st.deps)]
-            while ready and len(running) < jobs and not stop:
-                st = ready.pop(0)
-                logf = open(out / "logs" / (st.id.replace("/", "__") + ".log"), "ab")
-                proc = subprocess.Popen(step_command(suite, out, st.id, threads), stdout=logf, stderr=subprocess.STDOUT,
-                                        env={**os.environ, "OMP_NUM_THREADS": str(threads),
-                                             "MKL_NUM_THREADS": str(threads)},
-                                        preexec_fn=_child_setup if sys.platform.startswith("linux") else None)
-                running[st.id] = (proc, time.time(), logf)
-                log_event(out, st.id, "start", child=proc.pid)
-                echo(f"[{done_count + len(running)}/{n_todo}] start {st.id} (pid {proc.pid}, log {logf.name})")
-            if not running:
+            steps.block_dependents()
+            ready = steps.ready()
+            while ready and len(steps.running) < jobs and not stop:
+                steps.start(ready.pop(0))
+            if not steps.running:
                 break
             time.sleep(0.3)
-            for sid, (proc, t0, logf) in list(running.items()):
-                rc = proc.poll()
-                if rc is None:
-                    continue
-                logf.close()
-                del running[sid]
-                done_count += 1
-                elapsed[sid] = time.time() - t0
-                if rc == 0:
-                    status[sid] = "done"
-                    log_event(out, sid, "done", seconds=elapsed[sid])
-                    echo(f"[{done_count}/{n_todo}] done {sid} in {_fmt_time(elapsed[sid])}"
-                         f"{_result_line(out, by_id[sid])}")
-                else:
-                    status[sid], reason[sid] = "failed", f"exit status {rc}, log {logf.name}"
-                    log_event(out, sid, "failed", rc=rc, log=logf.name)
-                    echo(f"[{done_count}/{n_todo}] FAILED {sid} (exit {rc}); see {logf.name}")
+            steps.reap()
             if stop:
-                for proc, _, _ in running.values():
-                    proc.send_signal(signal.SIGTERM)
-                for sid, (proc, _, logf) in running.items():
-                    proc.wait()
-                    logf.close()
-                    status[sid], reason[sid] = "interrupted", "interrupted"
-                running.clear()
+                steps.interrupt()
                 break
-            if running and time.time() - last_progress >= progress_every:
+            if steps.running and time.time() - last_progress >= progress_every:
                 last_progress = time.time()
-                for sid, (_, t0, _) in running.items():
-                    echo(f"  running {sid}: {_progress(suite, out, by_id[sid])}, {_fmt_time(time.time() - t0)}")
+                for sid, (_, t0, _) in steps.running.items():
+                    echo(f"  running {sid}: {_progress(suite, out, steps.by_id[sid])}, {_fmt_time(time.time() - t0)}")
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    echo(f"summary ({_fmt_time(time.time() - t_suite)}):")
-    for st in p.steps:
-        s = status.get(st.id, "not run")
-        extra = f" in {_fmt_time(elapsed[st.id])}" if st.id in elapsed else ""
-        why = f": {reason[st.id]}" if st.id in reason and s != "done" else ""
-        echo(f"  {st.id:<32} {s}{extra}{why}")
+    steps.summary(time.time() - t_suite)
     if report:
         for f in write_report(suite, out, p):
             echo(f"wrote {f}")
