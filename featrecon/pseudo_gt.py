@@ -76,6 +76,58 @@ class _Segment:
         write_index(self.dir, self.records, self.pairs)
 
 
+class _SegmentWriter:
+    """Cuts the exported frames into segments of consecutive frames and writes their views: the
+    reference frame's predicted depth and chained VO pose, its stereo view, and the first frame of
+    each segment (its live temporal view) with its own predicted depth."""
+
+    def __init__(self, out: Path, max_depth: float) -> None:
+        self.out, self.max_depth = out, max_depth
+        self.segments: list[_Segment] = []
+        self.seg: _Segment | None = None
+        self.n_seq: dict[str, int] = {}
+
+    def add_batch(self, batch: dict, depth_net, vo_net, dev, bar=None) -> None:
+        seqs, frames = list(batch["meta"]["sequence"]), [int(f) for f in batch["meta"]["frame"]]
+        starts, state = [], (self.seg.seq, self.seg.last) if self.seg is not None else None
+        for s, f in zip(seqs, frames):
+            starts.append(state is None or state != (s, f - 1))
+            state = (s, f)
+        ref, live = batch["ref"].to(dev), batch["live_temporal"].to(dev)
+        depth = depth_net(ref)["depth"].float().cpu()
+        idx = [i for i, st in enumerate(starts) if st]
+        depth_first = depth_net(live[idx])["depth"].float().cpu() if idx else None
+        rel = vo_net(live, ref)["T"].double().cpu().numpy()  # T_{t+1 -> t}
+        for i, (s, f) in enumerate(zip(seqs, frames)):
+            K, K_r = batch["K"][i].double().numpy(), batch["K_stereo"][i].double().numpy()
+            if starts[i]:
+                self._new_segment(s, f, batch["live_temporal"][i], depth_first[idx.index(i), 0].numpy(), K)
+            seg = self.seg
+            seg.T = seg.T @ project_rotations(rel[i:i + 1])[0]  # T_world_{t+1} = T_world_t @ T_{t+1->t}
+            seg.add(f"left_{f:06d}", _hwc(batch["ref"][i]), _cap(depth[i, 0].numpy(), self.max_depth), K, seg.T)
+            seg.add(f"right_{f:06d}", _hwc(batch["live_stereo"][i]), None, K_r,
+                    right_pose(seg.T, batch["T_ref_to_stereo"][i].double().numpy()))
+            L0, L1 = f"left_{f - 1:06d}", f"left_{f:06d}"
+            seg.pairs += [(L1, f"right_{f:06d}"), (L1, L0), (L0, L1)]
+            seg.last = f
+            if bar is not None:
+                bar.update(1)
+
+    def _new_segment(self, seq: str, frame: int, first_rgb, first_depth, K) -> None:
+        """Close the current segment and start one at ``frame - 1`` (the live view of ``frame``)."""
+        if self.seg is not None:
+            self.seg.close()
+        k = self.n_seq.get(seq, 0)
+        self.n_seq[seq] = k + 1
+        self.seg = _Segment(self.out, seq if k == 0 else f"{seq}_{frame - 1:06d}", seq, frame - 1)
+        self.segments.append(self.seg)
+        self.seg.add(f"left_{frame - 1:06d}", _hwc(first_rgb), _cap(first_depth, self.max_depth), K, self.seg.T)
+
+    def close(self) -> None:
+        if self.seg is not None:
+            self.seg.close()
+
+
 @torch.no_grad()
 def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_frames=None, device="cpu",
                      batch_size: int = 8, max_depth: float = 80.0, overrides=None, num_workers=None,
@@ -111,44 +163,15 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(ds), desc="export-pseudo-gt", unit="frame", file=sys.stderr, dynamic_ncols=True)
-    segs, seg, n_seq = [], None, {}
+    writer = _SegmentWriter(out, max_depth)
     try:
         for batch in loader:
-            seqs, frames = list(batch["meta"]["sequence"]), [int(f) for f in batch["meta"]["frame"]]
-            starts, state = [], (seg.seq, seg.last) if seg is not None else None
-            for s, f in zip(seqs, frames):
-                starts.append(state is None or state != (s, f - 1))
-                state = (s, f)
-            ref, live = batch["ref"].to(dev), batch["live_temporal"].to(dev)
-            depth = depth_net(ref)["depth"].float().cpu()
-            idx = [i for i, st in enumerate(starts) if st]
-            depth_first = depth_net(live[idx])["depth"].float().cpu() if idx else None
-            rel = vo_net(live, ref)["T"].double().cpu().numpy()  # T_{t+1 -> t}
-            for i, (s, f) in enumerate(zip(seqs, frames)):
-                K, K_r = batch["K"][i].double().numpy(), batch["K_stereo"][i].double().numpy()
-                if starts[i]:
-                    if seg is not None:
-                        seg.close()
-                    k = n_seq.get(s, 0)
-                    n_seq[s] = k + 1
-                    seg = _Segment(out, s if k == 0 else f"{s}_{f - 1:06d}", s, f - 1)
-                    segs.append(seg)
-                    d0 = depth_first[idx.index(i), 0].numpy()
-                    seg.add(f"left_{f - 1:06d}", _hwc(batch["live_temporal"][i]), _cap(d0, max_depth), K, seg.T)
-                seg.T = seg.T @ project_rotations(rel[i:i + 1])[0]  # T_world_{t+1} = T_world_t @ T_{t+1->t}
-                seg.add(f"left_{f:06d}", _hwc(batch["ref"][i]), _cap(depth[i, 0].numpy(), max_depth), K, seg.T)
-                seg.add(f"right_{f:06d}", _hwc(batch["live_stereo"][i]), None, K_r,
-                        right_pose(seg.T, batch["T_ref_to_stereo"][i].double().numpy()))
-                L0, L1 = f"left_{f - 1:06d}", f"left_{f:06d}"
-                seg.pairs += [(L1, f"right_{f:06d}"), (L1, L0), (L0, L1)]
-                seg.last = f
-                if bar is not None:
-                    bar.update(1)
-        if seg is not None:
-            seg.close()
+            writer.add_batch(batch, depth_net, vo_net, dev, bar)
+        writer.close()
     finally:
         if bar is not None:
             bar.close()
+    segs = writer.segments
     if not segs:
         raise FeatreconError(f"{cfg.data.dataset}: the train split has no frames to export")
     H, W = int(batch["ref"].shape[-2]), int(batch["ref"].shape[-1])
