@@ -461,6 +461,21 @@ def first_difference(stored: Any, now: Any, defaults: Any = ABSENT, ignore: tupl
     return None
 
 
+def typed_options(cls: type, options: dict, prefix: str, owner: str = "") -> Any:
+    """``options`` (a mapping, as from YAML or ``--set``) as an instance of the options dataclass
+    ``cls``: unknown keys, types, choices and ranges checked as the config's own sections are, each
+    error naming ``prefix.KEY`` (``owner``, e.g. `` for feature 'x'``, goes into the unknown-key
+    message). Features and loss terms declare their options this way (``options=`` metadata)."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(options) - set(names))
+    if unknown:
+        raise ConfigError(f"{prefix}.{unknown[0]}: unknown option{owner} (options: {', '.join(names) or 'none'})")
+    hints = typing.get_type_hints(cls)
+    instance = cls(**{k: _coerce(v, hints[k], f"{prefix}.{k}", "", from_text=True) for k, v in options.items()})
+    _check_ranges(instance, *field_constraints(cls), prefix=f"{prefix}.")
+    return instance
+
+
 def difference_text(diff: tuple[str, Any, Any], there: str = "there") -> str:
     """``"key: X there, Y now"`` of a :func:`first_difference` result."""
     key, was, now = diff

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 __all__ = ["SyntheticConfig", "DataConfig", "ModelConfig", "LossConfig", "FeatureConfig", "TrainConfig",
-           "EvalConfig", "one_of", "positive", "non_negative"]
+           "EvalConfig", "FeatureReconstructionOptions", "one_of", "positive", "non_negative"]
 
 
 def one_of(default, choices: tuple):
@@ -172,3 +172,12 @@ class EvalConfig:
     # a test sequence is too short for them -- lengths that fit it (featrecon/evaluation/vo_eval.py)
     vo_lengths: list[float] = field(default_factory=list)
     vo_step: int = positive(10)  # start frames of the segments, every vo_step frames
+
+
+@dataclass
+class FeatureReconstructionOptions:
+    """``loss.options.fr`` (the ``fr`` term's own options); the defaults are the released code's."""
+
+    views: str = one_of("mean", ("mean", "sum"))  # each view's term weighs l_fr / 2 (mean) or l_fr (sum)
+    fill: str = one_of("zeros", ("zeros", "mean"))  # what an out-of-view feature tap compares with
+    combine: str = one_of("sum", ("sum", "min"))  # min: the per-pixel minimum over the views

@@ -6,6 +6,7 @@ imported when a run builds its objective.
 """
 from __future__ import annotations
 
+from featrecon.defaults import FeatureReconstructionOptions
 from featrecon.plugins.hookspecs import hookimpl
 
 
@@ -20,7 +21,7 @@ def _lazy(builder: str):
 @hookimpl
 def featrecon_register_loss_terms(registry) -> None:
     registry.add("ir", _lazy("build_ir"), description="L1 image reconstruction over the synthesised views (paper L_ir)")
-    registry.add("fr", _lazy("build_fr"), description="L1 feature reconstruction with the run's feature (paper L_fr; "
+    registry.add("fr", _lazy("build_fr"), options=FeatureReconstructionOptions, description="L1 feature reconstruction with the run's feature (paper L_fr; "
                                               "only when a feature is set; options: views=mean|sum (code: mean), "
                                               "fill=zeros|mean (out-of-view features; code: zeros), combine=sum|min "
                                               "(min: minimum over the views)")

@@ -36,12 +36,18 @@ pixel that projects outside the live view has nothing to be compared with.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 import torch.nn.functional as F
 
+from featrecon.config import field_constraints, typed_options
+from featrecon.defaults import FeatureReconstructionOptions
 from featrecon.errors import ConfigError
 from featrecon.geometry import scale_intrinsics
 from featrecon.objective import LossTerm, StepData, TermContext
+
+_FR_CHOICES = field_constraints(FeatureReconstructionOptions)[0]  # loss.options.fr: one place for its choices
 
 __all__ = ["reconstruction_l1", "edge_aware_smoothness", "fill_out_of_view", "REDUCTIONS", "OUT_OF_VIEW",
            "ImageReconstruction", "FeatureReconstruction", "DepthSmoothness"]
@@ -159,9 +165,9 @@ class FeatureReconstruction(LossTerm):
     (An SSIM error is not offered for features: its constants assume values in [0, 1].)
     """
 
-    COMBINES = ("sum", "min")
-    VIEWS = ("mean", "sum")
-    FILLS = ("zeros", "mean")
+    COMBINES = _FR_CHOICES["combine"]
+    VIEWS = _FR_CHOICES["views"]
+    FILLS = _FR_CHOICES["fill"]
 
     def __init__(self, feature, detach: bool, reduction: str = "sum", combine: str = "sum",
                  views: str = "mean", fill: str = "zeros") -> None:
@@ -260,20 +266,9 @@ def build_ir(options: dict, context: TermContext) -> ImageReconstruction:
     return ImageReconstruction(context.config.loss.reduction)
 
 
-#: loss.options.fr: option -> (default, choices); the defaults are the released code's
-FR_OPTIONS = {"combine": ("sum", FeatureReconstruction.COMBINES), "views": ("mean", FeatureReconstruction.VIEWS),
-              "fill": ("zeros", FeatureReconstruction.FILLS)}
-
-
 def build_fr(options: dict, context: TermContext) -> FeatureReconstruction | None:
-    unknown = sorted(set(options) - set(FR_OPTIONS))
-    if unknown:
-        raise ConfigError(f"loss.options.fr.{unknown[0]}: unknown option (options: {', '.join(FR_OPTIONS)})")
-    chosen = {}
-    for key, (default, allowed) in FR_OPTIONS.items():
-        chosen[key] = str(options.get(key, default))
-        if chosen[key] not in allowed:
-            raise ConfigError(f"loss.options.fr.{key}: expected one of {', '.join(allowed)}, got {options[key]!r}")
+    """``options``: ``loss.options.fr`` (:class:`~featrecon.defaults.FeatureReconstructionOptions`)."""
+    chosen = dataclasses.asdict(typed_options(FeatureReconstructionOptions, options, "loss.options.fr"))
     if context.feature is None:
         return None  # no feature in this run: no feature term
     return FeatureReconstruction(context.feature, context.config.feature.detach, context.config.loss.reduction,

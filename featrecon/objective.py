@@ -19,12 +19,14 @@ applied), the feature extractor and the warp the system uses.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import torch
 from torch import nn
 
+from featrecon.config import typed_options
 from featrecon.errors import ConfigError, PluginError
 
 __all__ = ["View", "StepData", "TermContext", "LossTerm", "Objective"]
@@ -126,6 +128,9 @@ class Objective(nn.Module):
             opts = options.get(name, {})
             if not isinstance(opts, dict):
                 raise ConfigError(f"loss.options.{name}: expected a mapping, got {type(opts).__name__}")
+            cls = entry.metadata.get("options")  # a term's options dataclass: checked and typed here
+            if cls is not None:
+                opts = dataclasses.asdict(typed_options(cls, opts, f"loss.options.{name}"))
             term = entry.factory(dict(opts), context)
             if term is None:
                 continue

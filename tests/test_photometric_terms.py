@@ -121,7 +121,7 @@ def test_masked_taps_never_win_the_minimum(terms):
 
 
 @pytest.mark.parametrize("options, message", [
-    ({"error": "l2"}, "loss.options.automask.error: expected one of ssim_l1, l1"),
+    ({"error": "l2"}, "loss.options.automask.error: must be one of ssim_l1, l1"),
     ({"alpha": 2}, "loss.options.automask.alpha: expected a number in [0, 1]"),
     ({"window": "huge"}, "loss.options.automask.window"),
     ({"scales": 4}, "loss.options.automask.scales: unknown option"),
@@ -238,5 +238,5 @@ def test_feature_term_minimum_takes_the_view_that_explains_each_pixel(terms):
     assert float(both["fr"]) > 1.0 and set(both) == {"fr", "fr_v0", "fr_v1"}
     for reduction, want in (("sum", (ref - v0).abs().sum()), ("mean", (ref - v0).abs().mean())):
         torch.testing.assert_close(fr("min", [v0], reduction)["fr"], want, rtol=1e-5, atol=1e-5)
-    with pytest.raises(ConfigError, match="loss.options.fr.combine: expected one of sum, min"):
+    with pytest.raises(ConfigError, match="loss.options.fr.combine: must be one of sum, min"):
         terms.get("fr").factory({"combine": "max"}, TermContext(config=load_config(), feature=RGBFeature()))

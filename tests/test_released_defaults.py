@@ -44,7 +44,7 @@ def test_feature_term_averages_its_views_as_the_code_and_sums_them_as_an_option(
         torch.testing.assert_close(got["fr_v1"], per_view[1], rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(mean["fr"], (per_view[0] + per_view[1]) / 2, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(total["fr"], per_view[0] + per_view[1], rtol=1e-5, atol=1e-5)
-    with pytest.raises(ConfigError, match="loss.options.fr.views: expected one of mean, sum"):
+    with pytest.raises(ConfigError, match="loss.options.fr.views: must be one of mean, sum"):
         _fr({"views": "max"}, step)
 
 

@@ -39,12 +39,12 @@ import math
 import torch
 import torch.nn.functional as F
 
+from featrecon.config import typed_options
 from featrecon.errors import ConfigError
+from featrecon_plugins.photometric import MultiScaleOptions, PhotometricOptions
 from featrecon.losses import fill_out_of_view
 from featrecon.objective import LossTerm, StepData
 
-ERRORS = ("ssim_l1", "l1")
-WINDOWS = ("box", "gaussian")
 _C1, _C2 = 0.01 ** 2, 0.03 ** 2
 
 
@@ -176,31 +176,17 @@ class MultiScale(Photometric):
 
 
 def term_factory(name: str, combine: str):
-    """``build(options, context) -> Photometric`` of term ``name`` (options checked)."""
+    """``build(options, context) -> Photometric`` of term ``name``; ``options``: ``loss.options.<name>``
+    (the hook module's ``PhotometricOptions`` / ``MultiScaleOptions``; checked and typed here)."""
     def build(options: dict, context) -> Photometric:
-        allowed = {"error", "alpha", "window"} | ({"combine"} if name == "multiscale" else set())
-        unknown = sorted(set(options) - allowed)
-        if unknown:
-            raise ConfigError(f"loss.options.{name}.{unknown[0]}: unknown option (options: "
-                              f"{', '.join(sorted(allowed))})")
-        error = str(options.get("error", "ssim_l1"))
-        window = str(options.get("window", "box"))
-        try:
-            alpha = float(options.get("alpha", 0.85))
-        except (TypeError, ValueError):
-            alpha = -1.0
-        if error not in ERRORS:
-            raise ConfigError(f"loss.options.{name}.error: expected one of {', '.join(ERRORS)}, got {error!r}")
-        if window not in WINDOWS:
-            raise ConfigError(f"loss.options.{name}.window: expected one of {', '.join(WINDOWS)}, got {window!r}")
+        cls = MultiScaleOptions if name == "multiscale" else PhotometricOptions
+        options = dataclasses.asdict(typed_options(cls, options, f"loss.options.{name}"))
+        error, alpha, window = options["error"], options["alpha"], options["window"]
         if not 0.0 <= alpha <= 1.0:
-            raise ConfigError(f"loss.options.{name}.alpha: expected a number in [0, 1], got {options.get('alpha')!r}")
+            raise ConfigError(f"loss.options.{name}.alpha: expected a number in [0, 1], got {alpha!r}")
         how = combine
         if name == "multiscale":
-            how = {"sum": "sum", "min": "min", "automask": "automask"}.get(str(options.get("combine", "min")))
-            if how is None:
-                raise ConfigError(f"loss.options.multiscale.combine: expected one of sum, min, automask, "
-                                  f"got {options.get('combine')!r}")
+            how = options["combine"]
             if context.config.model.scales < 2:
                 raise ConfigError("loss.terms.multiscale: needs model.scales=2..4 (coarser outputs of the learnable "
                                   f"decoder), got model.scales={context.config.model.scales}")
