@@ -1,13 +1,14 @@
 """The dense feature-extractor contract used by the feature reconstruction loss."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import nn
 
-from featrecon.config import Config, get, set_value
+from featrecon.config import Config, get, set_value, typed_options
 from featrecon.errors import ConfigError, PluginError
 
 
@@ -84,8 +85,17 @@ def untrained_seed(weights: str, feature: str) -> int | None:
 def build_feature(registry, name: str, options: dict, context: FeatureContext) -> FeatureExtractor:
     """Build feature ``name`` from a registry and check that it honours the contract."""
     entry = registry.get(name)
+    options = dict(options)
+    cls = entry.metadata.get("options")  # the feature's options dataclass: checked and typed here
+    if cls is not None:
+        weights = options.pop("weights", None)  # feature.weights is the core section's, every feature's
+        try:
+            typed = typed_options(cls, options, "feature", f" for feature {name!r}")
+        except ConfigError as exc:
+            raise PluginError(str(exc)) from None
+        options = {**dataclasses.asdict(typed), **({} if weights is None else {"weights": weights})}
     try:
-        fx = entry.factory(dict(options), context)
+        fx = entry.factory(options, context)
     except PluginError:
         raise
     except (FileNotFoundError, ValueError, KeyError, RuntimeError) as exc:

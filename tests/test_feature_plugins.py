@@ -412,7 +412,26 @@ def test_depth_decoder_centring_removes_what_every_image_shares(plugins):
     torch.testing.assert_close(fx2.position_mean, position + 0.5)
     plain = _build(plugins, "depth_decoder", depth_net=net, normalize="false", center="none")
     torch.testing.assert_close(plain._descriptor(position), position)
-    with pytest.raises(PluginError, match="feature.center=middle"):
+    with pytest.raises(PluginError, match="feature.center: must be one of position, none"):
         _build(plugins, "depth_decoder", depth_net=net, center="middle")
     with pytest.raises(PluginError, match="feature.center_momentum"):
         _build(plugins, "depth_decoder", depth_net=net, center_momentum="0")
+
+
+def test_feature_options_are_typed_and_an_unknown_one_is_refused(plugins):
+    """A feature declares its options as a dataclass (``options=`` metadata): build_feature types the
+    text a --set gave and refuses an option the feature does not have, naming it (rgb has none)."""
+    from featrecon.features import build_feature
+
+    with pytest.raises(PluginError, match=r"feature\.gamma: unknown option for feature 'rgb' \(options: none\)"):
+        build_feature(plugins.features, "rgb", {"gamma": 2}, FeatureContext())
+    seen = {}
+    entry = plugins.features.get("imagenet_conv1")
+    real = entry.factory
+    try:
+        entry.factory = lambda options, context: seen.update(options)  # a spy: what the factory receives
+        with pytest.raises(PluginError):  # the spy returns no extractor; the options it saw are what matters
+            build_feature(plugins.features, "imagenet_conv1", {"upsample": "yes", "weights": "w.pt"}, FeatureContext())
+    finally:
+        entry.factory = real
+    assert seen == {"arch": "resnet50_1by2", "upsample": True, "weights": "w.pt"}

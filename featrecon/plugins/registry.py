@@ -21,6 +21,11 @@ class RegistryEntry:
     metadata: dict = field(default_factory=dict)
 
 
+@dataclass
+class NoOptions:
+    """The ``options=`` of a feature or loss term that takes no options of its own: any is refused."""
+
+
 class _Registry:
     kind = "entry"
 

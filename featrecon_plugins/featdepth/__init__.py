@@ -14,6 +14,7 @@ reconstruction loss (``--feature featdepth --set feature.weights=RUN_DIR/latest.
 from __future__ import annotations
 
 from featrecon import hookimpl
+from featrecon.plugins import NoOptions
 
 
 def _build_feature(options: dict, context):
@@ -24,7 +25,7 @@ def _build_feature(options: dict, context):
 
 @hookimpl
 def featrecon_register_features(registry):
-    registry.add("featdepth", _build_feature, channels=32, stride=2, trainable=False,
+    registry.add("featdepth", _build_feature, channels=32, stride=2, trainable=False, options=NoOptions,
                  description="FeatDepth auto-encoder feature, 32 ch at stride 2, from a train-featdepth checkpoint "
                              "(feature.weights=PATH)")
 

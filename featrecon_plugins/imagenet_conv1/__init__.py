@@ -3,7 +3,18 @@
 A hook module: it imports no torch, so ``featrecon --help`` does not either; the feature
 (:mod:`.feature`) is imported when a run builds it.
 """
+from dataclasses import dataclass
+
 from featrecon import hookimpl
+from featrecon.defaults import one_of
+
+
+@dataclass
+class ImageNetConv1Options:
+    """``feature.<option>`` of ``imagenet_conv1`` (besides ``feature.weights``)."""
+
+    arch: str = one_of("resnet50_1by2", ("resnet50_1by2", "resnet50"))  # the encoder the weights are of
+    upsample: bool = False  # resample the stride-2 map to full resolution
 
 NAME = "imagenet_conv1"
 
@@ -16,6 +27,6 @@ def _build(options, context):
 
 @hookimpl
 def featrecon_register_features(registry):
-    registry.add(NAME, _build, channels=64, stride=2, trainable=False,
+    registry.add(NAME, _build, channels=64, stride=2, trainable=False, options=ImageNetConv1Options,
                  description="conv1+BN+ReLU of an ImageNet ResNet50-1by2/ResNet-50 (feature.weights=PATH; "
                              "stride 1 with feature.upsample=true)")

@@ -4,6 +4,7 @@ A hook module: it imports no torch, so ``featrecon --help`` does not either; the
 (:mod:`.feature`) is imported when a run builds it.
 """
 from featrecon import hookimpl
+from featrecon.plugins import NoOptions
 
 
 def _build(options, context):
@@ -14,4 +15,5 @@ def _build(options, context):
 
 @hookimpl
 def featrecon_register_features(registry):
-    registry.add("rgb", _build, channels=3, stride=1, trainable=False, description="identity (raw RGB)")
+    registry.add("rgb", _build, channels=3, stride=1, trainable=False, options=NoOptions,
+                 description="identity (raw RGB)")

@@ -15,6 +15,7 @@ The hooks below register them; heavy modules (the trainer) are imported only whe
 from __future__ import annotations
 
 from featrecon import hookimpl
+from featrecon.plugins import NoOptions
 
 
 #: the three feature names: the same net and metadata, their descriptions differ
@@ -38,7 +39,8 @@ def _feature(name: str):
 @hookimpl
 def featrecon_register_features(registry):
     for name, description in PRESETS.items():
-        registry.add(name, _feature(name), channels=32, stride=1, trainable=False, description=description)
+        registry.add(name, _feature(name), channels=32, stride=1, trainable=False, options=NoOptions,
+                     description=description)
 
 
 @hookimpl
