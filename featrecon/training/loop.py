@@ -33,14 +33,16 @@ from pathlib import Path
 
 import torch
 
-from featrecon.checkpoint import LATEST
+from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, save_checkpoint,
+                                  set_rng_state)
+from featrecon.config import difference_text, first_difference, to_dict
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 from featrecon.training.tensorboard import EventLog
 
 __all__ = ["guard_run_dir", "open_run", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl",
-           "BadSteps", "Throughput", "every", "is_log_step", "is_ckpt_step", "BufferSnapshot", "optimizer_step",
+           "SingleNetRun", "BadSteps", "Throughput", "every", "is_log_step", "is_ckpt_step", "BufferSnapshot", "optimizer_step",
            "run_step_loop"]
 
 
@@ -81,6 +83,57 @@ def start_run(out: str | os.PathLike, cfg, command: str, step: int, total_steps:
     out.mkdir(parents=True, exist_ok=True)
     prepare_run_dir(out, step)
     write_run_info(out, cfg, command, {"resumed_at_step": step, "total_steps": total_steps, **(extra or {})})
+
+
+class SingleNetRun:
+    """The run state a plugin trainer shares with the others: one network ``self.net`` trained by
+    ``self.optimizer``; ``step``, ``samples`` (the sampler's position), ``skipped`` (:class:`BadSteps`),
+    ``metrics``, ``stop`` and ``events``; saved to and resumed from ``out/latest.pt`` of kind
+    :attr:`KIND`, whose config section :attr:`SECTION` a resume may not change but for its
+    ``steps``. A subclass sets ``cfg``, ``out``, ``net`` and ``optimizer``, calls :meth:`_init_run`
+    and may add to the checkpoint with :meth:`_extra_state` / :meth:`_resume_extra`."""
+
+    KIND = ""
+    SECTION = ""
+
+    def _init_run(self, resume_from: Path | None) -> None:
+        self.step, self.samples, self.metrics = 0, 0, {}
+        self.skipped = BadSteps(self.cfg.train.max_bad_steps)
+        self.stop = StopSignals()
+        self.events = None  # the run's EventLog while the step loop runs
+        if resume_from is not None:
+            self._load_resume(resume_from)
+
+    def _load_resume(self, path: Path) -> None:
+        ckpt = load_checkpoint(path, kind=self.KIND)
+        diff = first_difference(to_dict(checkpoint_config(ckpt, path))[self.SECTION], to_dict(self.cfg)[self.SECTION],
+                                ignore=("steps",), prefix=f"{self.SECTION}.")  # a resume may only raise the steps
+        if diff:
+            raise ConfigError(f"{path}: cannot resume: {diff[0]} differs from the stored run ({difference_text(diff)})")
+        self._resume_extra(ckpt, path)
+        load_state(self.net, ckpt["models"][self.KIND], self.KIND, path)
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        set_rng_state(ckpt["rng"])
+        self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
+        self.skipped.total, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
+
+    def _resume_extra(self, ckpt: dict, path: Path) -> None:
+        """A subclass's own checks and state on resume (before the shared state is loaded)."""
+
+    def _extra_state(self) -> dict:
+        """A subclass's own checkpoint entries (merged into :meth:`state`)."""
+        return {}
+
+    def state(self) -> dict:
+        extra = self._extra_state()
+        return {"kind": self.KIND, "step": self.step, "config": to_dict(self.cfg),
+                "models": {self.KIND: self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
+                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.skipped.total,
+                "metrics": self.metrics, **extra, "rng": {**rng_state(), **extra.get("rng", {})}}
+
+    def save(self) -> Path:
+        save_checkpoint(Path(self.out) / LATEST, self.state())
+        return Path(self.out) / LATEST
 
 
 # ------------------------------------------------------------------ signals, progress, logs

@@ -20,15 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
-                                  save_checkpoint, set_rng_state)
-from featrecon.config import Config, difference_text, first_difference, to_dict
+from featrecon.checkpoint import seed_all
+from featrecon.config import Config
 from featrecon.data.loader import SignalSafeDataLoader, build_dataset
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
-from featrecon.training.loop import (BadSteps, BufferSnapshot, StopSignals, open_run, optimizer_step, run_step_loop,
-                                     start_run)
+from featrecon.training.loop import BufferSnapshot, SingleNetRun, open_run, optimizer_step, run_step_loop, start_run
 from featrecon.training.panels import colorize, label_tile, rgb_u8, write_png
 from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
@@ -40,11 +38,13 @@ KIND = "featdepth"  # checkpoint kind
 VIEWS = ("ref", "live_stereo", "live_temporal")
 
 
-class FeatDepthTrainer:
+class FeatDepthTrainer(SingleNetRun):
     """``FeatDepthTrainer(cfg, out_dir, resume=False, dataset=None).run() -> summary dict``.
 
     ``dataset``: a dataset of the training-sample schema (default: ``build_dataset(cfg, "train")``).
     """
+
+    KIND = SECTION = "featdepth"  # checkpoint kind and config section
 
     def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False):
         self.cfg, self.out, self.quiet = cfg, Path(out_dir), quiet
@@ -57,34 +57,7 @@ class FeatDepthTrainer:
         seed_all(f.seed)  # torch, numpy and random, as the depth-VO trainer
         self.net = FeatDepthAutoencoder(f.channels).to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=f.lr)
-        self.step, self.samples, self.last = 0, 0, {}
-        self.skipped = BadSteps(cfg.train.max_bad_steps)
-        self.stop = StopSignals()
-        self.events = None  # the run's EventLog while the step loop runs
-        if resume_from is not None:
-            self._load_resume(resume_from)
-
-    def _load_resume(self, path: Path) -> None:
-        ckpt = load_checkpoint(path, kind=KIND)
-        diff = first_difference(to_dict(checkpoint_config(ckpt, path))[KIND], to_dict(self.cfg)[KIND],
-                                ignore=("steps",), prefix="featdepth.")  # a resume may only raise the steps
-        if diff:
-            raise ConfigError(f"{path}: cannot resume: {diff[0]} differs from the stored run ({difference_text(diff)})")
-        load_state(self.net, ckpt["models"][KIND], KIND, path)
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        set_rng_state(ckpt["rng"])
-        self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
-        self.skipped.total, self.last = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
-
-    def state(self) -> dict:
-        return {"kind": KIND, "step": self.step, "config": to_dict(self.cfg),
-                "models": {KIND: self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
-                "rng": rng_state(), "sampler": {"samples": self.samples, "world_size": 1},
-                "bad_steps": self.skipped.total, "metrics": self.last}
-
-    def save(self) -> Path:
-        save_checkpoint(self.out / LATEST, self.state())
-        return self.out / LATEST
+        self._init_run(resume_from)
 
     def _images(self, batch: dict) -> torch.Tensor:
         return torch.cat([batch[k] for k in VIEWS if k in batch], 0).to(self.device)
@@ -107,7 +80,7 @@ class FeatDepthTrainer:
         def step_fn(batch):
             ok, loss, stats = self._train_step(batch)
             if ok:
-                self.last = {"loss": loss, **stats}
+                self.metrics = {"loss": loss, **stats}
             return ok, {"loss": loss, **stats}
 
         interrupted = run_step_loop(
@@ -120,13 +93,13 @@ class FeatDepthTrainer:
         path = self.save()
         summary = {"step": self.step, "steps": f.steps, "finished": self.step >= f.steps and not interrupted,
                    "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.skipped.total,
-                   "checkpoint": str(path), "metrics": self.last}
+                   "checkpoint": str(path), "metrics": self.metrics}
         if summary["finished"]:
             write_png(self.out / "panel.png", self.panel(self.dataset[0]))
             atomic_write_text(self.out / "summary.json", json.dumps(json_safe(summary), indent=2) + "\n")
             atomic_write_text(self.out / "summary.md", _summary_md(summary))
             if not self.quiet:
-                print(f"{COMMAND}: {self.step} steps, reconstruction L1 {self.last.get('rec', float('nan')):.4f}; "
+                print(f"{COMMAND}: {self.step} steps, reconstruction L1 {self.metrics.get('rec', float('nan')):.4f}; "
                       f"{self.out / 'panel.png'}", file=sys.stderr)
         return summary
 

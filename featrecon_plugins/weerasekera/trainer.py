@@ -46,17 +46,16 @@ from pathlib import Path
 import torch
 from torch.utils.data import Subset
 
-from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, seed_all,
-                                           save_checkpoint, set_rng_state)
-from featrecon.config import Config, difference_text, first_difference, to_dict
+from featrecon.checkpoint import seed_all
+from featrecon.config import Config
 from featrecon.data.loader import SignalSafeDataLoader
 from featrecon.data.posed_rgbd import PosedRGBDPairs
 from featrecon.data.tum import TumRGBDPairs
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
-from featrecon.training.loop import (BadSteps, BufferSnapshot, StopSignals, append_jsonl, every, open_run,
-                                     optimizer_step, run_step_loop, start_run)
+from featrecon.training.loop import (BufferSnapshot, SingleNetRun, append_jsonl, every, open_run, optimizer_step,
+                                     run_step_loop, start_run)
 from featrecon.training.run_dir import json_safe
 from featrecon.training.sampler import ResumableBatchSampler
 from featrecon_plugins.weerasekera.loss import (COSTS, descriptor_loss, inverse_depth_hypotheses, matching_loss,
@@ -103,13 +102,15 @@ def _to_device(batch: dict, device) -> dict:
 
 # ----------------------------------------------------------------------------- trainer
 
-class DescriptorTrainer:
+class DescriptorTrainer(SingleNetRun):
     """``DescriptorTrainer(cfg, out_dir, resume=False, dataset=None).run() -> summary dict``.
 
     ``dataset``: a pair dataset or ``(train, val_or_None)``; default :func:`pair_datasets`.
     ``cost``: ``"l1"`` (default) or ``"cosine"``; ``val_pairs``: held-out pairs evaluated
     every ``train.val_every`` steps (evenly spread over the held-out set).
     """
+
+    KIND = SECTION = "descriptor"  # checkpoint kind and config section
 
     def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False,
                  cost: str = "l1", val_root=None, val_pairs: int = 16):
@@ -128,39 +129,16 @@ class DescriptorTrainer:
         seed_all(cfg.descriptor.seed)  # torch, numpy and random, as the depth-VO trainer
         self.net = WeerasekeraDescriptor().to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.descriptor.lr)
-        self.gen = torch.Generator().manual_seed(cfg.descriptor.seed)
-        self.step, self.samples, self.metrics = 0, 0, {}
-        self.skipped = BadSteps(cfg.train.max_bad_steps)
-        self.stop = StopSignals()
-        self.events = None  # the run's EventLog while the step loop runs
-        if resume_from is not None:
-            self._load_resume(resume_from)
+        self.gen = torch.Generator().manual_seed(cfg.descriptor.seed)  # the training pixels' sampling
+        self._init_run(resume_from)
 
-    def _load_resume(self, path: Path) -> None:
-        ckpt = load_checkpoint(path, kind="descriptor")
-        diff = first_difference(to_dict(checkpoint_config(ckpt, path))["descriptor"], to_dict(self.cfg)["descriptor"],
-                                ignore=("steps",), prefix="descriptor.")  # a resume may only raise the steps
-        if diff:
-            raise ConfigError(f"{path}: cannot resume: {diff[0]} differs from the stored run ({difference_text(diff)})")
+    def _resume_extra(self, ckpt: dict, path: Path) -> None:
         if ckpt.get("cost", "l1") != self.cost:
             raise ConfigError(f"{path}: cannot resume: the run used cost {ckpt.get('cost')!r}, not {self.cost!r}")
-        load_state(self.net, ckpt["models"]["descriptor"], "descriptor", path)
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        set_rng_state(ckpt["rng"])
         self.gen.set_state(ckpt["rng"]["sampling"])
-        self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
-        self.skipped.total, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
 
-    def state(self) -> dict:
-        return {"kind": "descriptor", "step": self.step, "config": to_dict(self.cfg), "cost": self.cost,
-                "models": {"descriptor": self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
-                "rng": {**rng_state(), "sampling": self.gen.get_state()},
-                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.skipped.total,
-                "metrics": self.metrics}
-
-    def save(self) -> Path:
-        save_checkpoint(self.out / LATEST, self.state())
-        return self.out / LATEST
+    def _extra_state(self) -> dict:
+        return {"cost": self.cost, "rng": {"sampling": self.gen.get_state()}}
 
     def _loss(self, batch: dict, generator):
         """One forward pass of reference and source through the net -> :func:`descriptor_loss`."""
