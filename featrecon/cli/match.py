@@ -256,30 +256,17 @@ def markdown(table: dict, specs, header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(args) -> int:
+def _match_pairs(pairs, extractors, specs, args, pixels, total: int | None):
+    """Match every pair with every extractor: ``(per-pair scores, (first pair, its pixels, its result,
+    its valid mask))``; the first pair's pixels are reused for the others when ``--pixels`` is unset."""
     # lazy: keeps featrecon --help free of torch (torch, cv2)
-    from featrecon.evaluation.matching import QUALITY_KEYS, match_features, matchable_mask
-    from featrecon.evaluation.plots import plot_cost_curves, plot_disparity_maps
+    from featrecon.evaluation.matching import match_features, matchable_mask
 
-    if args.max_disp < 1:
-        raise ConfigError(f"--max-disp: must be >= 1, got {args.max_disp}")
-    dataset = bool(args.data_root)
-    if dataset and (args.left or args.right or args.disparity or args.depth or args.calib):
-        raise ConfigError("--data-root: dataset mode takes no --left/--right/--disparity/--depth/--calib")
-    specs = parse_features(args.features)
-    options = feature_options(specs, args.weights, args.overrides)
-    pixels = _pixels(args.pixels)
-    out = Path(args.out)
-    items = dataset_frames(args.data_root, args.sequence, args.frames) if dataset else [None]
-    pairs = (load_dataset_pair(*it) if dataset else load_pair(args) for it in items)
-    first_pair = next(pairs)  # input errors before any feature is built
-    pairs = itertools.chain([first_pair], pairs)
     per_pair, first = [], None
-    extractors = build_extractors(specs, options, args.device)
     progress = contextlib.nullcontext()
-    if dataset:
+    if total is not None:
         from tqdm import tqdm
-        progress = tqdm(desc="match", unit="pair", total=len(items), mininterval=1.0, file=sys.stderr)
+        progress = tqdm(desc="match", unit="pair", total=total, mininterval=1.0, file=sys.stderr)
     with progress as bar:
         for pair in pairs:
             valid = None
@@ -300,7 +287,30 @@ def run(args) -> int:
                              "quality": {k: r["quality"] for k, r in res.items()}})
             if bar is not None:
                 bar.update(1)
-    pair, pts, res, valid = first
+    return per_pair, first
+
+
+def run(args) -> int:
+    # lazy: keeps featrecon --help free of torch (torch, cv2)
+    from featrecon.evaluation.matching import QUALITY_KEYS
+    from featrecon.evaluation.plots import plot_cost_curves, plot_disparity_maps
+
+    if args.max_disp < 1:
+        raise ConfigError(f"--max-disp: must be >= 1, got {args.max_disp}")
+    dataset = bool(args.data_root)
+    if dataset and (args.left or args.right or args.disparity or args.depth or args.calib):
+        raise ConfigError("--data-root: dataset mode takes no --left/--right/--disparity/--depth/--calib")
+    specs = parse_features(args.features)
+    options = feature_options(specs, args.weights, args.overrides)
+    pixels = _pixels(args.pixels)
+    out = Path(args.out)
+    items = dataset_frames(args.data_root, args.sequence, args.frames) if dataset else [None]
+    pairs = (load_dataset_pair(*it) if dataset else load_pair(args) for it in items)
+    first_pair = next(pairs)  # input errors before any feature is built
+    pairs = itertools.chain([first_pair], pairs)
+    extractors = build_extractors(specs, options, args.device)
+    per_pair, (pair, pts, res, valid) = _match_pairs(pairs, extractors, specs, args, pixels,
+                                                     len(items) if dataset else None)
     has_gt = pair["gt"] is not None
     table = {}
     for label, _ in specs:
