@@ -165,9 +165,17 @@ def field_constraints(cls: type, prefix: str = "") -> tuple[dict, tuple, tuple]:
     return choices, tuple(positive), tuple(non_negative)
 
 
+def _core_constraints() -> tuple[dict, tuple, tuple]:
+    """:func:`field_constraints` of every core section of :class:`Config`, keys prefixed by the section."""
+    choices, positive, non_negative = {}, (), ()
+    for f in dataclasses.fields(Config):
+        c, p, n = field_constraints(f.default_factory, f"{f.name}.")
+        choices, positive, non_negative = {**choices, **c}, positive + p, non_negative + n
+    return choices, positive, non_negative
+
+
 #: the core sections' constraints, read once from their fields
-_CHOICES, _POSITIVE, _NON_NEGATIVE = field_constraints(
-    dataclasses.make_dataclass("CoreSections", [(f.name, f.type, f) for f in dataclasses.fields(Config)]))
+_CHOICES, _POSITIVE, _NON_NEGATIVE = _core_constraints()
 
 
 def _check_ranges(cfg: Any, choices: dict, positive, non_negative, prefix: str = "") -> None:

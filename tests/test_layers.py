@@ -57,8 +57,9 @@ def _package_of(module: str) -> str:
 
 
 def _is_submodule(name: str) -> bool:
-    rel = Path(*name.split(".")[1:])
-    return (PACKAGE / rel).is_dir() or (PACKAGE / rel).with_suffix(".py").is_file()
+    """``name`` is a module or package of this repository (featrecon, featrecon_plugins, bench)."""
+    rel = ROOT / Path(*name.split("."))
+    return rel.is_dir() or rel.with_suffix(".py").is_file()
 
 
 def _imports(path: Path, base: Path):
@@ -81,12 +82,9 @@ def _imports(path: Path, base: Path):
                     mod = ".".join(prefix + ([child.module] if child.module else []))
                 else:
                     mod = child.module or ""
-                targets = [mod]
-                if mod in ("featrecon", "featrecon_plugins"):  # `from featrecon import cli`: the submodule
-                    targets = [f"{mod}.{a.name}" if mod == "featrecon" and _is_submodule(f"{mod}.{a.name}") else mod
-                               for a in child.names]
-                if mod == "bench":  # `from bench import objectives`: the script module
-                    targets = [f"bench.{a.name}" for a in child.names]
+                # `from featrecon import cli`, `from bench import objectives`: a top-level package's submodule
+                targets = [f"{mod}.{a.name}" if "." not in mod and _is_submodule(f"{mod}.{a.name}") else mod
+                           for a in child.names]
                 for t in dict.fromkeys(targets):
                     out.append((t, child.lineno, in_function, ast.unparse(child)))
             elif isinstance(child, ast.Constant) and isinstance(child.value, str) and MODULE_NAME.match(child.value):
