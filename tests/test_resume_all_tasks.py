@@ -20,7 +20,7 @@ TASKS = {
     "train": ("train.steps", ["model.encoder=resnet18", "train.batch_size=2", "data.width=64", "data.height=32",
                               "data.synthetic.sequences=2", "data.synthetic.frames=4", "data.synthetic.test_sequences=1",
                               "train.val_every=0", "train.panel_every=0", "train.schedule=step", "train.lr_step=2",
-                              "train.lr_gamma=0.5"], None, ("loss.temporal=false", "'loss' config section differs")),
+                              "train.lr_gamma=0.5"], None, ("loss.temporal=false", "loss.temporal differs from the stored run")),
     "train-descriptor": ("descriptor.steps", ["descriptor.width=96", "descriptor.height=32", "descriptor.batch_size=2",
                                               "descriptor.pixels=64", "descriptor.hypotheses=16", "train.val_every=0"],
                          ["--format", "posed_rgbd", "--sequences", "1", "--frames", "6", "--width", "96",

@@ -1,11 +1,11 @@
-"""``featrecon plugins``: list registered features, datasets, loss terms, commands and config sections with their
-origin."""
+"""``featrecon plugins``: list registered features, datasets, loss terms, commands, training tasks and config
+sections with their origin."""
 from featrecon.commands import SHADOWED, resolve_command
 from featrecon.plugins import plugin_context
 
 NAME = "plugins"
-HELP = ("list registered feature extractors, datasets, loss terms, commands and config sections, with the "
-        "distribution that registered them")
+HELP = ("list registered feature extractors, datasets, loss terms, commands, training tasks and config sections, "
+        "with the distribution that registered them")
 EXAMPLE = "featrecon plugins"
 
 
@@ -70,6 +70,13 @@ def run(args) -> int:
         _print_table([("command", "distribution", "description"), *cmd_rows])
     else:
         print("commands: none")
+    print()
+    tasks = plugins.tasks.entries()
+    if tasks:
+        _print_table([("task", "distribution", "description"),
+                      *((e.name, e.source, e.metadata.get("description", "")) for e in tasks)])
+    else:
+        print("tasks: none")
     print()
     print("config sections: " + (", ".join(f"{e.name} ({e.source})" for e in plugins.config_sections.entries())
                                  or "none"))

@@ -40,6 +40,7 @@ class TrainedModel:
     cfg: Config
     depth_net: DepthNet
     vo_net: VONet | None  # None for stereo-only runs
+    camera: dict | None = None  # the training camera the checkpoint records (K at the network size), if any
 
 
 def load_trained(path: str | os.PathLike, device: str | torch.device = "cpu") -> TrainedModel:
@@ -58,4 +59,4 @@ def load_trained(path: str | os.PathLike, device: str | torch.device = "cpu") ->
         else:
             load_state(vo_net, ckpt["models"]["vo_net"], "VO network", path)
             vo_net = vo_net.to(device).eval()
-    return TrainedModel(cfg, depth_net.to(device).eval(), vo_net)
+    return TrainedModel(cfg, depth_net.to(device).eval(), vo_net, ckpt.get("camera"))

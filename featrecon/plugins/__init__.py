@@ -13,10 +13,10 @@ group. ``FEATRECON_DISABLE_PLUGIN_AUTOLOAD=1`` skips the entry points of other d
 from featrecon.plugins.hookspecs import hookimpl, hookspec
 from featrecon.plugins.manager import PluginFailure, Plugins, load_plugins, plugin_context, reset_plugin_context
 from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, DatasetRegistry, FeatureRegistry,
-                                        LossTermRegistry, NoOptions, RegistryEntry)
+                                        LossTermRegistry, NoOptions, RegistryEntry, TaskRegistry)
 
 __all__ = [
     "hookimpl", "hookspec", "load_plugins", "plugin_context", "reset_plugin_context", "Plugins", "PluginFailure",
     "FeatureRegistry", "DatasetRegistry", "LossTermRegistry", "CommandRegistry", "ConfigSectionRegistry",
-    "RegistryEntry", "NoOptions",
+    "TaskRegistry", "RegistryEntry", "NoOptions",
 ]

@@ -7,7 +7,7 @@ import pluggy
 
 if TYPE_CHECKING:  # pragma: no cover
     from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, DatasetRegistry, FeatureRegistry,
-                                            LossTermRegistry)
+                                            LossTermRegistry, TaskRegistry)
 
 PROJECT = "featrecon"
 hookspec = pluggy.HookspecMarker(PROJECT)
@@ -81,4 +81,15 @@ class FeatreconSpecs:
         with the strictness of its own sections (unknown keys rejected, types coerced), stores
         the section in checkpoints and exposes it as ``cfg.NAME``. A name that a core section
         already has is skipped with a warning.
+        """
+
+    @hookspec
+    def featrecon_register_tasks(self, registry: "TaskRegistry") -> None:
+        """Register training tasks of the one run loop.
+
+        Call ``registry.add(name, factory, description=...)`` where ``factory(cfg: Config) -> Task``
+        (:class:`featrecon.training.task.Task`: the task's modules, data, loss and reports).
+        ``featrecon train-task NAME --out RUN_DIR`` then trains it with the run directory, resume,
+        stop signals, non-finite-step policy, schedule, AMP, clipping, DDP and logs of every
+        featrecon run. Import torch inside ``factory``, not at module level.
         """

@@ -20,7 +20,7 @@ import pluggy
 
 from featrecon.plugins.hookspecs import PROJECT, FeatreconSpecs
 from featrecon.plugins.registry import (CommandRegistry, ConfigSectionRegistry, DatasetRegistry, FeatureRegistry,
-                                        LossTermRegistry)
+                                        LossTermRegistry, TaskRegistry)
 
 ENTRY_POINT_GROUP = "featrecon"
 DISABLE_ENV = "FEATRECON_DISABLE_PLUGIN_AUTOLOAD"
@@ -54,6 +54,7 @@ class Plugins:
     loss_terms: LossTermRegistry = field(default_factory=LossTermRegistry)
     commands: CommandRegistry = field(default_factory=CommandRegistry)
     config_sections: ConfigSectionRegistry = field(default_factory=ConfigSectionRegistry)
+    tasks: TaskRegistry = field(default_factory=TaskRegistry)
 
 
 def _autoload_enabled() -> bool:
@@ -114,11 +115,13 @@ def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: 
 
     features, datasets = FeatureRegistry(), DatasetRegistry()
     loss_terms, commands, config_sections = LossTermRegistry(), CommandRegistry(), ConfigSectionRegistry()
+    tasks = TaskRegistry()
     for hook, registry in ((pm.hook.featrecon_register_features, features),
                            (pm.hook.featrecon_register_datasets, datasets),
                            (pm.hook.featrecon_register_loss_terms, loss_terms),
                            (pm.hook.featrecon_register_commands, commands),
-                           (pm.hook.featrecon_register_config_sections, config_sections)):
+                           (pm.hook.featrecon_register_config_sections, config_sections),
+                           (pm.hook.featrecon_register_tasks, tasks)):
         for impl in hook.get_hookimpls():
             registry._source = (sources.get(impl.plugin_name, "?"), impl.plugin_name)
             try:
@@ -129,7 +132,7 @@ def load_plugins(extra: list | None = None, autoload: bool | None = None, warn: 
     if warn:
         for f in failures:
             print(f"warning: {f}", file=sys.stderr)
-    return Plugins(pm, features, datasets, failures, sources, loss_terms, commands, config_sections)
+    return Plugins(pm, features, datasets, failures, sources, loss_terms, commands, config_sections, tasks)
 
 
 _context: Plugins | None = None  # the process's plugins (plugin_context)

@@ -81,6 +81,13 @@ class LossTermRegistry(_Registry):
     kind = "loss term"
 
 
+class TaskRegistry(_Registry):
+    """Training tasks of the one run loop: ``factory(cfg) -> Task``
+    (:class:`featrecon.training.task.Task`); ``featrecon train-task NAME`` trains one."""
+
+    kind = "task"
+
+
 class CommandRegistry(_Registry):
     """``featrecon <name>`` sub-commands: ``factory()`` -> an object (or module) with ``HELP``,
     ``add_arguments(parser)`` and ``run(args) -> int`` (the contract of :mod:`featrecon.commands`).

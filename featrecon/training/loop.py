@@ -1,9 +1,7 @@
-"""Pieces every training loop shares (the depth-VO :class:`~featrecon.training.trainer.Trainer`
-and plugin trainers alike).
+"""The pieces of the run loop (:class:`~featrecon.training.run.Run`), usable on their own.
 
 * :func:`guard_run_dir` -- a run directory holding a checkpoint is continued only with
-  ``resume`` (:func:`open_run`: that, the device and determinism, for a plugin trainer);
-  :func:`start_run` -- creates it, cleans what a killed process left
+  ``resume``; :func:`start_run` -- creates it, cleans what a killed process left
   (:func:`~featrecon.training.run_dir.prepare_run_dir`) and records ``config.yaml`` and
   ``run.json`` (the invocation with ``resumed_at_step`` and ``total_steps``, which progress
   reporting such as ``featrecon ablate`` reads);
@@ -16,14 +14,12 @@ and plugin trainers alike).
   ``limit`` consecutive ones stop the run;
 * :class:`Throughput` and the cadence helpers :func:`every`, :func:`is_log_step`,
   :func:`is_ckpt_step`;
-* :class:`BufferSnapshot`, :func:`optimizer_step` and :func:`run_step_loop` -- the whole step loop
-  of a plugin trainer (progress bar, logs, non-finite steps with their BatchNorm statistics put
-  back, checkpoints, signals).
+* :class:`BufferSnapshot` -- BatchNorm statistics saved before a step and put back when it is
+  skipped.
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import sys
@@ -33,17 +29,13 @@ from pathlib import Path
 
 import torch
 
-from featrecon.checkpoint import (LATEST, checkpoint_config, load_checkpoint, load_state, rng_state, save_checkpoint,
-                                  set_rng_state)
-from featrecon.config import difference_text, first_difference, to_dict
-from featrecon.errors import ConfigError, FeatreconError
+from featrecon.checkpoint import LATEST
+from featrecon.errors import FeatreconError
 from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
-from featrecon.training.tensorboard import EventLog
 
-__all__ = ["guard_run_dir", "open_run", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl",
-           "SingleNetRun", "BadSteps", "Throughput", "every", "is_log_step", "is_ckpt_step", "BufferSnapshot", "optimizer_step",
-           "run_step_loop"]
+__all__ = ["guard_run_dir", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl", "BadSteps",
+           "Throughput", "every", "is_log_step", "is_ckpt_step", "BufferSnapshot"]
 
 
 # ------------------------------------------------------------------ run directory
@@ -60,22 +52,6 @@ def guard_run_dir(out: str | os.PathLike, resume: bool) -> Path | None:
     return latest if (resume and latest.exists()) else None
 
 
-def open_run(cfg, out: str | os.PathLike, resume: bool) -> tuple[torch.device, Path | None]:
-    """A single-process plugin trainer's first checks: ``(device, checkpoint to resume or None)``.
-
-    ``train.device`` must exist (CUDA asked for but absent is a ConfigError), ``out`` may hold a
-    checkpoint only with ``resume`` (:func:`guard_run_dir`), and ``train.deterministic`` switches
-    torch to deterministic algorithms.
-    """
-    dev = cfg.train.device
-    if dev.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"train.device={dev}: CUDA is not available (torch.cuda.is_available() is false)")
-    resume_from = guard_run_dir(out, resume)
-    if cfg.train.deterministic:
-        torch.use_deterministic_algorithms(True)
-    return torch.device(dev), resume_from
-
-
 def start_run(out: str | os.PathLike, cfg, command: str, step: int, total_steps: int,
               extra: dict | None = None) -> None:
     """Before the first step: create ``out``, clean it for a (re)start at ``step``, write config.yaml and run.json."""
@@ -83,57 +59,6 @@ def start_run(out: str | os.PathLike, cfg, command: str, step: int, total_steps:
     out.mkdir(parents=True, exist_ok=True)
     prepare_run_dir(out, step)
     write_run_info(out, cfg, command, {"resumed_at_step": step, "total_steps": total_steps, **(extra or {})})
-
-
-class SingleNetRun:
-    """The run state a plugin trainer shares with the others: one network ``self.net`` trained by
-    ``self.optimizer``; ``step``, ``samples`` (the sampler's position), ``skipped`` (:class:`BadSteps`),
-    ``metrics``, ``stop`` and ``events``; saved to and resumed from ``out/latest.pt`` of kind
-    :attr:`KIND`, whose config section :attr:`SECTION` a resume may not change but for its
-    ``steps``. A subclass sets ``cfg``, ``out``, ``net`` and ``optimizer``, calls :meth:`_init_run`
-    and may add to the checkpoint with :meth:`_extra_state` / :meth:`_resume_extra`."""
-
-    KIND = ""
-    SECTION = ""
-
-    def _init_run(self, resume_from: Path | None) -> None:
-        self.step, self.samples, self.metrics = 0, 0, {}
-        self.skipped = BadSteps(self.cfg.train.max_bad_steps)
-        self.stop = StopSignals()
-        self.events = None  # the run's EventLog while the step loop runs
-        if resume_from is not None:
-            self._load_resume(resume_from)
-
-    def _load_resume(self, path: Path) -> None:
-        ckpt = load_checkpoint(path, kind=self.KIND)
-        diff = first_difference(to_dict(checkpoint_config(ckpt, path))[self.SECTION], to_dict(self.cfg)[self.SECTION],
-                                ignore=("steps",), prefix=f"{self.SECTION}.")  # a resume may only raise the steps
-        if diff:
-            raise ConfigError(f"{path}: cannot resume: {diff[0]} differs from the stored run ({difference_text(diff)})")
-        self._resume_extra(ckpt, path)
-        load_state(self.net, ckpt["models"][self.KIND], self.KIND, path)
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        set_rng_state(ckpt["rng"])
-        self.step, self.samples = int(ckpt["step"]), int(ckpt["sampler"]["samples"])
-        self.skipped.total, self.metrics = int(ckpt.get("bad_steps", 0)), dict(ckpt.get("metrics", {}))
-
-    def _resume_extra(self, ckpt: dict, path: Path) -> None:
-        """A subclass's own checks and state on resume (before the shared state is loaded)."""
-
-    def _extra_state(self) -> dict:
-        """A subclass's own checkpoint entries (merged into :meth:`state`)."""
-        return {}
-
-    def state(self) -> dict:
-        extra = self._extra_state()
-        return {"kind": self.KIND, "step": self.step, "config": to_dict(self.cfg),
-                "models": {self.KIND: self.net.state_dict()}, "optimizer": self.optimizer.state_dict(),
-                "sampler": {"samples": self.samples, "world_size": 1}, "bad_steps": self.skipped.total,
-                "metrics": self.metrics, **extra, "rng": {**rng_state(), **extra.get("rng", {})}}
-
-    def save(self) -> Path:
-        save_checkpoint(Path(self.out) / LATEST, self.state())
-        return Path(self.out) / LATEST
 
 
 # ------------------------------------------------------------------ signals, progress, logs
@@ -268,7 +193,7 @@ def is_ckpt_step(step: int, ckpt_every: int, total: int) -> bool:
     return step % ckpt_every == 0 and step < total
 
 
-# ------------------------------------------------------------------ a plugin trainer's loop
+# ------------------------------------------------------------------ BatchNorm statistics
 
 class BufferSnapshot:
     """The buffers of ``modules`` (BatchNorm statistics) saved before a forward pass with :meth:`save`
@@ -288,77 +213,3 @@ class BufferSnapshot:
         with torch.no_grad():
             for b, old in zip(self.buffers, self._saved):
                 b.copy_(old if keep is None else torch.where(keep, b, old))
-
-
-def optimizer_step(loss, optimizer, params) -> bool:
-    """``backward`` and ``optimizer.step()`` when the loss and the gradient are finite; False (no step)
-    otherwise. One host sync: the loss and the total gradient norm are checked together."""
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    params = [p for p in params if p.grad is not None]
-    ok = torch.isfinite(loss.detach())
-    if params:
-        ok = ok & torch.isfinite(torch.nn.utils.clip_grad_norm_(params, math.inf, foreach=True))
-    ok = bool(ok)
-    if ok:
-        optimizer.step()
-    return ok
-
-
-def run_step_loop(trainer, loader, *, total: int, command: str, samples_per_step: int, log_every: int,
-                  ckpt_every: int, step_fn, record_fn, postfix_fn=None, after_step=None,
-                  what: str = "loss", buffers: BufferSnapshot | None = None) -> bool:
-    """Run ``step_fn`` on every batch of ``loader``; True when a signal stopped it before ``total``.
-
-    ``trainer`` has ``step`` and ``samples`` (advanced here), ``skipped`` (:class:`BadSteps`),
-    ``stop`` (:class:`StopSignals`), ``out``, ``quiet`` and ``save()``; ``trainer.events`` is the
-    run's :class:`~featrecon.training.tensorboard.EventLog` while the loop runs (None after).
-    ``step_fn(batch) -> (ok, stats)``: one optimisation step, ``ok`` False when it was skipped
-    for a non-finite loss or gradient (:func:`optimizer_step`); ``trainer.skipped.limit`` consecutive
-    ones stop the run with an error naming ``what``. At log steps ``record_fn(stats, rate)`` gives the
-    ``metrics.jsonl`` record (``step`` and ``bad_steps`` are added; ``rate``: samples/s) and
-    ``postfix_fn(record)`` the progress bar's postfix. ``after_step()`` runs after every step
-    (e.g. validation), then the checkpoint cadence ``ckpt_every``. ``buffers``: saved before every
-    step and restored when it was skipped (the depth-VO trainer's policy).
-    """
-    out = Path(trainer.out)
-    speed = Throughput(trainer.step, samples_per_step)
-    bar = log = None
-    with trainer.stop:
-        try:
-            bar = progress_bar(total, trainer.step, command, enabled=not trainer.quiet)
-            log = JsonlLog(out / "metrics.jsonl", events=EventLog(out))
-            trainer.events = log.events
-            for batch in loader:
-                if buffers is not None:
-                    buffers.save()
-                ok, stats = step_fn(batch)
-                if not ok and buffers is not None:
-                    buffers.restore()
-                if trainer.skipped.record(ok, trainer.step + 1):
-                    raise FeatreconError(f"{trainer.skipped.streak} consecutive steps with a non-finite {what} or "
-                                         f"gradient "
-                                         f"(step {trainer.step + 1}); last checkpoint: {out / LATEST}")
-                trainer.step += 1
-                trainer.samples += samples_per_step
-                if is_log_step(trainer.step, log_every, total):
-                    rate = speed.rate(trainer.step)
-                    record = {"step": trainer.step, **record_fn(stats, rate), "bad_steps": trainer.skipped.total}
-                    log.write(record)
-                    if bar is not None and postfix_fn is not None:
-                        bar.set_postfix(**postfix_fn(record))
-                if bar is not None:
-                    bar.update(1)
-                if after_step is not None:
-                    after_step()
-                if is_ckpt_step(trainer.step, ckpt_every, total):
-                    trainer.save()
-                if trainer.stop.requested:
-                    break
-        finally:
-            if bar is not None:
-                bar.close()
-            if log is not None:
-                log.close()
-            trainer.events = None
-    return trainer.stop.requested and trainer.step < total

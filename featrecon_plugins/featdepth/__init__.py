@@ -51,3 +51,14 @@ def featrecon_register_commands(registry):
     from featrecon_plugins.featdepth.command import HELP, NAME  # a light module: its run() imports the trainer
 
     registry.add(NAME, _command, help=HELP)
+
+
+def _task(cfg):
+    from featrecon_plugins.featdepth.trainer import FeatDepthTask  # lazy: torch only when a run builds the task
+
+    return FeatDepthTask(cfg)
+
+
+@hookimpl
+def featrecon_register_tasks(registry):
+    registry.add("featdepth", _task, description="the FeatDepth auto-encoder on the training images (train-featdepth; section featdepth)")

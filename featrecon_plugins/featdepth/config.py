@@ -3,15 +3,16 @@
 Registered through the ``featrecon_register_config_sections`` hook, so that YAML files,
 ``--set featdepth.KEY=VALUE`` and ``cfg.featdepth`` work as for the core sections. The images
 come from the core ``data:`` section (the training split of ``data.dataset`` at
-``data.width x data.height``: the same images ``featrecon train`` uses). The trainer also reads
-``train.log_every``, ``train.ckpt_every``, ``train.max_bad_steps``, ``train.device``,
-``train.deterministic`` and ``train.flush_denormal``.
+``data.width x data.height``: the same images ``featrecon train`` uses). Everything else of a run
+(cadence, device, AMP, clipping, non-finite steps, the schedule's decay) is ``train:``'s, as for
+every task of the run loop (:mod:`featrecon.training.run`); ``steps``, ``batch_size``, ``lr``,
+``seed`` and ``schedule`` here replace those of ``train:``.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from featrecon.defaults import non_negative, positive
+from featrecon.defaults import non_negative, one_of, positive
 
 SECTION = "featdepth"
 
@@ -21,6 +22,8 @@ class FeatDepthConfig:
     steps: int = non_negative(1000)  # training iterations
     batch_size: int = positive(4)  # training samples per step (each gives its 3 views)
     lr: float = positive(1e-3)
+    # learning-rate schedule (the decay and plateau settings are train.*'s): none (constant) | step | plateau
+    schedule: str = one_of("none", ("none", "step", "plateau"))
     channels: int = positive(32)  # feature channels C
     reconstruction: float = non_negative(1.0)  # weight of L_rec
     discriminative: float = non_negative(1e-3)  # weight of L_dis (FeatDepth's alpha)

@@ -1,35 +1,32 @@
-"""The trainer of the FeatDepth auto-encoder (:mod:`.network`) on the training images (:mod:`.loss`).
+"""The FeatDepth auto-encoder task (:mod:`.network`, trained with :mod:`.loss`) on the training images.
 
 Each step takes ``featdepth.batch_size`` training samples of ``data.dataset`` (the split
 ``train``, at ``data.width x data.height``) and trains on their three views (reference, stereo
-and temporal live view). Adam with ``featdepth.lr``, ``featdepth.steps`` steps.
+and temporal live view). Adam with ``featdepth.lr`` on ``featdepth.schedule``, ``featdepth.steps``
+steps; the rest of ``train:`` (cadence, AMP, clipping, non-finite steps, device) as for any task of
+the one run loop (:class:`~featrecon.training.run.Run`).
 
-Run directory, as ``featrecon train`` (the shared pieces of :mod:`featrecon.training.loop`):
-config.yaml, run.json, metrics.jsonl (and TensorBoard events), atomic ``latest.pt``
-(``kind="featdepth"``, ``models["featdepth"]``, resolved config, optimiser, step, RNG state,
-sampler position: ``resume=True`` continues exactly), and when finished summary.json,
-summary.md and ``panel.png`` (an image, its reconstruction, the feature's first three
-principal components and its gradient magnitude).
+Run directory as ``featrecon train``: config.yaml, run.json, metrics.jsonl (and TensorBoard
+events), atomic ``latest.pt`` (``kind="featdepth"``, ``models["featdepth"]``; ``resume=True``
+continues exactly), and when finished summary.json, summary.md and ``panel.png`` (an image, its
+reconstruction, the feature's first three principal components and its gradient magnitude).
 """
 from __future__ import annotations
 
-import json
+import math
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
-from featrecon.checkpoint import seed_all
 from featrecon.config import Config
-from featrecon.data.loader import SignalSafeDataLoader, build_dataset
+from featrecon.data.loader import build_dataset
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
-from featrecon.runtime import flush_denormals
-from featrecon.training.loop import BufferSnapshot, SingleNetRun, open_run, optimizer_step, run_step_loop, start_run
 from featrecon.training.panels import colorize, label_tile, rgb_u8, write_png
-from featrecon.training.run_dir import json_safe
-from featrecon.training.sampler import ResumableBatchSampler
+from featrecon.training.run import Run
+from featrecon.training.task import Task
 from featrecon_plugins.featdepth.loss import autoencoder_loss
 from featrecon_plugins.featdepth.network import FeatDepthAutoencoder
 
@@ -38,73 +35,66 @@ KIND = "featdepth"  # checkpoint kind
 VIEWS = ("ref", "live_stereo", "live_temporal")
 
 
-class FeatDepthTrainer(SingleNetRun):
-    """``FeatDepthTrainer(cfg, out_dir, resume=False, dataset=None).run() -> summary dict``.
+class AutoencoderObjective(nn.Module):
+    """``objective(batch) -> (loss, stats, None)``: the auto-encoder's losses on a batch's three views."""
 
-    ``dataset``: a dataset of the training-sample schema (default: ``build_dataset(cfg, "train")``).
-    """
+    def __init__(self, net: FeatDepthAutoencoder, cfg) -> None:
+        super().__init__()
+        self.net, self.cfg = net, cfg
 
-    KIND = SECTION = "featdepth"  # checkpoint kind and config section
+    def forward(self, batch: dict):
+        images = torch.cat([batch[k] for k in VIEWS if k in batch], 0)
+        features, recon = self.net(images)
+        loss, stats = autoencoder_loss(features, recon, images, self.cfg)
+        return loss, stats, None
 
-    def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False):
-        self.cfg, self.out, self.quiet = cfg, Path(out_dir), quiet
-        self.device, resume_from = open_run(cfg, self.out, resume)
+
+class FeatDepthTask(Task):
+    """``FeatDepthTask(cfg, dataset=None)``; ``dataset``: a dataset of the training-sample schema
+    (default: ``build_dataset(cfg, "train")``)."""
+
+    KIND = SECTION = "featdepth"
+    COMMAND = COMMAND
+    RESUME_SECTIONS = ("featdepth",)  # a resume may only raise featdepth.steps
+    WHAT = "auto-encoder loss"
+
+    def __init__(self, cfg: Config, dataset=None) -> None:
+        super().__init__(cfg)
         self.dataset = build_dataset(cfg, "train") if dataset is None else dataset
         if len(self.dataset) == 0:
             raise ConfigError(f"data.dataset={cfg.data.dataset}: the training split has no samples")
-        flush_denormals(cfg.train.flush_denormal)
-        f = cfg.featdepth
-        seed_all(f.seed)  # torch, numpy and random, as the depth-VO trainer
-        self.net = FeatDepthAutoencoder(f.channels).to(self.device)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=f.lr)
-        self._init_run(resume_from)
 
-    def _images(self, batch: dict) -> torch.Tensor:
-        return torch.cat([batch[k] for k in VIEWS if k in batch], 0).to(self.device)
+    def settings(self):
+        return self.with_own(self.cfg.featdepth, lr_mult=False)
 
-    def _train_step(self, batch: dict) -> tuple[bool, float, dict]:
-        images = self._images(batch)
-        features, recon = self.net(images)
-        loss, stats = autoencoder_loss(features, recon, images, self.cfg.featdepth)
-        return optimizer_step(loss, self.optimizer, self.net.parameters()), float(loss.detach()), stats
+    def build(self, device):
+        self.device = device
+        self.net = FeatDepthAutoencoder(self.cfg.featdepth.channels).to(device)
+        return AutoencoderObjective(self.net, self.cfg.featdepth)
 
-    def run(self) -> dict:
-        cfg, f = self.cfg, self.cfg.featdepth
-        start_run(self.out, cfg, COMMAND, self.step, f.steps)
-        sampler = ResumableBatchSampler(len(self.dataset), f.batch_size, seed=f.seed, start_sample=self.samples,
-                                        num_steps=max(f.steps - self.step, 0))
-        loader = SignalSafeDataLoader(self.dataset, batch_sampler=sampler, num_workers=cfg.data.num_workers,
-                            pin_memory=self.device.type == "cuda")
-        self.net.train()
+    def checkpoint_modules(self) -> dict:
+        return {KIND: self.net}
 
-        def step_fn(batch):
-            ok, loss, stats = self._train_step(batch)
-            if ok:
-                self.metrics = {"loss": loss, **stats}
-            return ok, {"loss": loss, **stats}
+    def datasets(self) -> tuple:
+        return self.dataset, None
 
-        interrupted = run_step_loop(
-            self, loader, total=f.steps, command=COMMAND, samples_per_step=f.batch_size, buffers=BufferSnapshot(self.net),
-            log_every=cfg.train.log_every, ckpt_every=cfg.train.ckpt_every, step_fn=step_fn,
-            record_fn=lambda stats, rate: {**stats, "lr": f.lr, "samples_per_s": rate},
-            postfix_fn=lambda r: {"rec": f"{r['rec']:.4f}", "dis": f"{r['dis']:.3f}", "cvt": f"{r['cvt']:.3f}",
-                                  "s": f"{r['samples_per_s']:.1f}"},
-            what="auto-encoder loss")
-        path = self.save()
-        summary = {"step": self.step, "steps": f.steps, "finished": self.step >= f.steps and not interrupted,
-                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.skipped.total,
-                   "checkpoint": str(path), "metrics": self.metrics}
-        if summary["finished"]:
-            write_png(self.out / "panel.png", self.panel(self.dataset[0]))
-            atomic_write_text(self.out / "summary.json", json.dumps(json_safe(summary), indent=2) + "\n")
-            atomic_write_text(self.out / "summary.md", _summary_md(summary))
-            if not self.quiet:
-                print(f"{COMMAND}: {self.step} steps, reconstruction L1 {self.metrics.get('rec', float('nan')):.4f}; "
-                      f"{self.out / 'panel.png'}", file=sys.stderr)
-        return summary
+    def on_log(self, run, record: dict) -> None:
+        if math.isfinite(record["loss"]):  # the losses of the last logged finite step
+            run.metrics = {k: v for k, v in record.items() if k not in ("step", "lr", "samples_per_s", "bad_steps")}
+
+    def progress(self, r: dict) -> dict:
+        return {"rec": _f(r.get("rec")), "dis": _f(r.get("dis"), ".3f"), "cvt": _f(r.get("cvt"), ".3f"),
+                "s": _f(r.get("samples_per_s"), ".1f")}
+
+    def on_finish(self, run, summary: dict) -> None:
+        write_png(run.out / "panel.png", self.panel_of(self.dataset[0]))
+        atomic_write_text(run.out / "summary.md", _summary_md(summary))
+        if not run.quiet:
+            print(f"{COMMAND}: {run.step} steps, reconstruction L1 {run.metrics.get('rec', float('nan')):.4f}; "
+                  f"{run.out / 'panel.png'}", file=sys.stderr)
 
     @torch.no_grad()
-    def panel(self, sample: dict) -> np.ndarray:
+    def panel_of(self, sample: dict) -> np.ndarray:
         """[image | reconstruction] over [feature PCA (3 components as RGB) | feature gradient magnitude]."""
         was = self.net.training
         self.net.eval()
@@ -117,6 +107,18 @@ class FeatDepthTrainer(SingleNetRun):
         bottom = [label_tile(pca_rgb(feats), "feature (3 principal components)"),
                   label_tile(colorize(gradient_magnitude(feats).cpu().numpy()), "|grad feature|")]
         return np.concatenate([np.concatenate(top, 1), np.concatenate(bottom, 1)], 0)
+
+
+class FeatDepthTrainer(Run):
+    """``FeatDepthTrainer(cfg, out_dir, resume=False, dataset=None).run() -> summary dict``:
+    :class:`~featrecon.training.run.Run` of a :class:`FeatDepthTask`."""
+
+    def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False):
+        super().__init__(FeatDepthTask(cfg, dataset), out_dir, resume=resume, quiet=quiet)
+        self.net = self.task.net
+
+    def panel(self, sample: dict) -> np.ndarray:
+        return self.task.panel_of(sample)
 
 
 def pca_rgb(features: torch.Tensor) -> np.ndarray:
@@ -139,6 +141,10 @@ def gradient_magnitude(features: torch.Tensor) -> torch.Tensor:
     g[:, :-1] += (features[:, :, 1:] - features[:, :, :-1]).abs().mean(0)
     g[:-1, :] += (features[:, 1:, :] - features[:, :-1, :]).abs().mean(0)
     return g
+
+
+def _f(x, spec: str = ".4f") -> str:
+    return "-" if x is None else format(x, spec)
 
 
 def _summary_md(summary: dict) -> str:

@@ -64,3 +64,14 @@ def featrecon_register_commands(registry):
     from featrecon_plugins.weerasekera.command import HELP, NAME  # a light module: its run() imports the trainer
 
     registry.add(NAME, _command, help=HELP)
+
+
+def _task(cfg):
+    from featrecon_plugins.weerasekera.trainer import DescriptorTask  # lazy: torch only when a run builds the task
+
+    return DescriptorTask(cfg)
+
+
+@hookimpl
+def featrecon_register_tasks(registry):
+    registry.add("descriptor", _task, description="the Weerasekera descriptor from posed RGB-D pairs (train-descriptor with cost l1; section descriptor)")

@@ -2,9 +2,10 @@
 
 Registered through the ``featrecon_register_config_sections`` hook, so that YAML files,
 ``--set descriptor.KEY=VALUE`` and ``cfg.descriptor`` work as for the core sections, and
-stored in every checkpoint's config. The trainer also reads ``train.log_every``,
-``train.ckpt_every``, ``train.val_every``, ``train.max_bad_steps``, ``train.device``,
-``train.deterministic``, ``train.flush_denormal`` and ``data.root``, ``data.num_workers``.
+stored in every checkpoint's config. ``steps``, ``batch_size``, ``lr``, ``seed`` and ``schedule``
+replace those of ``train:``; the rest of ``train:`` (cadence, ``val_every``, device, AMP,
+clipping, non-finite steps, the schedule's decay) applies as to every task of the run loop
+(:mod:`featrecon.training.run`), and so do ``data.root`` and ``data.num_workers``.
 """
 from __future__ import annotations
 
@@ -23,6 +24,8 @@ class DescriptorConfig:
     steps: int = non_negative(2000)  # training iterations
     batch_size: int = positive(4)
     lr: float = positive(1e-3)
+    # learning-rate schedule (the decay and plateau settings are train.*'s): none (constant) | step | plateau
+    schedule: str = one_of("none", ("none", "step", "plateau"))
     width: int = positive(256)  # training resolution
     height: int = positive(80)
     hypotheses: int = positive(32)  # depth hypotheses sampled along the epipolar line

@@ -28,54 +28,51 @@ held-out pairs (``val.jsonl``; step 0 = the untrained net).
 
 The loss itself is in :mod:`.loss`, the ``descriptor:`` config section in :mod:`.config`.
 
-Run directory as ``featrecon train`` (the shared pieces of :mod:`featrecon.training.loop`):
-config.yaml, run.json, metrics.jsonl, val.jsonl, atomic
-``latest.pt`` (``kind="descriptor"``, ``models["descriptor"]``, resolved config, optimiser,
-step, RNG states with the pixel-sampling generator, sampler position: ``resume=True``
-continues exactly), summary.json + summary.md. Also used: ``train.log_every``,
-``train.ckpt_every``, ``train.val_every`` (0 = off), ``train.max_bad_steps``,
-``train.device``, ``train.deterministic``, ``data.num_workers``. Held-out pairs:
+Run directory as ``featrecon train`` (the one run loop, :class:`~featrecon.training.run.Run`):
+config.yaml, run.json, metrics.jsonl, val.jsonl, atomic ``latest.pt`` (``kind="descriptor"``,
+``models["descriptor"]``, with the pixel-sampling generator's state; ``resume=True`` continues
+exactly), summary.json + summary.md. ``descriptor.steps``, ``batch_size``, ``lr``, ``seed`` and
+``schedule`` replace those of ``train:``, whose other settings (cadence, ``train.val_every`` with
+0 = off, AMP, clipping, non-finite steps, device) apply as to every task. Held-out pairs:
 ``val_root``, else the last scene when there are two or more, else none.
 """
 from __future__ import annotations
 
-import json
-import sys
+import dataclasses
 from pathlib import Path
 
 import torch
+from torch import nn
 from torch.utils.data import Subset
 
-from featrecon.checkpoint import seed_all
 from featrecon.config import Config
 from featrecon.data.loader import SignalSafeDataLoader
-from featrecon.data.posed_rgbd import PosedRGBDPairs
-from featrecon.data.tum import TumRGBDPairs
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
-from featrecon.runtime import flush_denormals
-from featrecon.training.loop import (BufferSnapshot, SingleNetRun, append_jsonl, every, open_run, optimizer_step,
-                                     run_step_loop, start_run)
-from featrecon.training.run_dir import json_safe
-from featrecon.training.sampler import ResumableBatchSampler
+from featrecon.plugins import plugin_context
+from featrecon.training.run import Run
+from featrecon.training.task import Task
 from featrecon_plugins.weerasekera.loss import (COSTS, descriptor_loss, inverse_depth_hypotheses, matching_loss,
                                                 project_hypotheses, sample_at, sample_pixels)
 from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
 __all__ = ["COSTS", "sample_pixels", "inverse_depth_hypotheses", "project_hypotheses", "sample_at",
-           "matching_loss", "descriptor_loss", "pair_datasets", "DescriptorTrainer"]
+           "matching_loss", "descriptor_loss", "pair_datasets", "DescriptorTask", "DescriptorTrainer"]
 
 COMMAND = "train-descriptor"  # recorded in run.json
 
 
 # ----------------------------------------------------------------------------- data
 
-def _pair_dataset(fmt: str, root, width: int, height: int):
+def _pair_dataset(cfg: Config, fmt: str, root):
+    """The registered pair dataset of ``descriptor.format`` (``kitti_pseudo``: export-pseudo-gt writes
+    posed RGB-D) under ``root`` at the descriptor's size, built through the dataset registry."""
     if not root:
         raise ConfigError("data.root: set it to the descriptor training data (--data-root DIR)")
-    if fmt == "tum":
-        return TumRGBDPairs(root, width=width, height=height)
-    return PosedRGBDPairs(root, width=width, height=height)  # posed_rgbd and kitti_pseudo (export-pseudo-gt)
+    name = "tum" if fmt == "tum" else "posed_rgbd"
+    data = dataclasses.replace(cfg.data, root=str(root), dataset=name)
+    d = cfg.descriptor
+    return plugin_context().datasets.get(name).factory(data, "train", width=d.width, height=d.height)
 
 
 def pair_datasets(cfg: Config, val_root=None) -> tuple:
@@ -84,10 +81,10 @@ def pair_datasets(cfg: Config, val_root=None) -> tuple:
     Held out: every pair of ``val_root`` when given, else the pairs of the last scene when
     there are two or more scenes (they are then left out of training), else none.
     """
-    d = cfg.descriptor
-    ds = _pair_dataset(d.format, cfg.data.root, d.width, d.height)
+    fmt = cfg.descriptor.format
+    ds = _pair_dataset(cfg, fmt, cfg.data.root)
     if val_root:
-        return ds, _pair_dataset(d.format, val_root, d.width, d.height)
+        return ds, _pair_dataset(cfg, fmt, val_root)
     scenes = [item[0] for item in ds.items]
     if len(set(scenes)) < 2:
         return ds, None
@@ -96,28 +93,45 @@ def pair_datasets(cfg: Config, val_root=None) -> tuple:
             Subset(ds, [i for i, s in enumerate(scenes) if s == last]))
 
 
-def _to_device(batch: dict, device) -> dict:
-    return {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+# ----------------------------------------------------------------------------- task
+
+class DescriptorObjective(nn.Module):
+    """``objective(batch, generator) -> (loss, stats, None)``: one forward pass of reference and source
+    through the net -> :func:`descriptor_loss` (``generator``: the pixels' sampling; None: validation's
+    fixed draw)."""
+
+    def __init__(self, net: WeerasekeraDescriptor, cfg, cost: str, generator=None) -> None:
+        super().__init__()
+        self.net, self.cfg, self.cost, self.generator = net, cfg, cost, generator
+
+    def forward(self, batch: dict, generator=...):
+        generator = self.generator if generator is ... else generator
+        f = self.net.forward_levels(torch.cat([batch["ref"], batch["src"]], 0))
+        B = batch["ref"].shape[0]
+        loss, stats = descriptor_loss([x[:B] for x in f], [x[B:] for x in f], batch, self.cfg, generator, self.cost)
+        return loss, stats, None
 
 
-# ----------------------------------------------------------------------------- trainer
-
-class DescriptorTrainer(SingleNetRun):
-    """``DescriptorTrainer(cfg, out_dir, resume=False, dataset=None).run() -> summary dict``.
+class DescriptorTask(Task):
+    """``DescriptorTask(cfg, dataset=None, cost="l1", val_root=None, val_pairs=16)``.
 
     ``dataset``: a pair dataset or ``(train, val_or_None)``; default :func:`pair_datasets`.
     ``cost``: ``"l1"`` (default) or ``"cosine"``; ``val_pairs``: held-out pairs evaluated
-    every ``train.val_every`` steps (evenly spread over the held-out set).
+    every ``train.val_every`` steps and before the first (evenly spread over the held-out set).
     """
 
-    KIND = SECTION = "descriptor"  # checkpoint kind and config section
+    KIND = SECTION = "descriptor"
+    COMMAND = COMMAND
+    RESUME_SECTIONS = ("descriptor",)  # a resume may only raise descriptor.steps
+    VALIDATE_AT_START = True  # step 0: the untrained net, the summary's reference
+    RATE_KEY = "pairs_per_s"
+    WHAT = "descriptor loss"
 
-    def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False,
-                 cost: str = "l1", val_root=None, val_pairs: int = 16):
+    def __init__(self, cfg: Config, dataset=None, cost: str = "l1", val_root=None, val_pairs: int = 16) -> None:
+        super().__init__(cfg)
         if cost not in COSTS:
             raise ConfigError(f"descriptor cost must be one of {', '.join(COSTS)}, got {cost!r}")
-        self.cfg, self.out, self.quiet, self.cost = cfg, Path(out_dir), quiet, cost
-        self.device, resume_from = open_run(cfg, self.out, resume)
+        self.cost = cost
         if dataset is None:
             dataset = pair_datasets(cfg, val_root)
         self.train_ds, self.val_ds = dataset if isinstance(dataset, (tuple, list)) else (dataset, None)
@@ -125,28 +139,38 @@ class DescriptorTrainer(SingleNetRun):
             n = len(self.val_ds)
             k = min(int(val_pairs), n)
             self.val_ds = Subset(self.val_ds, sorted({round(i * (n - 1) / max(k - 1, 1)) for i in range(k)}))
-        flush_denormals(cfg.train.flush_denormal)
-        seed_all(cfg.descriptor.seed)  # torch, numpy and random, as the depth-VO trainer
-        self.net = WeerasekeraDescriptor().to(self.device)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.descriptor.lr)
         self.gen = torch.Generator().manual_seed(cfg.descriptor.seed)  # the training pixels' sampling
-        self._init_run(resume_from)
 
-    def _resume_extra(self, ckpt: dict, path: Path) -> None:
+    def settings(self):
+        return self.with_own(self.cfg.descriptor, lr_mult=False)
+
+    def build(self, device):
+        self.device = device
+        self.net = WeerasekeraDescriptor().to(device)
+        return DescriptorObjective(self.net, self.cfg.descriptor, self.cost, self.gen)
+
+    def checkpoint_modules(self) -> dict:
+        return {self.KIND: self.net}
+
+    def datasets(self) -> tuple:
+        return self.train_ds, self.val_ds
+
+    def extra_state(self) -> dict:
+        return {"cost": self.cost}
+
+    def rng_state(self) -> dict:
+        return {"sampling": self.gen.get_state()}
+
+    def load_extra_state(self, ckpt: dict, path: Path) -> None:
         if ckpt.get("cost", "l1") != self.cost:
             raise ConfigError(f"{path}: cannot resume: the run used cost {ckpt.get('cost')!r}, not {self.cost!r}")
         self.gen.set_state(ckpt["rng"]["sampling"])
 
-    def _extra_state(self) -> dict:
-        return {"cost": self.cost, "rng": {"sampling": self.gen.get_state()}}
+    def run_info(self) -> dict:
+        return {"cost": self.cost}
 
-    def _loss(self, batch: dict, generator):
-        """One forward pass of reference and source through the net -> :func:`descriptor_loss`."""
-        batch = _to_device(batch, self.device)
-        f = self.net.forward_levels(torch.cat([batch["ref"], batch["src"]], 0))
-        B = batch["ref"].shape[0]
-        return descriptor_loss([x[:B] for x in f], [x[B:] for x in f], batch, self.cfg.descriptor, generator,
-                               self.cost)
+    def summary_extra(self) -> dict:
+        return {"cost": self.cost}
 
     @torch.no_grad()
     def evaluate(self, dataset=None) -> dict:
@@ -157,7 +181,8 @@ class DescriptorTrainer(SingleNetRun):
         lv = self.cfg.descriptor.levels
         tot = {k: [0.0, 0.0, 0] for k in lv}  # sum of loss * n, acc * n, n per level
         for batch in SignalSafeDataLoader(ds, batch_size=self.cfg.descriptor.batch_size, shuffle=False, num_workers=0):
-            _, st = self._loss(batch, None)
+            batch = {k: (v.to(self.device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+            _, st, _ = self.module(batch, None)
             for k in lv:
                 n = st[f"n_l{k}"]
                 if n:
@@ -171,57 +196,31 @@ class DescriptorTrainer(SingleNetRun):
         out["acc"] = out[f"acc_l{lv[0]}"]
         return out
 
-    def _validate(self) -> None:
-        res = {"step": self.step, **self.evaluate()}
-        if self.step == 0:
-            self.metrics["val_initial"] = res
-        self.metrics["val"] = res
-        append_jsonl(self.out / "val.jsonl", res)
-        if self.events is not None:
-            self.events.scalars(self.step, res, prefix="val/")
-        if not self.quiet:
-            print(f"\n[val step {self.step}] loss {_fmt(res['loss'])} acc {_fmt(res['acc'])}", file=sys.stderr)
+    def validate(self, run, dataset) -> dict:
+        return self.evaluate(dataset)
 
-    def run(self) -> dict:
-        cfg, d = self.cfg, self.cfg.descriptor
-        start_run(self.out, cfg, COMMAND, self.step, d.steps, {"cost": self.cost})
-        val_on = self.val_ds is not None and len(self.val_ds) > 0 and cfg.train.val_every > 0
-        if val_on and self.step == 0:
-            self._validate()
-        sampler = ResumableBatchSampler(len(self.train_ds), d.batch_size, seed=d.seed, start_sample=self.samples,
-                                        num_steps=max(d.steps - self.step, 0))
-        workers = cfg.data.num_workers
-        loader = SignalSafeDataLoader(self.train_ds, batch_sampler=sampler, num_workers=workers,
-                            pin_memory=self.device.type == "cuda")
-        self.net.train()
+    def validation_line(self, res: dict) -> str:
+        return f"loss {_fmt(res['loss'])} acc {_fmt(res['acc'])}"
 
-        def step_fn(batch):
-            loss, st = self._loss(batch, self.gen)
-            ok = optimizer_step(loss, self.optimizer, self.net.parameters())
-            return ok, {"loss": float(loss.detach()), **st}
+    def progress(self, r: dict) -> dict:
+        return {"loss": f"{r['loss']:.4g}", "acc": _fmt(r.get(f"acc_l{self.cfg.descriptor.levels[0]}")),
+                "pairs_s": f"{r['pairs_per_s']:.1f}"}
 
-        def after_step():
-            if val_on and every(self.step, cfg.train.val_every):
-                self._validate()
+    def on_finish(self, run, summary: dict) -> None:
+        atomic_write_text(run.out / "summary.md", _summary_md(summary, self.cfg.descriptor.levels))
 
-        interrupted = run_step_loop(
-            self, loader, total=d.steps, command=COMMAND, samples_per_step=d.batch_size, buffers=BufferSnapshot(self.net),
-            log_every=cfg.train.log_every, ckpt_every=cfg.train.ckpt_every, step_fn=step_fn,
-            record_fn=lambda st, rate: {**st, "lr": d.lr, "pairs_per_s": rate}, after_step=after_step,
-            postfix_fn=lambda r: {"loss": f"{r['loss']:.4g}", "acc": _fmt(r[f"acc_l{d.levels[0]}"]),
-                                  "pairs_s": f"{r['pairs_per_s']:.1f}"},
-            what="descriptor loss")
-        if val_on and not interrupted and self.step % cfg.train.val_every != 0:
-            self._validate()
-        path = self.save()
-        summary = {"step": self.step, "steps": d.steps, "finished": self.step >= d.steps and not interrupted,
-                   "interrupted_by": self.stop.signum if interrupted else None, "bad_steps": self.skipped.total,
-                   "checkpoint": str(path), "cost": self.cost, "metrics": self.metrics}
-        if summary["finished"]:
-            text = json.dumps(json_safe(summary), indent=2, default=str)
-            atomic_write_text(self.out / "summary.json", text + "\n")
-            atomic_write_text(self.out / "summary.md", _summary_md(summary, d.levels))
-        return summary
+
+class DescriptorTrainer(Run):
+    """``DescriptorTrainer(cfg, out_dir, resume=False, dataset=None, quiet=False, cost="l1", val_root=None,
+    val_pairs=16).run() -> summary dict``: :class:`~featrecon.training.run.Run` of a :class:`DescriptorTask`."""
+
+    def __init__(self, cfg: Config, out_dir, resume: bool = False, dataset=None, quiet: bool = False,
+                 cost: str = "l1", val_root=None, val_pairs: int = 16):
+        super().__init__(DescriptorTask(cfg, dataset, cost, val_root, val_pairs), out_dir, resume=resume, quiet=quiet)
+        self.net, self.cost = self.task.net, self.task.cost
+
+    def evaluate(self, dataset=None) -> dict:
+        return self.task.evaluate(dataset)
 
 
 def _summary_md(summary: dict, levels) -> str:
