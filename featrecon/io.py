@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import glob
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -91,3 +92,43 @@ def remove_stale_temps(path: str | os.PathLike) -> list[Path]:
                 tmp.unlink()
                 removed.append(tmp)
     return removed
+
+
+@contextlib.contextmanager
+def staged_dir(out: str | os.PathLike, overwrite: bool = False, flag: str = "--overwrite"):
+    """Yield a fresh temporary folder beside ``out``; on success it becomes ``out``, on any exception
+    it is removed and ``out`` is untouched (a command's outputs appear complete or not at all).
+
+    An existing non-empty ``out`` is refused (before any work) unless ``overwrite``, in which case
+    it is replaced only after the new outputs are complete. ``out`` naming a file is refused.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FeatreconError(f"{out}: exists and is not a folder (the output folder)")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise FeatreconError(f"{out}: the output folder exists and is not empty; choose another or pass {flag}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    except OSError as exc:
+        raise FeatreconError(f"{out}: cannot write ({exc.strerror or exc})") from exc
+    try:
+        yield stage
+        old = None
+        if out.exists():
+            old = out.with_name(f".{out.name}.{os.getpid()}.replaced")
+            os.replace(out, old)
+        try:
+            os.replace(stage, out)
+        except OSError:
+            if old is not None:
+                os.replace(old, out)  # the previous outputs come back
+            raise
+        _fsync_dir(out.parent)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException as exc:
+        shutil.rmtree(stage, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise FeatreconError(f"{out}: write failed, nothing replaced ({exc.strerror or exc})") from exc
+        raise

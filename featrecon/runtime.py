@@ -14,7 +14,10 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import re
 import sys
+
+from featrecon.errors import ConfigError
 
 M_TRIM_THRESHOLD = -1  # glibc mallopt parameters (malloc.h)
 M_MMAP_THRESHOLD = -3
@@ -53,3 +56,20 @@ def configure_cpu() -> None:
     """What the CLI applies to every command: flushed denormals, malloc keeping freed memory."""
     flush_denormals(True)
     keep_freed_memory()
+
+
+def torch_device(text: str, key: str = "--device"):
+    """``text`` (cpu | cuda | cuda:N) as a torch.device that torch can use here; otherwise a
+    one-line ConfigError naming ``key`` (the flag or config key that gave it)."""
+    import torch  # lazy: this module is imported by the command line before any torch is needed
+
+    text = str(text).strip()
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", text):
+        raise ConfigError(f"{key}={text}: expected cpu, cuda or cuda:N")
+    if text.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ConfigError(f"{key}={text}: CUDA is not available (torch.cuda.is_available() is false)")
+        index = int(text.split(":")[1]) if ":" in text else 0
+        if index >= torch.cuda.device_count():
+            raise ConfigError(f"{key}={text}: torch sees {torch.cuda.device_count()} CUDA device(s) (0 .. N-1)")
+    return torch.device(text)

@@ -15,7 +15,9 @@ import pytest
 import torch
 
 from featrecon.cli import main
+from featrecon.data.image_io import read_depth_png
 from featrecon.data.kitti.odometry import KittiOdometry
+from featrecon.evaluation.depth_metrics import CAPS, evaluate_depth
 from stereo_pair import MOTORCYCLE_CALIB, skimage_motorcycle, write_stereo_pair_sequence
 from featrecon.geometry import inverse_warp
 from featrecon.models.loading import load_trained
@@ -85,3 +87,19 @@ def test_baseline_row_learns_metric_depth_on_a_real_pair(tmp_path, capsys):
     print(f"real pair: ir {first:.0f} -> {last:.0f}, abs rel {abs_rel:.3f}, median ratio {scale:.2f}")
     # untrained: 588 m everywhere (abs rel ~200); trained: metric, from the known baseline alone
     assert abs_rel < 0.45 and 0.7 < scale < 1.4, (abs_rel, scale)
+
+    # featrecon predict on the pair's image file (741x500) gives what eval-depth reports for the frame
+    ckpt = str(out / "latest.pt")
+    assert main(["eval-depth", "--checkpoint", ckpt, "--data-root", str(root), "--set", "data.test_sequences=[00]",
+                 "--out", str(tmp_path / "eval")]) == 0
+    ev = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert ev["n_images"] == 1
+    image = root / "sequences" / "00" / "image_2" / "000001.png"  # the frame with ground truth
+    assert main(["predict", "--checkpoint", ckpt, str(image), "--out", str(tmp_path / "pred")]) == 0
+    capsys.readouterr()
+    pred = np.load(tmp_path / "pred" / "000001_depth.npy")
+    gt = read_depth_png(root / "sequences" / "00" / "depth_2" / "000001.png")
+    assert pred.shape == gt.shape == (500, 741)
+    mine = evaluate_depth([gt.astype(np.float64)], [pred], {"cap50": CAPS["cap50"]},
+                          crop=None if ev["crop"] == "none" else ev["crop"])["cap50"]["abs_rel"]
+    assert mine == pytest.approx(ev["cap50"]["abs_rel"], abs=1e-3), (mine, ev["cap50"]["abs_rel"])

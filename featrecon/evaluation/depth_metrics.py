@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEPTH_METRICS", "METRIC_LABELS", "CAPS", "depth_errors", "garg_crop_mask",
-    "resize_prediction", "depth_to_gt_size", "evaluate_depth", "metrics_markdown",
+    "resize_prediction", "depth_to_gt_size", "resize_depth", "evaluate_depth", "metrics_markdown",
 ]
 
 #: Metric names in the paper's column order.
@@ -91,12 +91,14 @@ def depth_to_gt_size(depth: torch.Tensor, gt) -> list[np.ndarray]:
     Resizing is done on inverse depth (bilinear) so that far depths are not blurred. Only the
     tensor's own methods are used: this module still imports numpy only.
     """
-    out = []
-    for d, g in zip(depth, gt):
-        inv = (1.0 / d[0].double().clamp_min(1e-6)).cpu().numpy()
-        inv_r = resize_prediction(inv, int(g.shape[-2]), int(g.shape[-1]))
-        out.append(1.0 / np.maximum(inv_r, 1e-6))
-    return out
+    return [resize_depth(d, int(g.shape[-2]), int(g.shape[-1])) for d, g in zip(depth, gt)]
+
+
+def resize_depth(depth: torch.Tensor, h: int, w: int) -> np.ndarray:
+    """One predicted depth map (1, H, W) tensor -> (h, w) numpy metres, resized on inverse depth
+    (bilinear), the rule of :func:`depth_to_gt_size` (eval-depth) and of ``featrecon predict``."""
+    inv = (1.0 / depth[0].double().clamp_min(1e-6)).cpu().numpy()
+    return 1.0 / np.maximum(resize_prediction(inv, h, w), 1e-6)
 
 
 def _check_caps(caps: dict) -> None:

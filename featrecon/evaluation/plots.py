@@ -36,16 +36,17 @@ def save_figure(fig, path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def plot_trajectories(gt: np.ndarray, pred: np.ndarray, path: str | os.PathLike,
+def plot_trajectories(gt: np.ndarray | None, pred: np.ndarray, path: str | os.PathLike,
                       title: str | None = None) -> None:
-    """Top view (x right, z forward) of (N, 4, 4) gt and estimated poses -> PNG at ``path``."""
+    """Top view (x right, z forward, metres) of (N, 4, 4) gt (None: none) and estimated poses -> PNG."""
     fig = new_figure(6, 6)
     ax = fig.add_subplot(1, 1, 1)
-    g = np.asarray(gt)[:, :3, 3]
     p = np.asarray(pred)[:, :3, 3]
-    ax.plot(g[:, 0], g[:, 2], "r-", lw=1.5, label="ground truth")
+    if gt is not None:
+        g = np.asarray(gt)[:, :3, 3]
+        ax.plot(g[:, 0], g[:, 2], "r-", lw=1.5, label="ground truth")
     ax.plot(p[:, 0], p[:, 2], "b-", lw=1.0, label="estimate")
-    ax.plot(g[:1, 0], g[:1, 2], "ks", ms=5, label="start")
+    ax.plot(p[:1, 0], p[:1, 2], "ks", ms=5, label="start")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
     ax.set_aspect("equal", adjustable="datalim")
