@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import math
 import shlex
 
 from featrecon.errors import ConfigError, PluginError
 from featrecon.plugins import plugin_context
 
-__all__ = ["SHADOWED", "resolve_command", "find_command", "run_command", "add_common_arguments", "help_epilog"]
+__all__ = ["SHADOWED", "resolve_command", "find_command", "run_command", "add_common_arguments", "help_epilog",
+           "UsageError", "OneLineParser", "positive_int", "non_negative_int", "positive_float", "finite_float"]
 
 #: why a plugin command named like one of featrecon's is skipped
 SHADOWED = "name already used by a built-in command"
@@ -29,6 +31,48 @@ _COMMAND_ATTRS = ("HELP", "add_arguments", "run")
 
 
 SET_HELP = "override a config value, e.g. --set train.steps=1000 (repeatable)"
+
+
+class UsageError(ConfigError):
+    """A command line argparse refuses (unknown flag, missing or malformed value)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are a :class:`UsageError` (one line ``error: ...``, exit 2, from
+    the command line's handler) instead of a usage block and ``SystemExit``."""
+
+    def error(self, message: str):
+        raise UsageError(f"{self.prog}: {message.removeprefix('argument ')}")
+
+
+def _number(kind, text: str, ok, expected: str):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+    if not ok(value):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (batch sizes, counts, frame steps)."""
+    return _number(int, text, lambda v: v >= 1, "an integer >= 1")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (seeds, worker counts where 0 means auto)."""
+    return _number(int, text, lambda v: v >= 0, "an integer >= 0")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (depths, lengths, intervals)."""
+    return _number(float, text, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number (no inf / nan)."""
+    return _number(float, text, math.isfinite, "a finite number")
 
 
 def add_common_arguments(p: argparse.ArgumentParser, set_help: str | None = None) -> None:

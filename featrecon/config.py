@@ -23,7 +23,9 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib.util
+import math
 import os
+import re
 import sys
 import typing
 from dataclasses import InitVar, dataclass, field
@@ -213,6 +215,10 @@ def validate(cfg: Config) -> Config:
     if cfg.train.warmup_steps > 0 and cfg.train.schedule == "plateau":
         raise ConfigError("train.warmup_steps: needs train.schedule step or none (the plateau schedule "
                           "decides its rate from validation)")
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", cfg.train.device):
+        raise ConfigError(f"train.device: expected cpu, cuda or cuda:N, got {cfg.train.device!r}")
+    if any(not L > 0 for L in cfg.eval.vo_lengths):
+        raise ConfigError(f"eval.vo_lengths: segment lengths in metres must be > 0, got {cfg.eval.vo_lengths}")
     if not (cfg.loss.stereo or cfg.loss.temporal):
         raise ConfigError("loss.stereo and loss.temporal are both false: nothing to reconstruct")
     if cfg.data.synthetic.test_sequences >= cfg.data.synthetic.sequences:
@@ -258,13 +264,18 @@ def _coerce(value: Any, typ: Any, key: str, where: str, from_text: bool = False)
             except ValueError:
                 pass
     elif typ is float:
+        number = None
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):  # YAML 1.1 reads 1e-3 as a string
+            number = float(value)
+        elif isinstance(value, str):  # YAML 1.1 reads 1e-3 as a string
             try:
-                return float(value)
+                number = float(value)
             except ValueError:
                 pass
+        if number is not None:
+            if not math.isfinite(number):  # the one finite-number rule: no config value is meant to be inf / nan
+                raise ConfigError(f"{where}{key}: expected a finite number, got {value!r}")
+            return number
     elif typ is str:
         if isinstance(value, str):
             return value
@@ -551,6 +562,18 @@ def resolve_config_path(path: str | os.PathLike, kind: str = "config") -> Path:
     names = ", ".join(packaged_configs(kind))
     raise ConfigError(f"{path}: {'suite' if kind == 'suite' else 'config'} file not found "
                       f"(packaged names: {names}; featrecon config list)")
+
+
+def flag_updates(values: dict) -> dict:
+    """``{"data.root": DIR, "train.device": None, ...}`` (a command's flags as dotted keys) -> the nested
+    ``updates`` of :func:`load_config`, with the flags not given (None, empty, False) left out."""
+    updates: dict = {}
+    for key, value in values.items():
+        if value is None or value == "" or value is False:
+            continue
+        section, name = key.split(".", 1)
+        updates.setdefault(section, {})[name] = value
+    return updates
 
 
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None,

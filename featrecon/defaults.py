@@ -31,7 +31,7 @@ class SyntheticConfig:
     sequences: int = positive(6)  # rendered sequences; the last `test_sequences` are held out
     frames: int = positive(60)  # frames per sequence (10 Hz)
     test_sequences: int = non_negative(2)  # held-out sequences for validation / evaluation
-    seed: int = 0  # renderer seed (deterministic output)
+    seed: int = non_negative(0)  # renderer seed (deterministic output)
     clean: bool = False  # switch off every photometric nuisance (exposure, noise, vignetting)
 
 
@@ -139,7 +139,7 @@ class TrainConfig:
     lr_gamma: float = 0.1  # step/plateau decay factor
     plateau_patience: int = 3  # plateau: validation rounds without improvement before decay
     min_lr: float = 1e-6  # plateau: lower bound
-    seed: int = 0  # RNG seed (data order, init)
+    seed: int = non_negative(0)  # RNG seed (data order, init)
     device: str = "cpu"  # cpu | cuda | cuda:N
     amp: str = one_of("none", ("none", "bf16", "fp16"))  # none | bf16 | fp16 (CUDA only)
     # NHWC memory format for the nets and batches (CPU: 1.22-1.40x images/s, bench/train_step.py)

@@ -86,6 +86,20 @@ def _run_prerequisite(p: dict, run: Path, data: Path | None, overrides: list[str
     return run_command(p["command"], argv)
 
 
+def _print_results(depth: dict, vo: dict, run: Path, out: Path) -> None:
+    """The demo's closing tables and the pictures to look at."""
+    print("\nDepth (synthetic held-out sequences, no median scaling):")
+    print(metrics_markdown(depth))
+    rows = [(seq, r) for seq, r in vo["sequences"].items() if r.get("has_gt")]
+    print("\nVisual odometry:")
+    print(vo_markdown(rows) if rows else "(no ground-truth poses)")
+    pictures = sorted((run / "panels").glob("*.png"))[-1:] + sorted((out / "eval_depth").glob("*.png")) + \
+        sorted((out / "eval_vo").glob("*.png"))
+    print("\nPictures:")
+    for p in pictures:
+        print(f"  {p}")
+
+
 def main(argv=None) -> int:
     out = Path(os.environ.get("FEATRECON_DEMO_OUT", "runs/demo"))
     prereqs = prerequisites(CONFIG)
@@ -133,19 +147,10 @@ def main(argv=None) -> int:
 
     next_stage("evaluation on the held-out synthetic sequences")
     ckpt = run / "latest.pt"
-    depth = evaluate_depth_checkpoint(ckpt, out_dir=out / "eval_depth", progress=False)
-    vo = evaluate_vo_checkpoint(ckpt, out_dir=out / "eval_vo", progress=False)
+    depth = evaluate_depth_checkpoint(ckpt, out_dir=out / "eval_depth", progress=False, overwrite=True)
+    vo = evaluate_vo_checkpoint(ckpt, out_dir=out / "eval_vo", progress=False, overwrite=True)
 
-    print("\nDepth (synthetic held-out sequences, no median scaling):")
-    print(metrics_markdown(depth))
-    rows = [(seq, r) for seq, r in vo["sequences"].items() if r.get("has_gt")]
-    print("\nVisual odometry:")
-    print(vo_markdown(rows) if rows else "(no ground-truth poses)")
-    pictures = sorted((run / "panels").glob("*.png"))[-1:] + sorted((out / "eval_depth").glob("*.png")) + \
-        sorted((out / "eval_vo").glob("*.png"))
-    print("\nPictures:")
-    for p in pictures:
-        print(f"  {p}")
+    _print_results(depth, vo, run, out)
     print(f"\nrun directory: {run}   (total {time.time() - t0:.0f} s)")
     return 0
 

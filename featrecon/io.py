@@ -47,6 +47,10 @@ def atomic_path(path: str | os.PathLike, mode: str = "wb"):
     The new file gets the usual permissions (0666 minus the umask), not mkstemp's 0600.
     """
     path = Path(path)
+    if path.is_dir():
+        raise FeatreconError(f"{path}: is a folder (expected a file name)")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise FeatreconError(f"{path.parent}: exists and is not a folder (needed as the folder of {path.name})")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -64,7 +68,7 @@ def atomic_path(path: str | os.PathLike, mode: str = "wb"):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(exc, OSError):
-            kept = "previous file kept" if path.exists() else "nothing written"
+            kept = "previous file kept" if path.is_file() else "nothing written"
             raise FeatreconError(f"{path}: write failed, {kept} ({exc.strerror or exc})") from exc
         raise
     _fsync_dir(path.parent)
@@ -94,19 +98,45 @@ def remove_stale_temps(path: str | os.PathLike) -> list[Path]:
     return removed
 
 
-@contextlib.contextmanager
-def staged_dir(out: str | os.PathLike, overwrite: bool = False, flag: str = "--overwrite"):
-    """Yield a fresh temporary folder beside ``out``; on success it becomes ``out``, on any exception
-    it is removed and ``out`` is untouched (a command's outputs appear complete or not at all).
+#: the file that names the command whose outputs a folder holds (:func:`staged_dir`)
+OUTPUT_MARKER = ".featrecon-output"
 
-    An existing non-empty ``out`` is refused (before any work) unless ``overwrite``, in which case
-    it is replaced only after the new outputs are complete. ``out`` naming a file is refused.
-    """
+
+def _replaceable(out: Path, owner: str | None) -> bool:
+    """An existing ``out`` may be replaced: empty, or the outputs of the same command ``owner``."""
+    entries = list(out.iterdir())
+    if not entries:
+        return True
+    try:
+        return owner is not None and (out / OUTPUT_MARKER).read_text().strip() == owner
+    except OSError:
+        return False
+
+
+def check_output_dir(out: str | os.PathLike, overwrite: bool = False, owner: str | None = None,
+                     flag: str = "--overwrite") -> None:
+    """The checks :func:`staged_dir` makes, on their own: call before the work, so that a refused
+    folder costs nothing."""
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise FeatreconError(f"{out}: exists and is not a folder (the output folder)")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise FeatreconError(f"{out}: the output folder exists and is not empty; choose another or pass {flag}")
+        raise FeatreconError(f"{out}: exists and is not a folder (expected an output folder)")
+    if out.is_dir() and not overwrite and not _replaceable(out, owner):
+        raise FeatreconError(f"{out}: the output folder exists and holds other files; choose another or pass {flag}")
+
+
+@contextlib.contextmanager
+def staged_dir(out: str | os.PathLike, overwrite: bool = False, owner: str | None = None,
+               flag: str = "--overwrite"):
+    """Yield a fresh temporary folder beside ``out``; on success it becomes ``out``, on any exception
+    it is removed and ``out`` is untouched: a command's outputs appear complete or not at all.
+
+    ``owner`` (the command's name) is written into the folder (:data:`OUTPUT_MARKER`); an existing
+    ``out`` is replaced when it is empty or holds ``owner``'s earlier outputs, and refused (before
+    any work) otherwise unless ``overwrite``. The old folder goes only once the new one is
+    complete. ``out`` naming a file is refused.
+    """
+    out = Path(out)
+    check_output_dir(out, overwrite, owner, flag)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
@@ -114,6 +144,8 @@ def staged_dir(out: str | os.PathLike, overwrite: bool = False, flag: str = "--o
         raise FeatreconError(f"{out}: cannot write ({exc.strerror or exc})") from exc
     try:
         yield stage
+        if owner is not None:
+            (stage / OUTPUT_MARKER).write_text(owner + "\n")
         old = None
         if out.exists():
             old = out.with_name(f".{out.name}.{os.getpid()}.replaced")

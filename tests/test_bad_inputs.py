@@ -98,6 +98,19 @@ def fx(tmp_path_factory):
     shutil.copy(t / "evil.pt", t / "resume_evil" / "latest.pt")
     (t / "desc_resume").mkdir()
     shutil.copy(t / "depth.pt", t / "desc_resume" / "latest.pt")
+    # calibrations that parse but describe no camera / no stereo pair
+    for name in ("zero_focal", "no_baseline"):
+        shutil.copytree(kitti, t / name)
+        path = t / name / "sequences" / "00" / "calib.txt"
+        rows = {ln.split(":")[0]: ln for ln in path.read_text().splitlines()}
+        if name == "zero_focal":
+            vals = rows["P2"].split()
+            rows["P2"] = " ".join([vals[0], "0"] + vals[2:])
+        else:
+            rows["P3"] = rows["P2"].replace("P2:", "P3:")
+        path.write_text("\n".join(rows.values()) + "\n")
+    (t / "a_file").write_text("not a folder\n")
+    (t / "a_dir").mkdir()
     f["data"] = [a for s in data if not s.startswith("data.root=") for a in ("--set", s)]
     f["data"] += ["--data-root", str(kitti)]
     return f
@@ -122,6 +135,29 @@ def _pair(f, root="kitti", frame=1):
 
 def _p(f, name):
     return str(f["t"] / name)
+
+
+def _desc(f, *extra):
+    return ["train-descriptor", "--data-root", str(f["posed"]), "--out", str(Path(tempfile.mkdtemp(dir=f["t"])) / "d"),
+            "--set", "descriptor.steps=1", "--set", "descriptor.width=96", "--set", "descriptor.height=32", *extra]
+
+
+def _featdepth(f, *extra):
+    return ["train-featdepth", "--out", str(Path(tempfile.mkdtemp(dir=f["t"])) / "fd"), *f["data"], "--set",
+            "featdepth.steps=1", *extra]
+
+
+def _ck(f, command, *extra):
+    return [command, "--checkpoint", _p(f, "depth.pt"), *extra]
+
+
+def _pose_mode(f, *extra):
+    return ["eval-vo", "--pred", str(f["kitti"] / "poses" / "00.txt"), "--gt", str(f["kitti"] / "poses" / "00.txt"),
+            *extra]
+
+
+def _images(f):
+    return str(f["kitti"] / "sequences" / "01" / "image_2")
 
 
 # (id, argv(f), needles(f): strings the error line must contain)
@@ -240,6 +276,89 @@ CASES = [
      lambda f: ["'nope'", "known:", "rgb"]),
     ("match-bad-disparity", lambda f: ["match", *_pair(f), "--disparity", _p(f, "bad.pfm"), "--features", "rgb",
                                        "--out", _p(f, "m")], lambda f: [_p(f, "bad.pfm")]),
+    # ------------------------------------------------------------ class 1: devices, one check for every command
+    ("device-train-gpu", lambda f: _train(f, "--device", "gpu"), lambda f: ["--device=gpu", "cpu, cuda or cuda:N"]),
+    ("device-train-set-gpu", lambda f: _train(f, "--set", "train.device=gpu"), lambda f: ["train.device", "'gpu'"]),
+    ("device-train-cuda", lambda f: _train(f, "--device", "cuda"), lambda f: ["--device=cuda", "not available"]),
+    ("device-eval-depth-cuda", lambda f: _ck(f, "eval-depth", "--device", "cuda"), lambda f: ["--device=cuda"]),
+    ("device-eval-depth-gpu", lambda f: _ck(f, "eval-depth", "--device", "gpu"), lambda f: ["--device=gpu"]),
+    ("device-eval-vo-cuda", lambda f: _ck(f, "eval-vo", "--device", "cuda:1"), lambda f: ["--device=cuda:1"]),
+    ("device-match-cuda", lambda f: ["match", *_pair(f), "--features", "rgb", "--out", _p(f, "m"), "--device",
+                                     "cuda"], lambda f: ["--device=cuda"]),
+    ("device-export-pseudo-gt", lambda f: _ck(f, "export-pseudo-gt", "--out", _p(f, "pg"), "--device", "cuda"),
+     lambda f: ["--device=cuda"]),
+    ("device-train-descriptor", lambda f: _desc(f, "--device", "cuda"), lambda f: ["--device=cuda"]),
+    ("device-train-featdepth", lambda f: _featdepth(f, "--device", "gpu"), lambda f: ["--device=gpu"]),
+    ("device-train-task", lambda f: ["train-task", "featdepth", "--out", _p(f, "tt"), "--device", "gpu"],
+     lambda f: ["--device=gpu"]),
+    ("device-predict", lambda f: _ck(f, "predict", _images(f), "--out", _p(f, "pr"), "--device", "cuda"),
+     lambda f: ["--device=cuda"]),
+    ("device-odometry", lambda f: _ck(f, "odometry", _images(f), "--out", _p(f, "od"), "--device", "mps"),
+     lambda f: ["--device=mps"]),
+    ("device-export", lambda f: _ck(f, "export", "--format", "torchscript", "--out", _p(f, "e.pt"), "--device",
+                                    "cuda"), lambda f: ["--device=cuda"]),
+    # ------------------------------------------------------------ class 2: numeric options, as config keys are
+    ("number-eval-depth-batch", lambda f: _ck(f, "eval-depth", "--batch-size", "0"), lambda f: ["--batch-size", ">= 1"]),
+    ("number-eval-vo-batch", lambda f: _ck(f, "eval-vo", "--batch-size", "-1"), lambda f: ["--batch-size", ">= 1"]),
+    ("number-export-pseudo-gt-batch", lambda f: _ck(f, "export-pseudo-gt", "--out", _p(f, "pg"), "--batch-size", "0"),
+     lambda f: ["--batch-size"]),
+    ("number-export-pseudo-gt-depth", lambda f: _ck(f, "export-pseudo-gt", "--out", _p(f, "pg"), "--max-depth",
+                                                    "-3"), lambda f: ["--max-depth", "> 0"]),
+    ("number-train-vo-lengths", lambda f: _train(f, "--set", "eval.vo_lengths=[-5]"),
+     lambda f: ["eval.vo_lengths", "> 0"]),
+    ("number-eval-vo-lengths", lambda f: _ck(f, "eval-vo", "--set", "eval.vo_lengths=[-5]"),
+     lambda f: ["eval.vo_lengths"]),
+    ("number-train-seed", lambda f: _train(f, "--set", "train.seed=-1"), lambda f: ["train.seed", ">= 0"]),
+    ("number-descriptor-seed", lambda f: _desc(f, "--set", "descriptor.seed=-2"), lambda f: ["descriptor.seed"]),
+    ("number-synth-seed", lambda f: ["synth", "--out", _p(f, "s"), "--seed", "-1"], lambda f: ["--seed", ">= 0"]),
+    ("number-match-disp", lambda f: ["match", *_pair(f), "--features", "rgb", "--out", _p(f, "m"), "--max-disp",
+                                     "0"], lambda f: ["--max-disp"]),
+    ("number-ablate-jobs", lambda f: ["ablate", "--suite", "synthetic_quick", "--out", _p(f, "ab"), "--jobs", "0"],
+     lambda f: ["--jobs", ">= 1"]),
+    ("number-prepare-width", lambda f: ["prepare", "--data-root", str(f["kitti"]), "--dataset", "kitti_odometry",
+                                        "--out", _p(f, "pp"), "--width", "0"], lambda f: ["--width"]),
+    ("number-predict-batch", lambda f: _ck(f, "predict", _images(f), "--out", _p(f, "pr"), "--batch-size", "0"),
+     lambda f: ["--batch-size"]),
+    ("number-odometry-every", lambda f: _ck(f, "odometry", _images(f), "--out", _p(f, "od"), "--every", "0"),
+     lambda f: ["--every"]),
+    ("number-not-a-number", lambda f: _ck(f, "eval-depth", "--batch-size", "four"), lambda f: ["--batch-size", "four"]),
+    # ------------------------------------------------------------ class 3: non-finite numbers
+    ("finite-train-lr", lambda f: _train(f, "--set", "train.lr=inf"), lambda f: ["train.lr", "finite"]),
+    ("finite-train-weight-decay", lambda f: _train(f, "--set", "train.weight_decay=nan"),
+     lambda f: ["train.weight_decay", "finite"]),
+    ("finite-descriptor-lr", lambda f: _desc(f, "--set", "descriptor.lr=inf"), lambda f: ["descriptor.lr", "finite"]),
+    ("finite-featdepth-lr", lambda f: _featdepth(f, "--set", "featdepth.lr=-inf"), lambda f: ["featdepth.lr"]),
+    ("finite-yaml", lambda f: ["config", "show", "--set", "loss.terms.ir=.inf"], lambda f: ["loss.terms.ir"]),
+    ("finite-predict-fov", lambda f: _ck(f, "predict", _images(f), "--out", _p(f, "pr"), "--fov", "nan"),
+     lambda f: ["--fov"]),
+    # ------------------------------------------------------------ class 4: calibration that describes no camera
+    ("calib-zero-focal-train", lambda f: _train(f, root="zero_focal"),
+     lambda f: [_p(f, "zero_focal/sequences/00/calib.txt"), "'P2'", "describes no camera"]),
+    ("calib-zero-focal-eval", lambda f: _ck(f, "eval-vo", "--data-root", _p(f, "zero_focal"), "--sequences", "00"),
+     lambda f: [_p(f, "zero_focal/sequences/00/calib.txt"), "'P2'"]),
+    ("calib-no-baseline-train", lambda f: _train(f, root="no_baseline"),
+     lambda f: [_p(f, "no_baseline/sequences/00/calib.txt"), "'P3'", "no stereo baseline"]),
+    # ------------------------------------------------------------ class 5: options a mode would ignore
+    ("ignored-eval-vo-pose-set", lambda f: _pose_mode(f, "--set", "eval.vo_lengths=[10,20]"),
+     lambda f: ["--set eval.vo_lengths=[10,20]", "pose-file mode"]),
+    ("ignored-eval-vo-pose-device", lambda f: _pose_mode(f, "--device", "cpu"), lambda f: ["--device", "checkpoint mode"]),
+    ("ignored-eval-vo-pose-batch", lambda f: _pose_mode(f, "--batch-size", "4"), lambda f: ["--batch-size"]),
+    ("ignored-plugins-set", lambda f: ["plugins", "--set", "anything=1"], lambda f: ["--set anything=1", "plugins"]),
+    ("ignored-prepare-set", lambda f: ["prepare", "--data-root", str(f["kitti"]), "--dataset", "kitti_odometry",
+                                       "--out", _p(f, "pp"), "--set", "data.width=3"], lambda f: ["--set data.width=3"]),
+    ("ignored-predict-set", lambda f: _ck(f, "predict", _images(f), "--out", _p(f, "pr"), "--set", "data.width=64"),
+     lambda f: ["--set data.width=64"]),
+    ("ignored-odometry-align", lambda f: _ck(f, "odometry", _images(f), "--out", _p(f, "od"), "--align", "se3"),
+     lambda f: ["--align", "--gt"]),
+    ("ignored-unknown-flag", lambda f: _ck(f, "eval-depth", "--nope"), lambda f: ["unrecognized arguments: --nope"]),
+    ("unknown-task", lambda f: ["train-task", "nope", "--out", _p(f, "tt")], lambda f: ["'nope'", "known:", "depth_vo"]),
+    # ------------------------------------------------------------ class 7: messages that say what is wrong
+    ("message-out-is-a-file", lambda f: _ck(f, "eval-depth", "--out", _p(f, "a_file")),
+     lambda f: [_p(f, "a_file"), "not a folder"]),
+    ("message-json-is-a-folder", lambda f: _pose_mode(f, "--json", _p(f, "a_dir")),
+     lambda f: [_p(f, "a_dir"), "is a folder"]),
+    ("message-synth-out-is-a-file", lambda f: ["synth", "--out", _p(f, "a_file")],
+     lambda f: [_p(f, "a_file"), "not a folder"]),
     ("match-truncated-weights", lambda f: ["match", *_pair(f), "--features", "w=weerasekera", "--weights",
                                            f"w={_p(f, 'trunc.pt')}", "--out", _p(f, "m")],
      lambda f: [_p(f, "trunc.pt")]),
@@ -372,7 +491,97 @@ def test_scanner_flags_unsafe_loading():
 
 
 def test_sources_only_use_safe_loaders():
-    files = sorted((REPO / "featrecon").rglob("*.py")) + sorted((REPO / "plugins").rglob("*.py"))
+    files = sorted((REPO / "featrecon").rglob("*.py")) + sorted((REPO / "featrecon_plugins").rglob("*.py"))
     assert len(files) > 20
     bad = {str(p.relative_to(REPO)): hits for p in files if (hits := _unsafe_calls(p.read_text()))}
     assert bad == {}
+
+
+# ---------------------------------------------------------------------------- class 6: nothing lost
+
+def _snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _copy(f, name: str) -> Path:
+    dst = Path(tempfile.mkdtemp(dir=f["t"])) / name
+    shutil.copytree(f["t"] / name if (f["t"] / name).exists() else f[name], dst)
+    return dst
+
+
+def _failing_eval_vo_after_a_good_one(f, out):
+    assert main(_ck(f, "eval-vo", "--out", str(out), "--data-root", str(f["kitti"]), "--sequences", "00")) in (0, 1)
+    return _ck(f, "eval-vo", "--out", str(out), "--data-root", _p(f, "bad_png"), "--sequences", "00")
+
+
+def _synth_over_a_dataset(f, out):
+    shutil.copytree(f["kitti"], out)
+    return ["synth", "--out", str(out), "--sequences", "1", "--frames", "3", "--width", "64", "--height", "24"]
+
+
+def _resume_on_bad_data(f, out):
+    assert main(_train(f, out=str(out.relative_to(f["t"])))) == 0  # a finished 2-step run
+    return _train(f, "--resume", "--set", "train.steps=4", root="bad_png", out=str(out.relative_to(f["t"])))
+
+
+def _eval_depth_into_user_files(f, out):
+    out.mkdir(parents=True)
+    (out / "notes.txt").write_text("mine\n")
+    return _ck(f, "eval-depth", "--out", str(out))
+
+
+def _match_failing_half_way(f, out):
+    assert main(["match", *_pair(f), "--features", "rgb", "--out", str(out)]) == 0
+    return ["match", *_pair(f, "bad_png"), "--features", "rgb", "--out", str(out)]
+
+
+# (id, setup(f, out) -> argv of the failing command, needle of its error line)
+OUTPUT_CASES = [
+    ("eval-vo-fails-half-way-after-a-good-run", _failing_eval_vo_after_a_good_one, "bad_png/sequences/00/image_2/"),
+    ("synth-over-an-existing-dataset", _synth_over_a_dataset, "holds other files"),
+    ("train-resume-on-bad-data", _resume_on_bad_data, "bad_png/sequences/00/image_2/"),
+    ("eval-depth-into-a-folder-of-user-files", _eval_depth_into_user_files, "holds other files"),
+    ("match-fails-after-a-good-run", _match_failing_half_way, "bad_png/sequences/00/image_2/"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("setup,needle", [c[1:] for c in OUTPUT_CASES], ids=[c[0] for c in OUTPUT_CASES])
+def test_a_failed_command_leaves_every_earlier_file_byte_identical(fx, capfd, setup, needle):
+    out = Path(tempfile.mkdtemp(dir=fx["t"])) / "out"
+    argv = setup(fx, out)
+    before = _snapshot(out)
+    assert before  # there was something to lose
+    capfd.readouterr()
+    rc = main(argv)
+    err = capfd.readouterr().err
+    lines = _error_lines(err)
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    assert needle in lines[0], lines[0]
+    assert _snapshot(out) == before
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left behind
+
+
+def test_a_command_replaces_its_own_earlier_outputs(fx, tmp_path):
+    out = tmp_path / "ev"
+    args = _pose_mode(fx, "--out", str(out))
+    assert main(args) in (0, 1)
+    (out / "vo_metrics.md").write_text("stale\n")
+    assert main(args) in (0, 1)  # the folder holds eval-vo's outputs: replaced as a whole
+    assert (out / "vo_metrics.md").read_text() != "stale\n"
+    assert (out / ".featrecon-output").read_text().strip() == "eval-vo"
+
+
+def test_the_table_has_a_row_per_class_and_command():
+    """Count of the bad inputs this file holds (every one asserted clean above)."""
+    ids = [c[0] for c in CASES] + [c[0] for c in OUTPUT_CASES] + [c[0] for c in EVIL]
+    classes = ("device-", "number-", "finite-", "calib-", "ignored-", "message-")
+    assert all(any(i.startswith(c) for i in ids) for c in classes)
+    commands = {"train", "eval-depth", "eval-vo", "synth", "train-descriptor", "train-featdepth", "train-task",
+                "match", "export-pseudo-gt", "predict", "odometry", "export", "ablate", "prepare", "plugins", "config"}
+    argv_commands = set()
+    for case in CASES:
+        text = case[0]
+        argv_commands |= {c for c in commands if f"-{c}" in f"-{text}" or text.startswith(c)}
+    assert commands <= argv_commands | {"config"}, commands - argv_commands
+    assert len(ids) >= 115, len(ids)

@@ -76,6 +76,25 @@ def test_persistent_non_finite_steps_stop_the_task_naming_the_last_checkpoint(tm
     assert load_checkpoint(tmp_path / "run" / "latest.pt")["step"] == 4
 
 
+def test_a_run_whose_every_step_was_non_finite_does_not_end_finished(tmp_path):
+    cfg = load_config(None, BASE + ["train.steps=3", "train.max_bad_steps=10"])
+    with pytest.raises(NumericalFault, match="all 3 steps had a non-finite loss or gradient, so nothing was trained"):
+        Run(_task(cfg, nan_at=range(6)), tmp_path / "run", quiet=True).run()
+    assert not (tmp_path / "run" / "summary.json").exists() and not (tmp_path / "run" / "latest.pt").exists()
+
+
+def test_non_finite_parameters_are_never_saved(tmp_path):
+    cfg = load_config(None, BASE + ["train.steps=2"])
+    run = Run(_task(cfg), tmp_path / "run", quiet=True)
+    run.save()
+    good = (tmp_path / "run" / "latest.pt").read_bytes()
+    with torch.no_grad():
+        next(run.system.parameters())[0].fill_(float("nan"))
+    with pytest.raises(NumericalFault, match="non-finite parameters after step 0 .*not saved"):
+        run.save()
+    assert (tmp_path / "run" / "latest.pt").read_bytes() == good
+
+
 def test_a_task_gets_the_schedule_of_train(tmp_path):
     cfg = load_config(None, BASE + ["train.steps=6", "train.schedule=step", "train.lr_step=2", "train.lr_gamma=0.5"])
     Run(_task(cfg), tmp_path / "run", quiet=True).run()

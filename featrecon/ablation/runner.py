@@ -199,7 +199,8 @@ class _Steps:
             else:
                 self.status[sid], self.reason[sid] = "failed", f"exit status {rc}, log {logf.name}"
                 log_event(self.out, sid, "failed", rc=rc, log=logf.name)
-                self.echo(f"{n} FAILED {sid} (exit {rc}); see {logf.name}")
+                why = _error_line(Path(logf.name))
+                self.echo(f"{n} FAILED {sid} (exit {rc}){': ' + why if why else ''}; see {logf.name}")
 
     def interrupt(self) -> None:
         """Pass SIGTERM on to the running children and wait for them (they save and stop)."""
@@ -277,3 +278,12 @@ def run_suite(suite: Suite, out, rows=None, seeds=None, jobs: int = 1, progress_
     if stop:
         return 128 + stop[0]
     return 1 if any(v == "failed" for v in status.values()) else 0
+
+
+def _error_line(log: Path) -> str:
+    """The last ``error: ...`` line a failed step printed (its one-line reason), or ``""``."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return next((ln.strip()[len("error: "):] for ln in reversed(lines) if ln.strip().startswith("error: ")), "")

@@ -214,13 +214,13 @@ def _run(suite: Suite, out, step) -> int:
     dev = "cpu" if suite.device == "cpu" else suite.device
     if suite.eval.depth and not (rdir / "eval_depth" / "metrics.json").exists():
         t0 = time.time()
-        evaluate_depth_checkpoint(ckpt, out_dir=rdir / "eval_depth", device=dev, overrides=_eval_overrides(suite),
+        evaluate_depth_checkpoint(ckpt, out_dir=rdir / "eval_depth", overwrite=True, device=dev, overrides=_eval_overrides(suite),
                                   split_file=suite.eval.split_file or None, batch_size=suite.eval.batch_size,
                                   progress=False)
         log_event(out, step.id, "eval_depth", seconds=time.time() - t0)
     if vo and not (rdir / "eval_vo" / "result.json").exists():
         t0 = time.time()
-        res = evaluate_vo_checkpoint(ckpt, out_dir=rdir / "eval_vo", device=dev,
+        res = evaluate_vo_checkpoint(ckpt, out_dir=rdir / "eval_vo", overwrite=True, device=dev,
                                      overrides=[s for s in suite.eval.set if s.startswith(("data.", "eval."))],
                                      sequences=suite.eval.vo_sequences or None,
                                      lengths=suite.eval.vo_lengths or None, step=suite.eval.vo_step,

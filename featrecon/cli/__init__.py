@@ -9,8 +9,10 @@ whose name a built-in already has, whose factory raises, or whose object lacks o
 attributes is skipped with one line ``warning: plugin command NAME (DISTRIBUTION): reason`` on
 stderr; the others still work. Every command, built-in or plugin, also gets
 ``--set key=value`` (config overrides) and ``--debug`` (show tracebacks), and the same error
-handling: user errors (:class:`featrecon.errors.FeatreconError`) and OS errors (unwritable
-output, disk full) print one line ``error: ...`` and exit with status 2; a closed stdout pipe
+handling: a malformed command line, user errors (:class:`featrecon.errors.FeatreconError`) and OS
+errors (unwritable output, disk full) print one line ``error: ...`` and exit with status 2; ``--set``
+is refused by a command that declares ``TAKES_SET = False``, and ``--device`` is checked
+(:func:`featrecon.runtime.torch_device`) before any command runs; a closed stdout pipe
 (``featrecon plugins | head``) ends the command quietly (1).
 """
 from __future__ import annotations
@@ -20,14 +22,14 @@ import os
 import sys
 
 from featrecon import __version__
-from featrecon.commands import SHADOWED, add_common_arguments, help_epilog, resolve_command
-from featrecon.errors import FeatreconError
+from featrecon.commands import SHADOWED, OneLineParser, UsageError, add_common_arguments, help_epilog, resolve_command
+from featrecon.errors import ConfigError, FeatreconError
 from featrecon.plugins import plugin_context
-from featrecon.runtime import configure_cpu
+from featrecon.runtime import configure_cpu, torch_device
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="featrecon",
         description="Self-supervised depth and VO from stereo video with pluggable feature reconstruction losses.",
     )
@@ -62,7 +64,7 @@ def _add_commands(sub) -> None:
             sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != entry.name]
             skip(f"add_arguments raised {type(exc).__name__}: {' '.join(str(exc).split())}")
             continue
-        p.set_defaults(_run=obj.run)
+        p.set_defaults(_run=obj.run, _takes_set=bool(getattr(obj, "TAKES_SET", True)))
 
 
 def _one_line(exc: BaseException) -> str:
@@ -105,10 +107,25 @@ def _silence_stdout() -> None:
         pass
 
 
+def _check_common(args) -> None:
+    """What every command's input goes through before it runs: ``--set`` only where the command
+    reads it (``TAKES_SET``, default true), and ``--device`` naming a device torch can use here."""
+    if args.overrides and not args._takes_set:
+        raise ConfigError(f"--set {args.overrides[0]}: featrecon {args.command} takes no config overrides")
+    if getattr(args, "device", None) is not None:
+        torch_device(args.device, "--device")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:  # a malformed command line: one line, as for any bad input
+        if "--debug" in argv:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if not getattr(args, "command", None):
         parser.print_help()
         return 0
@@ -117,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     saved_argv = sys.argv
     sys.argv = ["featrecon", *argv]  # what run directories record as the command line
     try:
+        _check_common(args)
         rc = args._run(args)
         sys.stdout.flush()
     except BrokenPipeError:  # e.g. `featrecon plugins | head`: the reader left; stop quietly

@@ -14,7 +14,7 @@ artifacts.imagenet.path=W.pt``), not of a run config; ``KEY+=VALUE`` appends to 
 (internal) executes one planned step in this process.
 """
 from __future__ import annotations
-
+from featrecon.commands import positive_float, positive_int
 from featrecon.errors import ConfigError
 
 NAME = "ablate"
@@ -32,12 +32,12 @@ def add_arguments(p) -> None:
     p.add_argument("--rows", metavar="A,B", help="only these rows (comma-separated; default: all rows of the suite)")
     p.add_argument("--seeds", metavar="S,T",
                    help="only these seeds (comma-separated seed values of the suite; default: all)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="steps run in parallel processes (default 1)")
+    p.add_argument("--jobs", type=positive_int, default=1, metavar="N", help="steps run in parallel processes (default 1)")
     p.add_argument("--report-only", action="store_true", help="only gather the existing results into the report")
-    p.add_argument("--progress-every", type=float, default=15.0, metavar="S",
+    p.add_argument("--progress-every", type=positive_float, default=15.0, metavar="S",
                    help="seconds between progress lines of running steps (default 15)")
     p.add_argument("--step", metavar="ID", help=argparse_suppress())
-    p.add_argument("--threads", type=int, default=None, metavar="K", help=argparse_suppress())
+    p.add_argument("--threads", type=positive_int, default=None, metavar="K", help=argparse_suppress())
 
 
 def argparse_suppress():

@@ -14,6 +14,7 @@ next to the checkpoint) and prints the Markdown table. Exit 0, or 2 on bad input
 from __future__ import annotations
 
 from pathlib import Path
+from featrecon.commands import positive_int
 
 NAME = "eval-depth"
 HELP = "evaluate the depth network of a checkpoint (Eigen metrics, both caps) on a test split"
@@ -28,13 +29,15 @@ def add_arguments(parser) -> None:
                              "synthetic (default: the checkpoint's data.dataset, or the layout found in --data-root)")
     parser.add_argument("--split-file", metavar="F", help="KITTI raw Eigen test split file (sets data.split)")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: eval_depth next to the checkpoint)")
+    parser.add_argument("--overwrite", action="store_true",
+                   help="replace an --out folder that holds other files (its earlier outputs are replaced anyway)")
     parser.add_argument("--median-scaling", action="store_true", default=None,
                         help="per-image median scaling (monocular models; default off: stereo models are metric)")
     parser.add_argument("--crop", choices=("garg", "none"),
                         help="evaluation crop (default: the dataset's eval_crop capability: garg for the KITTI "
                              "datasets, none otherwise)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
-    parser.add_argument("--batch-size", type=int, default=4, help="images per forward pass (default 4)")
+    parser.add_argument("--batch-size", type=positive_int, default=4, help="images per forward pass (default 4)")
     parser.add_argument("--save-predictions", action="store_true",
                         help="also write predictions.npz (depth at the network resolution)")
 
@@ -48,7 +51,8 @@ def run(args) -> int:
     result = evaluate_depth_checkpoint(
         args.checkpoint, data_root=args.data_root, dataset=args.dataset, split_file=args.split_file, out_dir=out,
         device=args.device, overrides=args.overrides, median_scaling=args.median_scaling,
-        batch_size=args.batch_size, crop=args.crop, save_predictions=args.save_predictions)
+        batch_size=args.batch_size, crop=args.crop, save_predictions=args.save_predictions,
+        overwrite=args.overwrite)
     print(metrics_markdown(result, title=f"{result['dataset']} test: {result['n_images']} images, "
                                          f"crop {result['crop']}, median scaling "
                                          f"{'on' if result['median_scaling'] else 'off'}"), end="")

@@ -16,7 +16,9 @@ evaluation segment, 2 on bad input (one-line ``error:`` naming the file).
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
+from featrecon.commands import positive_int
 from featrecon.errors import ConfigError
 from featrecon.io import atomic_write_text
 
@@ -40,13 +42,15 @@ def add_arguments(parser) -> None:
                          "(default: the checkpoint's)")
     ck.add_argument("--sequences", nargs="+", metavar="SEQ",
                     help="sequences to run (default: the test sequences: 09 10 for KITTI, held-out synthetic)")
-    ck.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
-    ck.add_argument("--batch-size", type=int, default=8, help="frame pairs per forward pass (default 8)")
+    ck.add_argument("--device", help="cpu | cuda | cuda:N (default cpu)")
+    ck.add_argument("--batch-size", type=positive_int, help="frame pairs per forward pass (default 8)")
     parser.add_argument("--align", choices=("none", "se3", "sim3"), default="none",
                         help="align the estimate onto the gt before evaluating (default none: metric methods)")
     parser.add_argument("--json", metavar="OUT", help="write the results as JSON to this file")
     parser.add_argument("--out", metavar="DIR",
                         help="write the report (Markdown, JSON, trajectory and per-length plots) here")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an --out folder that holds other files (its earlier outputs are replaced anyway)")
 
 
 def _print_result(r: dict) -> None:
@@ -79,16 +83,14 @@ def _print_checkpoint_result(res: dict) -> int:
 
 
 def _run_checkpoint(args) -> int:
-    from pathlib import Path
-
     # lazy: keeps featrecon --help free of torch (torch, the networks)
     from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
     from featrecon.evaluation.vo_report import to_json
 
     out = Path(args.out) if args.out else Path(args.checkpoint).resolve().parent / "eval_vo"
     res = evaluate_vo_checkpoint(args.checkpoint, data_root=args.data_root, sequences=args.sequences, out_dir=out,
-                                 device=args.device, overrides=args.overrides, dataset=args.dataset,
-                                 align=args.align, batch_size=args.batch_size)
+                                 device=args.device or "cpu", overrides=args.overrides, dataset=args.dataset,
+                                 align=args.align, batch_size=args.batch_size or 8, overwrite=args.overwrite)
     rc = _print_checkpoint_result(res)
     if args.json:
         atomic_write_text(args.json, to_json(res))
@@ -103,16 +105,26 @@ def run(args) -> int:
     pose_mode = bool(args.pred or args.gt)
     if args.checkpoint and pose_mode:
         raise ConfigError("eval-vo: give either --checkpoint CKPT or --pred PRED.txt --gt GT.txt, not both")
-    ck_only = [f"--{k.replace('_', '-')}" for k in ("data_root", "dataset", "sequences")
-               if getattr(args, k, None)]
+    ck_only = [f"--{k.replace('_', '-')}" for k in ("data_root", "dataset", "sequences", "device", "batch_size")
+               if getattr(args, k, None) is not None]
     if pose_mode and ck_only:
         raise ConfigError(f"eval-vo: {', '.join(ck_only)} belong to the checkpoint mode (--checkpoint CKPT)")
+    if pose_mode and args.overrides:
+        raise ConfigError(f"--set {args.overrides[0]}: the pose-file mode of eval-vo takes no config overrides "
+                          "(the checkpoint mode's eval.* settings do not apply to pose files)")
     if args.checkpoint:
         return _run_checkpoint(args)
     if not args.pred or not args.gt:
         raise ConfigError("eval-vo: give --checkpoint CKPT, or both --pred PRED.txt and --gt GT.txt "
                           "(pose-file mode)")
-    result = evaluate_pose_files(args.pred, args.gt, out_dir=args.out, align=args.align)
+    if args.out:
+        from featrecon.io import staged_dir
+
+        with staged_dir(args.out, args.overwrite, NAME) as stage:  # the whole report, or the old folder untouched
+            result = evaluate_pose_files(args.pred, args.gt, out_dir=stage, align=args.align)
+        result["files"] = [str(Path(args.out) / Path(f).name) for f in result["files"]]
+    else:
+        result = evaluate_pose_files(args.pred, args.gt, align=args.align)
     _print_result(result)
     if args.json:
         atomic_write_text(args.json, to_json({k: v for k, v in result.items() if k != "files"}))

@@ -9,6 +9,7 @@ stereo (kitti_raw, kitti_odometry, synthetic, ...). The output is a posed RGB-D 
 from __future__ import annotations
 
 import json
+from featrecon.commands import positive_float, positive_int
 
 NAME = "export-pseudo-gt"
 HELP = "write a Temporal checkpoint's predicted depth + chained VO poses over the train split as posed RGB-D"
@@ -22,11 +23,11 @@ def add_arguments(p) -> None:
                    help="a registered stereo dataset of the triplet schema, e.g. kitti_raw, kitti_odometry, synthetic "
                         "(default: the checkpoint's, or the layout found in --data-root)")
     p.add_argument("--out", required=True, metavar="PSEUDO_DIR", help="output folder (new or empty)")
-    p.add_argument("--max-frames", type=int, metavar="N", help="export only the first N reference frames")
-    p.add_argument("--max-depth", type=float, default=80.0, metavar="M",
+    p.add_argument("--max-frames", type=positive_int, metavar="N", help="export only the first N reference frames")
+    p.add_argument("--max-depth", type=positive_float, default=80.0, metavar="M",
                    help="predicted depths above M metres are stored as invalid (default 80)")
     p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
-    p.add_argument("--batch-size", type=int, default=8, help="frames per forward pass (default 8)")
+    p.add_argument("--batch-size", type=positive_int, default=8, help="frames per forward pass (default 8)")
 
 
 def run(args) -> int:

@@ -39,8 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
+from featrecon.commands import positive_int
 from featrecon.errors import ConfigError, DataError, PluginError
-from featrecon.io import atomic_write_text
+from featrecon.io import atomic_write_text, check_output_dir, staged_dir
 from featrecon.plugins import plugin_context
 
 NAME = "match"
@@ -57,14 +58,16 @@ def add_arguments(p) -> None:
     p.add_argument("--data-root", metavar="DIR", help="KITTI-odometry-layout dataset with depth_2 (dataset mode)")
     p.add_argument("--sequence", metavar="NN", help="dataset mode: sequence(s), comma separated (default: the last, "
                                                    "held out by the synthetic split)")
-    p.add_argument("--frames", type=int, default=8, metavar="N", help="dataset mode: evenly spaced pairs (default 8)")
+    p.add_argument("--frames", type=positive_int, default=8, metavar="N", help="dataset mode: evenly spaced pairs (default 8)")
     p.add_argument("--features", required=True, metavar="LIST", help="comma list of NAME or LABEL=NAME")
     p.add_argument("--weights", action="append", default=[], metavar="LABEL=PATH",
                    help="weights option of a feature (repeatable), passed to the feature as given "
                         "(e.g. a file, or untrained[:SEED] where the feature offers a fresh network)")
-    p.add_argument("--max-disp", type=int, default=64, metavar="D", help="disparities searched: 0..D-1 (default 64)")
+    p.add_argument("--max-disp", type=positive_int, default=64, metavar="D", help="disparities searched: 0..D-1 (default 64)")
     p.add_argument("--pixels", metavar="U,V;U,V", help="pixels for the cost curves (default: 4 well spread)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an --out folder that holds other files (its earlier outputs are replaced anyway)")
     p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
 
 
@@ -307,6 +310,7 @@ def run(args) -> int:
     items = dataset_frames(args.data_root, args.sequence, args.frames) if dataset else [None]
     pairs = (load_dataset_pair(*it) if dataset else load_pair(args) for it in items)
     first_pair = next(pairs)  # input errors before any feature is built
+    check_output_dir(out, args.overwrite, NAME)  # then the output folder, before any work
     pairs = itertools.chain([first_pair], pairs)
     extractors = build_extractors(specs, options, args.device)
     per_pair, (pair, pts, res, valid) = _match_pairs(pairs, extractors, specs, args, pixels,
@@ -318,8 +322,6 @@ def run(args) -> int:
         table[label] = {k: float(np.nanmean([q[k] for q in qs])) if qs and any(q["n"] for q in qs) else float("nan")
                         for k in QUALITY_KEYS}
     files = [out / "cost_curves.png", out / "disparity_maps.png"]
-    plot_cost_curves(res, files[0], gt_disp=pair["gt"], title=f"matching cost along the epipolar line: {pair['name']}")
-    plot_disparity_maps(pair["left"], res, files[1], gt_disp=pair["gt"], valid=valid, max_disp=args.max_disp)
     what = f"{len(per_pair)} pairs of {args.data_root} (mean over pairs)" if dataset else f"pair {pair['name']}"
     scored = ("scored pixels: gt valid, d <= max_disp - 1, match inside the right image"
               + (", visible in the right view" if dataset and pair.get("visible") is not None else ""))
@@ -340,8 +342,13 @@ def run(args) -> int:
                                   for k, q in p["quality"].items()}} for p in per_pair],
         "files": [str(f) for f in files] + [str(out / "matching.md"), str(out / "matching.json")],
     }
-    atomic_write_text(out / "matching.md", text)
-    atomic_write_text(out / "matching.json", json.dumps(result, indent=2) + "\n")
+    with staged_dir(out, args.overwrite, NAME) as stage:  # all the outputs, or none of them
+        plot_cost_curves(res, stage / files[0].name, gt_disp=pair["gt"],
+                         title=f"matching cost along the epipolar line: {pair['name']}")
+        plot_disparity_maps(pair["left"], res, stage / files[1].name, gt_disp=pair["gt"], valid=valid,
+                            max_disp=args.max_disp)
+        atomic_write_text(stage / "matching.md", text)
+        atomic_write_text(stage / "matching.json", json.dumps(result, indent=2) + "\n")
     print(text, end="")
     for f in result["files"]:
         print(f"wrote {f}")

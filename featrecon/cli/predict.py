@@ -12,11 +12,13 @@ Exit 0, or 2 on bad input with nothing written.
 from __future__ import annotations
 
 import sys
+from featrecon.commands import finite_float, positive_float, positive_int
 
 NAME = "predict"
 HELP = "depth in metres (and point clouds) for any images, folders of images or videos with a trained checkpoint"
 EXAMPLE = "featrecon predict --checkpoint runs/temporal/latest.pt photo.jpg clip.mp4 --out predictions --pointcloud"
 SET_HELP = "not used by predict (the networks and their settings come from the checkpoint)"
+TAKES_SET = False
 
 
 def add_arguments(p) -> None:
@@ -25,24 +27,20 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (must not exist or be empty)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out once the new outputs are done")
     p.add_argument("--pointcloud", action="store_true", help="also write a coloured .ply point cloud per frame")
-    p.add_argument("--max-depth", type=float, metavar="M", help="leave points farther than M metres out of the .ply")
+    p.add_argument("--max-depth", type=positive_float, metavar="M", help="leave points farther than M metres out of the .ply")
     for k, what in (("fx", "focal length x"), ("fy", "focal length y"), ("cx", "principal point x"),
                     ("cy", "principal point y")):
-        p.add_argument(f"--{k}", type=float, metavar="PX", help=f"{what} in pixels of the input images (all four together)")
-    p.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view in degrees (instead of --fx ...)")
-    p.add_argument("--batch-size", type=int, default=4, metavar="N", help="frames per forward pass (default 4)")
+        p.add_argument(f"--{k}", type=finite_float, metavar="PX", help=f"{what} in pixels of the input images (all four together)")
+    p.add_argument("--fov", type=finite_float, metavar="DEG", help="horizontal field of view in degrees (instead of --fx ...)")
+    p.add_argument("--batch-size", type=positive_int, default=4, metavar="N", help="frames per forward pass (default 4)")
     p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (default cpu)")
-    p.add_argument("--every", type=int, default=1, metavar="N", help="videos: every N-th frame (default 1)")
-    p.add_argument("--max-frames", type=int, metavar="N", help="at most N frames in all")
+    p.add_argument("--every", type=positive_int, default=1, metavar="N", help="videos: every N-th frame (default 1)")
+    p.add_argument("--max-frames", type=positive_int, metavar="N", help="at most N frames in all")
 
 
 def run(args) -> int:
-    from featrecon.errors import ConfigError
     from featrecon.inference.predict import predict  # lazy: keeps featrecon --help free of torch
 
-    if args.overrides:
-        raise ConfigError(f"--set {args.overrides[0]}: predict takes no config overrides (the networks and their "
-                          "settings come from the checkpoint)")
     result = predict(args.checkpoint, args.inputs, args.out, device=args.device, batch_size=args.batch_size,
                      pointcloud=args.pointcloud, fx=args.fx, fy=args.fy, cx=args.cx, cy=args.cy, fov=args.fov,
                      every=args.every, max_frames=args.max_frames, max_depth=args.max_depth,

@@ -19,10 +19,12 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from featrecon.commands import positive_int
 from featrecon.errors import ConfigError, DataError
 from featrecon.io import atomic_write_bytes, atomic_write_text
 
 NAME = "prepare"
+TAKES_SET = False  # --set is refused: nothing here reads the config
 HELP = "write pre-resized KITTI images and scaled calibration into a cache the loaders read without resizing"
 
 
@@ -30,10 +32,10 @@ EXAMPLE = "featrecon prepare --data-root /data/kitti_raw --dataset kitti_raw --w
 def add_arguments(parser) -> None:
     parser.add_argument("--data-root", required=True, metavar="DIR", help="original dataset root")
     parser.add_argument("--dataset", required=True, choices=("kitti_raw", "kitti_odometry"))
-    parser.add_argument("--width", type=int, default=608, help="target width (default 608)")
-    parser.add_argument("--height", type=int, default=160, help="target height (default 160)")
+    parser.add_argument("--width", type=positive_int, default=608, help="target width (default 608)")
+    parser.add_argument("--height", type=positive_int, default=160, help="target height (default 160)")
     parser.add_argument("--out", required=True, metavar="CACHE_DIR", help="cache folder to write")
-    parser.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1),
+    parser.add_argument("--workers", type=positive_int, default=min(4, os.cpu_count() or 1),
                         help="parallel image writers (threads)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 

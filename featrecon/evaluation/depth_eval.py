@@ -47,7 +47,7 @@ from featrecon.errors import ConfigError, DataError, FeatreconError
 from featrecon.evaluation import plots
 from featrecon.evaluation.depth_metrics import CAPS, DEPTH_METRICS, depth_to_gt_size, evaluate_depth, metrics_markdown
 from featrecon.evaluation.vo_report import to_json
-from featrecon.io import atomic_write_bytes, atomic_write_text
+from featrecon.io import atomic_write_bytes, atomic_write_text, check_output_dir, staged_dir
 from featrecon.models.loading import load_trained
 from featrecon.plugins import plugin_context
 
@@ -56,6 +56,7 @@ __all__ = ["evaluate_depth_checkpoint", "load_for_eval", "resolve_for_eval", "de
 #: columns of ``per_image.csv`` after ``index, sequence, frame, cap``
 PER_IMAGE_FIELDS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale")
 _OVERRIDABLE = ("data.", "eval.")
+OWNER = "eval-depth"  # the output folder's marker (featrecon.io.staged_dir)
 
 
 def load_for_eval(ckpt, device="cpu", overrides=None, dataset=None, data_root=None, split_file=None):
@@ -181,18 +182,23 @@ def _grid_indices(n: int, k: int) -> list[int]:
 @torch.no_grad()
 def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=None, out_dir=None, device="cpu",
                               overrides=None, median_scaling=None, batch_size: int = 4, crop=None,
-                              num_workers=None, save_predictions: bool = False, progress: bool = True) -> dict:
+                              num_workers=None, save_predictions: bool = False, progress: bool = True,
+                              overwrite: bool = False) -> dict:
     """Evaluate the depth net of checkpoint ``ckpt`` on the test split; see the module docstring.
 
     ``dataset``/``data_root``/``split_file`` replace ``data.dataset``/``data.root``/
     ``data.split`` (a ``data_root`` without ``dataset``: the layout on disk decides, see
     :func:`resolve_for_eval`); ``crop``: ``"garg"`` | ``"none"`` | None (dataset default);
     ``median_scaling``: None = ``eval.median_scaling``; ``num_workers``: None =
-    ``data.num_workers``. Returns ``{cap: {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3,
+    ``data.num_workers``. ``out_dir`` appears complete or not at all
+    (:func:`featrecon.io.staged_dir`: an existing folder is replaced when it holds an earlier
+    eval-depth's outputs, else refused unless ``overwrite``). Returns ``{cap: {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3,
     n_images, n_skipped[, scale_median]}, ["scale_ratio": {median, std, cap}],
     "checkpoint", "dataset", "data_root", "split", "crop", "median_scaling", "n_images",
     "network_size": [h, w][, "files": [...]]}``.
     """
+    if out_dir is not None:
+        check_output_dir(out_dir, overwrite, OWNER)
     cfg, depth_net, _, explicit = load_for_eval(ckpt, device, overrides, dataset, data_root, split_file)
     plugins = resolve_for_eval(cfg, explicit, "eval-depth", needs=("triplet", "test", "depth_gt"))
     crop = default_crop(cfg, explicit, plugins) if crop is None else crop
@@ -204,9 +210,24 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
     if len(ds) == 0:
         raise DataError(f"{cfg.data.root or cfg.data.dataset}: the test split has no frames")
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)
-    loader = SignalSafeDataLoader(ds, batch_size=int(batch_size), shuffle=False, num_workers=workers,
-                                         collate_fn=_collate)
     grid_at = set(_grid_indices(len(ds), cfg.eval.grid_frames)) if out_dir is not None else set()
+    per_image, metas, grid, saved = _score_frames(cfg, ds, depth_net, caps, crop, median_scaling, device,
+                                                  int(batch_size), workers, grid_at, save_predictions, progress)
+    result = _aggregate(per_image, caps, median_scaling)
+    result.update({"checkpoint": str(ckpt), "dataset": cfg.data.dataset, "data_root": cfg.data.root,
+                   "split": cfg.data.split, "crop": crop, "median_scaling": median_scaling,
+                   "n_images": len(per_image), "network_size": [cfg.data.height, cfg.data.width]})
+    if out_dir is not None:
+        with staged_dir(out_dir, overwrite, OWNER) as stage:
+            result["files"] = _write_outputs(stage, Path(out_dir), result, per_image, metas, caps, grid, saved)
+    return result
+
+
+def _score_frames(cfg, ds, depth_net, caps, crop, median_scaling, device, batch_size, workers, grid_at,
+                  save_predictions, progress):
+    """The depth net on every test frame, each scored at its ground truth's size: ``(per-image
+    results, metas, grid tiles, saved predictions)``."""
+    loader = SignalSafeDataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=_collate)
     grid, per_image, metas, saved = [], [], [], []
     dev = torch.device(device)
     bar = None
@@ -234,16 +255,11 @@ def evaluate_depth_checkpoint(ckpt, data_root=None, dataset=None, split_file=Non
             bar.update(len(preds))
     if bar is not None:
         bar.close()
-    result = _aggregate(per_image, caps, median_scaling)
-    result.update({"checkpoint": str(ckpt), "dataset": cfg.data.dataset, "data_root": cfg.data.root,
-                   "split": cfg.data.split, "crop": crop, "median_scaling": median_scaling,
-                   "n_images": len(per_image), "network_size": [cfg.data.height, cfg.data.width]})
-    if out_dir is not None:
-        result["files"] = _write_outputs(Path(out_dir), result, per_image, metas, caps, grid, saved)
-    return result
+    return per_image, metas, grid, saved
 
 
-def _write_outputs(out: Path, result: dict, per_image, metas, caps, grid, saved) -> list[str]:
+def _write_outputs(out: Path, final: Path, result: dict, per_image, metas, caps, grid, saved) -> list[str]:
+    """Write into ``out``; the paths recorded (``files``) are those of ``final``, where ``out`` goes."""
     files = {name: out / name for name in ("metrics.json", "metrics.md", "per_image.csv")}
     if saved:
         files["predictions.npz"] = out / "predictions.npz"
@@ -255,7 +271,7 @@ def _write_outputs(out: Path, result: dict, per_image, metas, caps, grid, saved)
     title = f"Depth: {result['checkpoint']} on {result['dataset']} test ({result['n_images']} images)"
     atomic_write_text(files["metrics.md"], _markdown(result, title))
     atomic_write_text(files["per_image.csv"], _per_image_csv(per_image, metas, caps))
-    paths = [str(p) for p in files.values()]
+    paths = [str(final / p.name) for p in files.values()]
     atomic_write_text(files["metrics.json"], to_json({**result, "files": paths}))
     if grid:  # results first: a picture that cannot be drawn costs nothing else
         imgs, preds, gts = zip(*grid)
@@ -265,6 +281,6 @@ def _write_outputs(out: Path, result: dict, per_image, metas, caps, grid, saved)
             print(f"note: picture skipped (results written): depth_grid.png ({' '.join(str(exc).split())})",
                   file=sys.stderr)
         else:
-            paths.append(str(out / "depth_grid.png"))
+            paths.append(str(final / "depth_grid.png"))
             atomic_write_text(files["metrics.json"], to_json({**result, "files": paths}))
     return paths

@@ -35,6 +35,9 @@ from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
 from featrecon.evaluation.odometry import (KITTI_LENGTHS, align_trajectory, ate, chain_relative_poses,
                                            kitti_odometry_errors)
 from featrecon.evaluation.vo_report import write_vo_report
+from featrecon.io import check_output_dir, staged_dir
+
+OWNER = "eval-vo"  # the output folder's marker (featrecon.io.staged_dir)
 
 __all__ = ["evaluate_vo_checkpoint", "predict_sequence", "camera_offset", "project_rotations",
            "trajectory_from_relative"]
@@ -192,9 +195,34 @@ def _test_dataset(cfg, sequences, plugins=None):
     return ds
 
 
+def _run_sequences(vo_net, ds, final: Path, device, batch_size: int, workers: int, progress: bool):
+    """The VO net over every sequence of ``ds``: ``(per-sequence results, [(seq, result, gt re-based,
+    poses)] of those with ground truth, {seq: (N, 4, 4) poses})``; pose files named in ``final``."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=sum(ds.frame_count(s) - 1 for s in ds.sequences), desc="eval-vo", unit="pair",
+                   file=sys.stderr, dynamic_ncols=True)
+    per_seq, with_gt, trajectories = {}, [], {}
+    try:
+        for seq in ds.sequences:
+            poses = sequence_trajectory(vo_net, ds, seq, device, batch_size, workers, bar)
+            trajectories[seq] = poses
+            res = {"pose_file": str(final / f"{seq}.txt"), "n_frames": int(len(poses))}
+            gt = ds.poses(seq)
+            res["has_gt"] = gt is not None
+            if gt is not None:
+                with_gt.append((seq, res, np.linalg.inv(gt[0]) @ gt, poses))
+            per_seq[seq] = res
+    finally:
+        if bar is not None:
+            bar.close()
+    return per_seq, with_gt, trajectories
+
+
 def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, device="cpu", overrides=None,
                            dataset=None, align: str = "none", lengths=None, step: int | None = None, batch_size: int = 8,
-                           num_workers=None, progress: bool = True) -> dict:
+                           num_workers=None, progress: bool = True, overwrite: bool = False) -> dict:
     """Run the VO net of ``ckpt`` over whole sequences, write pose files and reports to ``out_dir``.
 
     ``sequences``: names (default: the dataset's test sequences: 09 10 for KITTI
@@ -207,10 +235,13 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     ``step``: start-frame step (default ``eval.vo_step``).
     Returns ``{"checkpoint", "dataset", "sequences": {seq: {"pose_file", "n_frames",
     "has_gt"[, evaluate_trajectory keys]}}, "files": [...]}``. Raises CheckpointError
-    when the checkpoint has no VO net (a run without the temporal loss).
+    when the checkpoint has no VO net (a run without the temporal loss). ``out_dir`` appears
+    complete or not at all (:func:`featrecon.io.staged_dir`: an existing folder is replaced when it
+    holds an earlier eval-vo's outputs, else refused unless ``overwrite``).
     """
     if out_dir is None:
         raise ConfigError("evaluate_vo_checkpoint: out_dir is required (pose files are written there)")
+    check_output_dir(out_dir, overwrite, OWNER)
     cfg, _, vo_net, explicit = load_for_eval(ckpt, device, overrides, dataset, data_root)
     if vo_net is None:
         raise CheckpointError(f"{ckpt}: the run has no VO network (trained without the temporal loss, "
@@ -220,28 +251,8 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
     workers = cfg.data.num_workers if num_workers is None else int(num_workers)
     lengths = tuple(lengths) if lengths else (tuple(cfg.eval.vo_lengths) or None)  # None: fit the data
     step = int(step) if step else cfg.eval.vo_step
-    out = Path(out_dir)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=sum(ds.frame_count(s) - 1 for s in ds.sequences), desc="eval-vo", unit="pair",
-                   file=sys.stderr, dynamic_ncols=True)
-    per_seq, with_gt, files = {}, [], []
-    try:
-        for seq in ds.sequences:
-            poses = sequence_trajectory(vo_net, ds, seq, device, batch_size, workers, bar)
-            pose_file = out / f"{seq}.txt"
-            write_poses(pose_file, poses)
-            files.append(str(pose_file))
-            res = {"pose_file": str(pose_file), "n_frames": int(len(poses))}
-            gt = ds.poses(seq)
-            res["has_gt"] = gt is not None
-            if gt is not None:
-                with_gt.append((seq, res, np.linalg.inv(gt[0]) @ gt, poses))
-            per_seq[seq] = res
-    finally:
-        if bar is not None:
-            bar.close()
+    final = Path(out_dir)
+    per_seq, with_gt, trajectories = _run_sequences(vo_net, ds, final, device, batch_size, workers, progress)
     note = None
     if lengths is None and with_gt:
         shortest = min(path_length(gt) for _, _, gt, _ in with_gt)
@@ -255,7 +266,10 @@ def evaluate_vo_checkpoint(ckpt, data_root=None, sequences=None, out_dir=None, d
         if note:
             res["lengths_note"] = note
         entries.append((seq, res, gt, poses))
-    if entries:
-        files += write_vo_report(out, entries, title=f"Odometry: {cfg.data.dataset}")
+    with staged_dir(final, overwrite, OWNER) as stage:
+        for seq, poses in trajectories.items():
+            write_poses(stage / f"{seq}.txt", poses)
+        written = write_vo_report(stage, entries, title=f"Odometry: {cfg.data.dataset}") if entries else []
+    files = [str(final / f"{seq}.txt") for seq in trajectories] + [str(final / Path(f).name) for f in written]
     return {"checkpoint": str(ckpt), "dataset": cfg.data.dataset, "data_root": cfg.data.root,
             "sequences": per_seq, "files": files, "lengths": list(lengths or KITTI_LENGTHS), "lengths_note": note}

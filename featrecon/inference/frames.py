@@ -46,6 +46,7 @@ class Frame:
 
 
 def _probe_video(path: Path) -> Source | None:
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's own log lines stay out of the one-line errors
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():

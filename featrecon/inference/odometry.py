@@ -63,7 +63,9 @@ def _frames(input_path, every: int, max_frames):
         raise ConfigError(f"{path}: one image; odometry needs a folder of frames or a video")
     positions = list(range(0, len(sources), every))[:max_frames]
     frames = list(iter_frames([sources[i] for i in positions]))
-    return frames, positions, path.name
+    # a KITTI-layout image folder (sequences/04/image_2) is named after its sequence
+    name = path.parent.name if path.name.startswith("image_") and path.parent.name else path.name
+    return frames, positions, name
 
 
 @torch.inference_mode()
@@ -135,7 +137,7 @@ def odometry(ckpt, input_path, out, gt=None, calib=None, device: str = "cpu", ba
     result = {"checkpoint": str(ckpt), "input": str(input_path), "network_size": [H, W], "n_frames": len(poses),
               "positions": positions, "camera": "camera 0 of " + str(calib) if calib else "the images' camera",
               "length_m": path_length(poses), "files": ["poses.txt", "trajectory.png", "odometry.json"]}
-    with staged_dir(out, overwrite) as stage:
+    with staged_dir(out, overwrite, "odometry") as stage:
         write_poses(stage / "poses.txt", poses)
         plots.plot_trajectories(gt_poses, poses, stage / "trajectory.png",
                                 title=f"{name}: top view (x-z), {result['length_m']:.1f} m")

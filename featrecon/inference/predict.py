@@ -124,7 +124,7 @@ def predict(ckpt, inputs, out, device: str = "cpu", batch_size: int = 4, pointcl
         bar = tqdm(total=total, desc="predict", unit="frame", file=sys.stderr, dynamic_ncols=True)
     start, frames = time.perf_counter(), []
     try:
-        with staged_dir(out, overwrite) as stage:
+        with staged_dir(out, overwrite, "predict") as stage:
             for chunk in _batches(iter_frames(sources, every, max_frames), batch_size):
                 x = torch.stack([to_chw(resize_rgb(f.rgb, W, H)) for f in chunk]).to(dev)
                 depth = trained.depth_net(x)["depth"].float()

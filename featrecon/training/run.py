@@ -25,6 +25,7 @@ with :class:`NumericalFault`.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -184,7 +185,17 @@ class Run:
         }
 
     def save(self) -> Path:
+        """Write ``out/latest.pt`` (rank 0). Parameters that are not finite are never saved: a
+        :class:`NumericalFault` keeps the previous checkpoint (e.g. a step that was finite itself but
+        left NaN weights behind, as an infinite learning rate does)."""
         path = self.out / LATEST
+        named = list(self.system.named_parameters())
+        finite = torch.stack([torch.isfinite(p.detach()).all() for _, p in named]) if named \
+            else torch.ones(1, dtype=torch.bool)
+        if not bool(finite.all()):  # one host sync per checkpoint
+            bad = [n for (n, _), ok in zip(named, finite.tolist()) if not ok]
+            raise NumericalFault(f"non-finite parameters after step {self.step} ({len(bad)} tensors, first {bad[0]}); "
+                                 f"not saved: {self._last_checkpoint()}")
         if self.is_main:
             save_checkpoint(path, self.state())
         self.saved_step = self.step
@@ -257,10 +268,17 @@ class Run:
             return flag.item() > 0
         return self.stop.signum is not None
 
-    def run(self) -> dict:
-        if self.is_main:
+    def _start(self) -> None:
+        """Record the (re)start in the run directory (config.yaml, run.json, logs cut at the resumed
+        step): only once the data has given a first batch, so a run that fails on its input leaves an
+        earlier run's files as they were."""
+        if self.is_main and not self._started:
             start_run(self.out, self.cfg, self.task.COMMAND, self.step, self.t.steps,
                       {"world_size": self.world, **self.task.run_info()})
+        self._started = True
+
+    def run(self) -> dict:
+        self._started = False
         loader = self._loaders()
         with self.stop:
             try:
@@ -270,6 +288,9 @@ class Run:
 
     def _loop(self, loader) -> dict:
         t = self.t
+        batches = iter(loader)
+        first = next(batches, None)  # the data's own errors surface here, before the run directory changes
+        self._start()
         bar = progress_bar(t.steps, self.step, self.task.COMMAND, enabled=self.is_main and not self.quiet)
         log = JsonlLog(self.out / "metrics.jsonl", enabled=self.is_main, events=EventLog(self.out, self.is_main))
         self.events = log.events
@@ -282,7 +303,7 @@ class Run:
         if self.val_ds is not None and self.task.VALIDATE_AT_START and self.step == 0:
             self._validate()
         try:
-            for batch in loader:
+            for batch in itertools.chain([first], batches) if first is not None else ():
                 batch, total, terms, out = self._train_step(batch, buffers)
                 if is_log_step(self.step, t.log_every, t.steps):
                     self._log(log, bar, batch, total, terms, out, speed.rate(self.step))
@@ -304,6 +325,9 @@ class Run:
             self.events = None
         if self.sync_free:
             self._check_health(terms=None)
+        if self.step > 0 and self.bad_steps >= self.step:  # not one step applied: the run trained nothing
+            raise NumericalFault(f"all {self.step} steps had a non-finite {self.task.WHAT} or gradient, so nothing "
+                                 f"was trained; {self._last_checkpoint()}")
         interrupted = self.stop.signum is not None and self.step < t.steps
         if self.val_ds is not None and not interrupted and self.step % t.val_every != 0:
             self._validate()

@@ -29,7 +29,7 @@ class FeatDepthConfig:
     discriminative: float = non_negative(1e-3)  # weight of L_dis (FeatDepth's alpha)
     convergent: float = non_negative(1e-3)  # weight of L_cvt (FeatDepth's beta)
     scale: float = non_negative(0.01)  # weight of log(mean |F|)^2 (not in FeatDepth; see loss.py)
-    seed: int = 0
+    seed: int = non_negative(0)
 
 
 

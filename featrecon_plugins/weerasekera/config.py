@@ -33,7 +33,7 @@ class DescriptorConfig:
     min_offset_px: float = 3.0  # negatives at least this far (pixels) from the true match
     temperature: float = positive(0.1)  # softmax temperature of the matching cost cross-entropy
     levels: list[int] = field(default_factory=lambda: [0, 1, 2])  # supervised levels (0 = full res)
-    seed: int = 0
+    seed: int = non_negative(0)
 
 
 

@@ -21,7 +21,7 @@ from featrecon.io import atomic_write_text
 
 __all__ = [
     "read_poses", "write_poses", "poses_to_text", "read_calib", "write_calib",
-    "calib_matrix", "read_times", "write_times",
+    "calib_matrix", "projection_matrix", "check_stereo_pair", "read_times", "write_times",
 ]
 
 
@@ -106,6 +106,26 @@ def calib_matrix(calib: dict, key: str, shape: tuple, path: str | os.PathLike = 
         got = "text" if isinstance(val, str) else f"{val.size} numbers"
         raise DataError(f"{path}: key {key!r} must have {n} numbers, got {got}")
     return val.reshape(shape)
+
+
+def projection_matrix(calib: dict, key: str, path: str | os.PathLike = "calibration") -> np.ndarray:
+    """A 3x4 camera projection ``calib[key]`` that describes a camera: finite, focal lengths
+    ``P[0,0]``, ``P[1,1]`` > 0 and ``P[2,2]`` > 0; a one-line DataError naming the file and key otherwise."""
+    P = calib_matrix(calib, key, (3, 4), path)
+    if not np.isfinite(P).all():
+        raise DataError(f"{path}: key {key!r} has non-finite numbers")
+    if not (P[0, 0] > 0 and P[1, 1] > 0 and P[2, 2] > 0):
+        raise DataError(f"{path}: key {key!r} describes no camera (fx = {P[0, 0]:g}, fy = {P[1, 1]:g}, "
+                        f"P[2,2] = {P[2, 2]:g}; expected fx, fy > 0 and P[2,2] = 1)")
+    return P
+
+
+def check_stereo_pair(P_left: np.ndarray, P_right: np.ndarray, path, left: str, right: str) -> None:
+    """The rectified pair must have a baseline: ``P_right[0,3] != P_left[0,3]`` (a DataError naming both keys)."""
+    b = (P_left[0, 3] - P_right[0, 3]) / P_left[0, 0]
+    if not abs(b) > 1e-6:
+        raise DataError(f"{path}: keys {left!r} and {right!r} give no stereo baseline ({right}[0,3] = "
+                        f"{P_right[0, 3]:g} equals {left}[0,3]; expected {right}[0,3] = -fx x baseline)")
 
 
 def write_calib(path: str | os.PathLike, entries: dict) -> None:

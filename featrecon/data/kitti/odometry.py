@@ -33,7 +33,7 @@ from torch.utils.data import Dataset
 
 from featrecon.data import schema
 from featrecon.data.image_io import KITTI_DEPTH_SCALE, read_depth_png, read_rgb
-from featrecon.data.kitti.files import calib_matrix, read_calib, read_poses, read_times
+from featrecon.data.kitti.files import check_stereo_pair, projection_matrix, read_calib, read_poses, read_times
 from featrecon.data.kitti.raw import stereo_extrinsics
 from featrecon.errors import DataError
 
@@ -90,9 +90,10 @@ class _Seq:
         if not self.calib_path.is_file():
             raise DataError(f"{self.calib_path}: calibration file not found")
         c = read_calib(self.calib_path)
-        self.P2 = calib_matrix(c, "P2", (3, 4), self.calib_path)
-        self.P3 = calib_matrix(c, "P3", (3, 4), self.calib_path)
-        self.C = stereo_extrinsics(calib_matrix(c, "P0", (3, 4), self.calib_path), self.P2) if "P0" in c \
+        self.P2 = projection_matrix(c, "P2", self.calib_path)
+        self.P3 = projection_matrix(c, "P3", self.calib_path)
+        check_stereo_pair(self.P2, self.P3, self.calib_path, "P2", "P3")
+        self.C = stereo_extrinsics(projection_matrix(c, "P0", self.calib_path), self.P2) if "P0" in c \
             else np.eye(4)
         self.size = image_size(self.image(0, 2))  # (W, H) the calibration belongs to
         self.poses_path = root / "poses" / f"{name}.txt"

@@ -32,7 +32,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from featrecon.data import schema
-from featrecon.data.kitti.files import calib_matrix, read_calib
+from featrecon.data.kitti.files import calib_matrix, check_stereo_pair, projection_matrix, read_calib
 from featrecon.errors import DataError
 
 __all__ = [
@@ -150,7 +150,8 @@ def read_raw_calib(date_dir: str | Path, need_velo: bool = False) -> RawCalib:
     if not cpath.is_file():
         raise DataError(f"{cpath}: calibration file not found")
     c = read_calib(cpath)
-    P = {cam: calib_matrix(c, f"P_rect_{cam}", (3, 4), cpath) for cam in CAMERAS}
+    P = {cam: projection_matrix(c, f"P_rect_{cam}", cpath) for cam in CAMERAS}
+    check_stereo_pair(P["02"], P["03"], cpath, "P_rect_02", "P_rect_03")
     S = {cam: tuple(int(round(v)) for v in calib_matrix(c, f"S_rect_{cam}", (2,), cpath)) for cam in CAMERAS}
     R0 = calib_matrix(c, "R_rect_00", (3, 3), cpath)
     vpath = date_dir / "calib_velo_to_cam.txt"
