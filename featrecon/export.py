@@ -331,6 +331,51 @@ def _run_onnx(data: bytes, network: str):
     return run
 
 
+def _export(fmt: str, wrapper, example, network: str, opset, dev, what: str, out):
+    """``(file bytes, a runner of the exported model or None, exporter name, note)``."""
+    note = None
+    try:
+        with _quiet():
+            if fmt == "torchscript":
+                data = _export_torchscript(wrapper, example)
+                return data, _run_torchscript(data, dev), "torch.jit.trace", note
+            data = _export_onnx(wrapper, example, network, opset)
+            exporter = "torch.onnx.export (TorchScript-based, dynamo=False)"
+            try:
+                import onnxruntime  # noqa: F401  # lazy: optional (featrecon[onnx]), checked for here
+            except ImportError:
+                return data, None, exporter, f"onnxruntime not installed: parity not checked ({ONNX_INSTALL_HINT})"
+            return data, _run_onnx(data, network), exporter, note
+    except ConfigError:
+        raise
+    except Exception as exc:  # the exporters raise many kinds; the message says which step failed
+        detail = " ".join(str(exc).split())[:300] or type(exc).__name__
+        raise CheckpointError(f"{what} failed ({type(exc).__name__}: {detail}); {out} not written") from exc
+
+
+def _parity(runner, network: str, net, example, h: int, w: int, dev, what: str, out) -> list[dict]:
+    """The exported model against the eager ``net`` at every batch size of :data:`PARITY_BATCHES`;
+    a CheckpointError (``out`` not written) when it fails or differs by more than :data:`PARITY_TOL`."""
+    parity = []
+    for i, batch in enumerate(PARITY_BATCHES):
+        inputs = example if i == 0 else _inputs(network, batch, h, w, dev, PARITY_SEED + i)
+        want = _eager(network, net, inputs)
+        try:
+            with _quiet():
+                got = runner(inputs)
+        except Exception as exc:  # e.g. a batch size frozen into the graph
+            detail = " ".join(str(exc).split())[:300] or type(exc).__name__
+            raise CheckpointError(f"{what}: the exported model fails at batch size {batch} "
+                                  f"({type(exc).__name__}: {detail}); {out} not written") from exc
+        diff, checked = _compare(network, got, want)
+        if not checked <= PARITY_TOL:  # NaN fails too
+            raise CheckpointError(f"{what}: the exported model differs from the eager one at batch size {batch} "
+                                  f"(max abs difference {diff:.3g}; checked {_CHECKED[network]}: {checked:.3g} > "
+                                  f"{PARITY_TOL:g}); {out} not written")
+        parity.append({"batch": batch, "max_abs_diff": diff, "max_checked_diff": checked})
+    return parity
+
+
 def export_model(ckpt, fmt: str, out, vo: bool = False, device="cpu", opset: int | None = None) -> dict:
     """Export the depth net (``vo=False``) or the VO net of checkpoint ``ckpt`` to ``out``; returns a report.
 
@@ -368,47 +413,8 @@ def export_model(ckpt, fmt: str, out, vo: bool = False, device="cpu", opset: int
     wrapper.eval()
     example = _inputs(network, PARITY_BATCHES[0], h, w, dev, PARITY_SEED)
     what = f"{fmt} export of the {network} net of {ckpt}"
-    note = None
-    try:
-        with _quiet():
-            if fmt == "torchscript":
-                data = _export_torchscript(wrapper, example)
-                runner = _run_torchscript(data, dev)
-                exporter = "torch.jit.trace"
-            else:
-                data = _export_onnx(wrapper, example, network, opset)
-                exporter = "torch.onnx.export (TorchScript-based, dynamo=False)"
-                try:
-                    import onnxruntime  # noqa: F401  # lazy: optional (featrecon[onnx]), checked for here
-                except ImportError:
-                    runner = None
-                    note = f"onnxruntime not installed: parity not checked ({ONNX_INSTALL_HINT})"
-                else:
-                    runner = _run_onnx(data, network)
-    except ConfigError:
-        raise
-    except Exception as exc:  # the exporters raise many kinds; the message says which step failed
-        detail = " ".join(str(exc).split())[:300] or type(exc).__name__
-        raise CheckpointError(f"{what} failed ({type(exc).__name__}: {detail}); {out} not written") from exc
-
-    parity = []
-    if runner is not None:
-        for i, batch in enumerate(PARITY_BATCHES):
-            inputs = example if i == 0 else _inputs(network, batch, h, w, dev, PARITY_SEED + i)
-            want = _eager(network, net, inputs)
-            try:
-                with _quiet():
-                    got = runner(inputs)
-            except Exception as exc:  # e.g. a batch size frozen into the graph
-                detail = " ".join(str(exc).split())[:300] or type(exc).__name__
-                raise CheckpointError(f"{what}: the exported model fails at batch size {batch} "
-                                      f"({type(exc).__name__}: {detail}); {out} not written") from exc
-            diff, checked = _compare(network, got, want)
-            if not checked <= PARITY_TOL:  # NaN fails too
-                raise CheckpointError(f"{what}: the exported model differs from the eager one at batch size {batch} "
-                                      f"(max abs difference {diff:.3g}; checked {_CHECKED[network]}: {checked:.3g} > "
-                                      f"{PARITY_TOL:g}); {out} not written")
-            parity.append({"batch": batch, "max_abs_diff": diff, "max_checked_diff": checked})
+    data, runner, exporter, note = _export(fmt, wrapper, example, network, opset, dev, what, out)
+    parity = _parity(runner, network, net, example, h, w, dev, what, out) if runner is not None else []
     atomic_write_bytes(out, data)
     in_names, out_names = IO_NAMES[network]
     return {

@@ -18,7 +18,8 @@ import torch.nn.functional as F
 from featrecon.cli import main
 from featrecon.config import Config
 from featrecon.data.kitti.files import read_poses
-from featrecon.data.synthetic import SynthConfig, render_dataset
+from featrecon.data.synthetic import render_dataset
+from tiny_checkpoint import tiny_temporal_checkpoint
 
 FRAMES = 30
 PAPER_COLUMNS = ["AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3"]
@@ -27,21 +28,7 @@ METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    from featrecon.training.trainer import Trainer
-
-    base = tmp_path_factory.mktemp("evalcmd")
-    root = render_dataset(base / "data", sequences=1, frames=FRAMES, width=160, height=48, seed=3,
-                          config=SynthConfig(speed_min=4.5, speed_max=5.5))
-    cfg = Config()
-    cfg.data.dataset, cfg.data.root = "kitti_odometry", str(root)
-    cfg.data.train_sequences, cfg.data.test_sequences = ["00"], ["00"]
-    cfg.data.width, cfg.data.height, cfg.data.num_workers = 128, 40, 0
-    cfg.model.encoder = "resnet18"
-    cfg.train.steps, cfg.train.batch_size, cfg.train.val_every, cfg.train.panel_every = 2, 1, 0, 0
-    cfg.eval.grid_frames = 3
-    summary = Trainer(cfg, base / "run", quiet=True).run()
-    assert summary["finished"]
-    return {"root": root, "ckpt": base / "run" / "latest.pt", "base": base}
+    return tiny_temporal_checkpoint(tmp_path_factory.mktemp("evalcmd"), FRAMES, grid_frames=3)
 
 
 def _gt_depth(root, frame):

@@ -14,14 +14,13 @@ import numpy as np
 import pytest
 
 from featrecon.cli import main
-from featrecon.config import Config
 from featrecon.data.kitti.files import read_poses
-from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import ConfigError, DataError
 from featrecon.inference.camera import Camera, resolve_intrinsics
 from featrecon.inference.depth_files import bar_position, colorize_depth, depth_ticks
 from featrecon.inference.frames import count_frames, find_sources, iter_frames
 from featrecon.inference.pointcloud import depth_to_points, read_ply, write_ply
+from tiny_checkpoint import tiny_temporal_checkpoint
 
 
 # ------------------------------------------------------------------ intrinsics (analytic)
@@ -135,19 +134,7 @@ FRAMES = 12
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from featrecon.training.trainer import Trainer
-
-    base = tmp_path_factory.mktemp("predict")
-    root = render_dataset(base / "data", sequences=1, frames=FRAMES, width=160, height=48, seed=3,
-                          config=SynthConfig(speed_min=4.5, speed_max=5.5))
-    cfg = Config()
-    cfg.data.dataset, cfg.data.root = "kitti_odometry", str(root)
-    cfg.data.train_sequences, cfg.data.test_sequences = ["00"], ["00"]
-    cfg.data.width, cfg.data.height, cfg.data.num_workers = 128, 40, 0
-    cfg.model.encoder = "resnet18"
-    cfg.train.steps, cfg.train.batch_size, cfg.train.val_every, cfg.train.panel_every = 2, 1, 0, 0
-    assert Trainer(cfg, base / "run", quiet=True).run()["finished"]
-    return {"root": root, "ckpt": base / "run" / "latest.pt", "base": base}
+    return tiny_temporal_checkpoint(tmp_path_factory.mktemp("predict"), FRAMES)
 
 
 def _error_line(capsys) -> str:
@@ -210,7 +197,7 @@ def test_odometry_equals_eval_vo_on_the_same_frames(trained, tmp_path, capsys):
     got = json.loads((out / "odometry.json").read_text())["metrics"]
     assert got["t_err"] == pytest.approx(ev["t_err"], abs=1e-6) and got["ate"]["rmse"] == pytest.approx(
         ev["ate"]["rmse"], abs=1e-6)
-    for name in ("trajectory.png", "vo_metrics.md", "image_2_trajectory.png"):
+    for name in ("trajectory.png", "vo_metrics.md", "00_trajectory.png"):
         assert (out / name).is_file(), name
     capsys.readouterr()
 
@@ -232,7 +219,7 @@ def test_bad_inputs_exit_2_with_one_line_and_nothing_written(trained, tmp_path, 
         (["predict", "--checkpoint", str(tmp_path / "desc.pt"), str(images)], "desc.pt"),
         (["predict", "--checkpoint", str(tmp_path / "missing.pt"), str(images)], "missing.pt"),
         (["predict", "--checkpoint", ckpt, str(images), "--device", "cuda:7"], "--device=cuda:7"),
-        (["predict", "--checkpoint", ckpt, str(images), "--every", "0"], "--every=0"),
+        (["predict", "--checkpoint", ckpt, str(images), "--every", "0"], "--every: expected an integer >= 1"),
         (["predict", "--checkpoint", ckpt, str(images), "--set", "data.width=64"], "--set data.width=64"),
         (["odometry", "--checkpoint", ckpt, str(images / "000000.png")], "odometry needs a folder of frames"),
         (["odometry", "--checkpoint", ckpt, str(images), "--gt", str(tmp_path / "missing.txt")], "missing.txt"),
@@ -248,6 +235,6 @@ def test_bad_inputs_exit_2_with_one_line_and_nothing_written(trained, tmp_path, 
     out.mkdir()
     (out / "mine.txt").write_text("keep")
     assert main(["predict", "--checkpoint", ckpt, str(images / "000000.png"), "--out", str(out)]) == 2
-    assert "not empty" in _error_line(capsys) and (out / "mine.txt").read_text() == "keep"
+    assert "holds other files" in _error_line(capsys) and (out / "mine.txt").read_text() == "keep"
     assert main(["predict", "--checkpoint", ckpt, str(images / "000000.png"), "--out", str(out), "--overwrite"]) == 0
     assert not (out / "mine.txt").exists() and (out / "000000_depth.npy").is_file()

@@ -105,6 +105,38 @@ def select_seeds(suite: Suite, seeds: list[int] | None) -> list[int]:
     return [s for s in suite.seeds if s in seeds]
 
 
+def _new_step(suite: Suite, sid: str) -> Step:
+    """The step of id ``sid`` (``run/ROW/seedN`` or ``dep/ARTIFACT``), not yet planned."""
+    if sid.startswith("run/"):
+        _, row, seed = sid.split("/")
+        return Step(id=sid, kind="run", row=row, seed=int(seed[4:]))
+    name = sid[4:]
+    return Step(id=sid, kind=suite.artifacts[name].kind, artifact=name)
+
+
+def _needs(suite: Suite, step: Step) -> list[str]:
+    """The ids of the steps ``step`` needs first: the run it fine-tunes from, the artefacts it uses."""
+    out: list[str] = []
+    if step.kind == "run":
+        spec = suite.rows[step.row]
+        if spec.init_from:
+            out.append(run_id(spec.init_from, step.seed))
+        if spec.weights:
+            out += _artifact_needs(suite, spec.weights)
+    else:
+        a = suite.artifacts[step.artifact]
+        if a.kind == "command" and a.options["data"]:
+            out += _artifact_needs(suite, a.options["data"])
+        elif a.kind == "pseudo_gt":
+            seed = a.options["seed"] if a.options["seed"] is not None else suite.seeds[0]
+            out.append(run_id(a.options["row"], int(seed)))
+    return out
+
+
+def _artifact_needs(suite: Suite, name: str) -> list[str]:
+    return [] if suite.artifacts[name].kind == "file" else [dep_id(name)]
+
+
 def plan(suite: Suite, rows: list[str] | None = None, seeds: list[int] | None = None) -> Plan:
     """Steps for the selected rows x seeds and everything they need (see the module docstring)."""
     rows, seeds = select_rows(suite, rows), select_seeds(suite, seeds)
@@ -118,45 +150,16 @@ def plan(suite: Suite, rows: list[str] | None = None, seeds: list[int] | None = 
         if sid in visiting:
             raise ConfigError(f"{suite.path}: dependency cycle: {' -> '.join(chain + (sid,))}")
         visiting.add(sid)
-        step = _make(sid)
-        for d in _needs(step):
+        step = _new_step(suite, sid)
+        for d in _needs(suite, step):
             dep = visit(d, chain + (sid,))
             if dep.blocked and not step.blocked:
                 step.blocked = dep.blocked
-        step.deps = _needs(step)
+        step.deps = _needs(suite, step)
         visiting.discard(sid)
         steps[sid] = step
         order.append(sid)
         return step
-
-    def _make(sid: str) -> Step:
-        if sid.startswith("run/"):
-            _, row, seed = sid.split("/")
-            return Step(id=sid, kind="run", row=row, seed=int(seed[4:]))
-        name = sid[4:]
-        return Step(id=sid, kind=suite.artifacts[name].kind, artifact=name)
-
-    def _needs(step: Step) -> list[str]:
-        out: list[str] = []
-        if step.kind == "run":
-            spec = suite.rows[step.row]
-            if spec.init_from:
-                out.append(run_id(spec.init_from, step.seed))
-            if spec.weights:
-                out += _artifact_needs(spec.weights)
-        else:
-            a = suite.artifacts[step.artifact]
-            if a.kind == "command" and a.options["data"]:
-                out += _artifact_needs(a.options["data"])
-            elif a.kind == "pseudo_gt":
-                seed = a.options["seed"] if a.options["seed"] is not None else suite.seeds[0]
-                out.append(run_id(a.options["row"], int(seed)))
-        return out
-
-    def _artifact_needs(name: str) -> list[str]:
-        if suite.artifacts[name].kind == "file":
-            return []
-        return [dep_id(name)]
 
     for row in rows:
         for seed in seeds:

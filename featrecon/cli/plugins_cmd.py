@@ -4,6 +4,7 @@ from featrecon.commands import SHADOWED, resolve_command
 from featrecon.plugins import plugin_context
 
 NAME = "plugins"
+TAKES_SET = False  # --set is refused: nothing here reads the config
 HELP = ("list registered feature extractors, datasets, loss terms, commands, training tasks and config sections, "
         "with the distribution that registered them")
 EXAMPLE = "featrecon plugins"
@@ -44,6 +45,16 @@ def _print_table(rows) -> None:
         print("  ".join(v.ljust(w) for v, w in zip(r, widths)) + "  " + r[-1])
 
 
+def _print_described(kind: str, entries) -> None:
+    """A table of name, distribution and description (or ``KINDs: none``), then a blank line."""
+    if entries:
+        _print_table([(kind, "distribution", "description"),
+                      *((e.name, e.source, e.metadata.get("description", "")) for e in entries)])
+    else:
+        print(f"{kind}s: none")
+    print()
+
+
 def run(args) -> int:
     plugins = plugin_context()
     rows = [("feature", "channels", "stride", "trainable", "distribution", "description")]
@@ -55,13 +66,7 @@ def run(args) -> int:
     print()
     print("datasets: " + (", ".join(f"{e.name} ({e.source})" for e in plugins.datasets.entries()) or "none"))
     print()
-    terms = plugins.loss_terms.entries()
-    if terms:
-        _print_table([("loss term", "distribution", "description"),
-                      *((e.name, e.source, e.metadata.get("description", "")) for e in terms)])
-    else:
-        print("loss terms: none")
-    print()
+    _print_described("loss term", plugins.loss_terms.entries())
     commands = [(e, False) for e in plugins.commands.entries()] + [(e, True) for e in plugins.commands.shadowed]
     skipped = False
     if commands:
@@ -71,13 +76,7 @@ def run(args) -> int:
     else:
         print("commands: none")
     print()
-    tasks = plugins.tasks.entries()
-    if tasks:
-        _print_table([("task", "distribution", "description"),
-                      *((e.name, e.source, e.metadata.get("description", "")) for e in tasks)])
-    else:
-        print("tasks: none")
-    print()
+    _print_described("task", plugins.tasks.entries())
     print("config sections: " + (", ".join(f"{e.name} ({e.source})" for e in plugins.config_sections.entries())
                                  or "none"))
     for f in plugins.failures:

@@ -15,7 +15,7 @@ import json
 import os
 import sys
 
-from featrecon.config import PACKAGED_CONFIGS, DataConfig, load_config, parse_override
+from featrecon.config import PACKAGED_CONFIGS, DataConfig, flag_updates, load_config, parse_override
 from featrecon.data.capabilities import require
 from featrecon.data.detect import resolve_dataset
 from featrecon.plugins import plugin_context
@@ -73,15 +73,8 @@ def resolve_data(cfg, overrides, plugins=None, quiet: bool = False) -> str | Non
 def config_from_args(args):
     """The resolved config of a train invocation (file <- CLI flags <- --set), its dataset checked."""
     path = args.config or (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
-    updates: dict = {}
-    if args.feature:
-        updates.setdefault("feature", {})["name"] = args.feature
-    if args.data_root:
-        updates.setdefault("data", {})["root"] = args.data_root
-    if args.deterministic:
-        updates.setdefault("train", {})["deterministic"] = True
-    if args.device:
-        updates.setdefault("train", {})["device"] = args.device
+    updates = flag_updates({"feature.name": args.feature, "data.root": args.data_root,
+                            "train.deterministic": args.deterministic, "train.device": args.device})
     cfg = load_config(path, args.overrides, updates=updates)
     resolve_data(cfg, args.overrides)
     return cfg

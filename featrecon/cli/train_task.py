@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 
-from featrecon.config import load_config
+from featrecon.config import flag_updates, load_config
 from featrecon.plugins import plugin_context
 
 NAME = "train-task"
@@ -31,11 +31,7 @@ def run(args) -> int:
     from featrecon.training.run import Run  # lazy: keeps featrecon --help free of torch
 
     entry = plugin_context().tasks.get(args.task)  # an unknown name: one line naming the known ones
-    updates: dict = {}
-    if args.data_root:
-        updates.setdefault("data", {})["root"] = args.data_root
-    if args.device:
-        updates.setdefault("train", {})["device"] = args.device
+    updates = flag_updates({"data.root": args.data_root, "train.device": args.device})
     cfg = load_config(args.config, args.overrides, updates=updates)
     out = args.out or f"runs/{args.task}"
     summary = Run(entry.factory(cfg), out, resume=args.resume).run()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import sys
 
-from featrecon.config import load_config
+from featrecon.config import flag_updates, load_config
 
 NAME = "train-featdepth"
 HELP = "train the FeatDepth auto-encoder feature (reconstruction + discriminative + convergent losses)"
@@ -41,11 +41,7 @@ def config_from_args(args):
     from featrecon.data.detect import resolve_dataset
     from featrecon.plugins import plugin_context
 
-    updates: dict = {}
-    if args.data_root:
-        updates.setdefault("data", {})["root"] = args.data_root
-    if args.device:
-        updates.setdefault("train", {})["device"] = args.device
+    updates = flag_updates({"data.root": args.data_root, "train.device": args.device})
     cfg = load_config(args.config, args.overrides, updates=updates)
     plugins = plugin_context()
     chosen = resolve_dataset(plugins.datasets, cfg.data, *dataset_choice(cfg, args.overrides))

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 
-from featrecon.config import load_config
+from featrecon.config import flag_updates, load_config
 
 NAME = "train-descriptor"
 HELP = "train the dense descriptor with an epipolar matching cost-volume loss (ground truth or pseudo GT)"
@@ -36,13 +36,8 @@ def add_arguments(p) -> None:
 
 def config_from_args(args):
     """Config file <- CLI flags <- --set."""
-    updates: dict = {}
-    if args.data_root:
-        updates.setdefault("data", {})["root"] = args.data_root
-    if args.format:
-        updates.setdefault("descriptor", {})["format"] = args.format
-    if args.device:
-        updates.setdefault("train", {})["device"] = args.device
+    updates = flag_updates({"data.root": args.data_root, "descriptor.format": args.format,
+                            "train.device": args.device})
     return load_config(args.config, args.overrides, updates=updates)
 
 
