@@ -453,3 +453,21 @@ def test_stale_comparison_counts_a_missing_key_as_its_default():
     assert _first_difference(stored, planned, defaults) == "loss.terms.automask: absent in the run, 1 now"
     assert first_difference({"steps": 1, "lr": 2}, {"steps": 5, "lr": 2}, ignore=("steps",)) is None
     assert _first_difference({**stored, "gone": 3}, stored, defaults) is None  # a field removed since
+
+
+def test_a_failed_step_shows_its_own_error_line_on_the_console(tmp_path):
+    """The console line of a failed step ends with the one-line reason its log holds, not only the exit code."""
+    from types import SimpleNamespace
+
+    from featrecon.ablation import runner
+
+    log = tmp_path / "run_baseline_seed0.log"
+    log.write_text("train:  10%|#         | 2/20\nerror: /data/x/calib.txt: key 'P3' must have 12 numbers, got 11 numbers\n")
+    seen = []
+    proc = SimpleNamespace(poll=lambda: 2)
+    state = SimpleNamespace(running={"run/baseline/seed0": (proc, 0.0, open(log))}, done_count=0, elapsed={},
+                            n_todo=1, status={}, reason={}, out=tmp_path, by_id={}, echo=seen.append)
+    runner._Steps.reap(state)
+    assert seen == [f"[1/1] FAILED run/baseline/seed0 (exit 2): /data/x/calib.txt: key 'P3' must have 12 numbers, "
+                    f"got 11 numbers; see {log}"]
+    assert state.status["run/baseline/seed0"] == "failed"
