@@ -27,7 +27,7 @@ LAYERS = [
     ("featrecon.data", "featrecon.models"),
     ("featrecon.losses", "featrecon.loss_terms"),
     ("featrecon.evaluation",),
-    ("featrecon.training", "featrecon.tasks", "featrecon.pseudo_gt", "featrecon.inference", "featrecon.export"),
+    ("featrecon.training", "featrecon.tasks", "featrecon.inference", "featrecon.export"),
     ("featrecon.ablation",),
     ("featrecon.cli", "featrecon.__main__"),  # the commands
     ("featrecon.demo",),

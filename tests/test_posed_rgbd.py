@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from featrecon.data.image_io import read_depth_png, read_rgb
-from featrecon.data.posed_rgbd import PosedRGBDPairs, View, find_scenes, read_pairs, read_scene, write_scene
+from featrecon.data.posed_rgbd import View, find_scenes, read_pairs, read_scene, write_scene
+from featrecon_plugins.weerasekera.pairs import PosedRGBDPairs
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.errors import DataError
 from featrecon.geometry import inverse_warp, scale_intrinsics

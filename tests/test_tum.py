@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from featrecon.data.posed_rgbd import PosedRGBDPairs
 from featrecon.data.schema import PAIR_KEYS, validate_pair_sample
-from featrecon.data.tum import (
+from featrecon_plugins.weerasekera.pairs import PosedRGBDPairs
+from featrecon_plugins.weerasekera.tum import (
     TUM_DEFAULT_INTRINSICS, TumRGBDPairs, associate, quat_to_rot, read_groundtruth, rot_to_quat,
 )
 from featrecon.errors import DataError
@@ -111,7 +111,7 @@ def test_pairs_poses_depth_and_intrinsics(tum):
 
 def test_interpolated_pose_between_samples(tum):
     t, tr, q = read_groundtruth(tum / "groundtruth.txt")
-    from featrecon.data.tum import interpolate_poses
+    from featrecon_plugins.weerasekera.tum import interpolate_poses
 
     mid = T0 + 0.1 + 0.5 * 0.01 + 0.0031  # between two gt samples
     (P,) = interpolate_poses(t, tr, q, [mid])

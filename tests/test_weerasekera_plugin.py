@@ -12,7 +12,8 @@ from featrecon.checkpoint import checkpoint_config, load_checkpoint, rng_state, 
 from featrecon.cli import main
 from featrecon.config import Config, from_dict, load_config, to_dict
 from featrecon.data.image_io import read_depth_png
-from featrecon.data.posed_rgbd import PosedRGBDPairs, read_scene
+from featrecon.data.posed_rgbd import read_scene
+from featrecon_plugins.weerasekera.pairs import PosedRGBDPairs
 from featrecon.data.synthetic import SynthConfig, render_dataset
 from featrecon.features import FeatureContext, build_feature
 from featrecon.plugins import load_plugins
@@ -147,7 +148,7 @@ def test_checkpoint_loads_in_the_weerasekera_plugin(trained):
 
 def test_pose_chain_of_a_camera_driving_forward_and_turning():
     """Camera t+1 is 1 m ahead of camera t (its +z) and yawed by 90 degrees: a square of side 1 m."""
-    from featrecon.pseudo_gt import chain_left_poses, right_pose
+    from featrecon_plugins.weerasekera.pseudo_gt import chain_left_poses, right_pose
 
     R = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # camera t+1 axes expressed in camera t
     step = np.eye(4)
@@ -216,8 +217,11 @@ def test_pseudo_gt_recipe_end_to_end(tmp_path, capsys):
     assert {("left_000001", "right_000001"), ("left_000001", "left_000000"), ("left_000000", "left_000001"),
             ("left_000003", "left_000002")} <= names and len(names) == 9
     capsys.readouterr()
-    assert main(["export-pseudo-gt", "--checkpoint", str(ckpt), "--out", str(pseudo)]) == 2  # not empty
-    assert "not empty" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep\n")
+    assert main(["export-pseudo-gt", "--checkpoint", str(ckpt), "--out", str(other)]) == 2  # a folder of other files
+    assert "holds other files" in capsys.readouterr().err and (other / "mine.txt").read_text() == "keep\n"
 
     baseline = load_checkpoint(ckpt)
     baseline["config"]["loss"]["temporal"] = False

@@ -42,6 +42,7 @@ from featrecon.ablation.command_artifact import build_command_artifact
 from featrecon.ablation.log import LOG_NAME, log_event
 from featrecon.ablation.planner import artifact_output, dep_dir, run_dir
 from featrecon.ablation.suite import Suite
+from featrecon.commands import run_command
 from featrecon.config import difference_text, dump_yaml, first_difference, load_config
 from featrecon.data.capabilities import capabilities
 from featrecon.data.synthetic import SynthConfig, render_dataset
@@ -51,7 +52,6 @@ from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
 from featrecon.evaluation.vo_report import to_json
 from featrecon.io import atomic_write_text
 from featrecon.plugins import plugin_context
-from featrecon.pseudo_gt import export_pseudo_gt
 from featrecon.training.trainer import Trainer
 
 __all__ = ["run_config", "run_overrides", "needs_vo", "run_state", "step_complete", "execute_step", "log_event",
@@ -258,6 +258,10 @@ def _build_render(suite: Suite, out, name: str) -> dict:
     return {"sequences": o["sequences"], "frames": o["frames"], "size": [o["width"], o["height"]]}
 
 
+#: the registered command a ``pseudo_gt`` artefact runs (the descriptor plugin's)
+PSEUDO_GT_COMMAND = "export-pseudo-gt"
+
+
 def _build_pseudo_gt(suite: Suite, out, name: str) -> dict:
     o = suite.artifacts[name].options
     seed = o["seed"] if o["seed"] is not None else suite.seeds[0]
@@ -266,9 +270,13 @@ def _build_pseudo_gt(suite: Suite, out, name: str) -> dict:
         raise FeatreconError(f"dep/{name}: {ckpt} does not exist (run/{o['row']}/seed{seed} first)")
     final = artifact_output(suite, out, name)
     _fresh(final)
-    info = export_pseudo_gt(ckpt, final, max_frames=o["max_frames"] or None, device=suite.device,
-                            batch_size=o["batch_size"], max_depth=float(o["max_depth"]), num_workers=0,
-                            progress=False)
+    # through the command registry: the export belongs to the descriptor plugin
+    argv = ["--checkpoint", ckpt, "--out", final, "--device", suite.device, "--batch-size", o["batch_size"],
+            "--max-depth", float(o["max_depth"]), "--set", "data.num_workers=0"]
+    if o["max_frames"]:
+        argv += ["--max-frames", o["max_frames"]]
+    run_command(PSEUDO_GT_COMMAND, argv)
+    info = json.loads((final / "export.json").read_text())
     return {"checkpoint": str(ckpt), "frames": info["frames"], "views": info["views"]}
 
 

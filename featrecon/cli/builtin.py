@@ -7,13 +7,13 @@ the factory returns the module. Registration order is the order of ``featrecon -
 """
 from __future__ import annotations
 
-from featrecon.cli import (ablate, config_cmd, eval_depth, eval_vo, export_model, export_pseudo_gt, match, odometry,
-                           plugins_cmd, predict, prepare, synth, train, train_task)
+from featrecon.cli import (ablate, config_cmd, eval_depth, eval_vo, export_model, match, odometry, plugins_cmd, predict,
+                           prepare, synth, train, train_task)
 from featrecon.plugins.hookspecs import hookimpl
 
 #: the command modules, in the order of ``featrecon --help``
 COMMANDS = (config_cmd, plugins_cmd, synth, train, train_task, eval_depth, eval_vo, predict, odometry, export_model,
-            export_pseudo_gt, match, ablate, prepare)
+            match, ablate, prepare)
 
 
 def _module(mod):

@@ -16,10 +16,9 @@ Splits ("val" = held-out frames used for validation during training):
 * ``kitti_raw``: train = Eigen training drives, val = frames held out of them
   (:data:`featrecon.data.kitti.raw.VAL_EVERY`), test = the Eigen split file ``data.split``
   in eval mode.
-* ``posed_rgbd`` / ``tum``: descriptor-training pairs (pair schema), see their modules.
-  These formats carry no split: every split reads every scene/sequence under
-  ``data.root`` (point ``data.root`` at another folder for held-out data). Output size
-  (data.width, data.height) unless ``width``/``height`` kwargs are given.
+
+The descriptor-training pairs ``posed_rgbd`` and ``tum`` are registered by the descriptor plugin
+(:mod:`featrecon_plugins.weerasekera`) through the same hook.
 
 Ground-truth depth is loaded by default for val/test only (``depth_gt=True`` to force).
 
@@ -105,26 +104,6 @@ def kitti_raw_factory(cfg, split: str, **kwargs):
     return KittiRaw(_root(cfg, "kitti_raw"), split, cfg.width, cfg.height, **kwargs)
 
 
-def posed_rgbd_factory(cfg, split: str, **kwargs):
-    _check_split(split)
-    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
-    from featrecon.data.posed_rgbd import PosedRGBDPairs
-
-    kwargs.setdefault("width", cfg.width)
-    kwargs.setdefault("height", cfg.height)
-    return PosedRGBDPairs(_root(cfg, "posed_rgbd"), **kwargs)
-
-
-def tum_factory(cfg, split: str, **kwargs):
-    _check_split(split)
-    # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
-    from featrecon.data.tum import TumRGBDPairs
-
-    kwargs.setdefault("width", cfg.width)
-    kwargs.setdefault("height", cfg.height)
-    return TumRGBDPairs(_root(cfg, "tum"), **kwargs)
-
-
 #: capabilities of the core datasets (registry metadata ``capabilities``)
 CAPABILITIES = {
     "synthetic": DatasetCapabilities(poses=True, stereo=True, depth_gt=True, eval_crop="none", metric_scale=True,
@@ -134,10 +113,6 @@ CAPABILITIES = {
     "kitti_odometry": DatasetCapabilities(poses=True, stereo=True, depth_gt=True, eval_crop="garg",
                                           metric_scale=True, detect=detect.looks_like_kitti_odometry,
                                           layout=detect.LAYOUTS["kitti_odometry"]),
-    "posed_rgbd": DatasetCapabilities(schema="pair", metric_scale=True, detect=detect.looks_like_posed_rgbd,
-                                      layout=detect.LAYOUTS["posed_rgbd"]),
-    "tum": DatasetCapabilities(schema="pair", metric_scale=True, detect=detect.looks_like_tum,
-                               layout=detect.LAYOUTS["tum"]),
 }
 
 
@@ -150,7 +125,3 @@ def featrecon_register_datasets(registry):
                  capabilities=caps["kitti_raw"])
     registry.add("kitti_odometry", kitti_odometry_factory, description="KITTI odometry layout (00-08 / 09-10)",
                  capabilities=caps["kitti_odometry"])
-    registry.add("posed_rgbd", posed_rgbd_factory, description="posed RGB-D pairs for descriptor training",
-                 capabilities=caps["posed_rgbd"])
-    registry.add("tum", tum_factory, description="TUM RGB-D format pairs for descriptor training",
-                 capabilities=caps["tum"])

@@ -1,7 +1,9 @@
 """Posed RGB-D format: images with intrinsics, camera poses and (optional) depth.
 
-Used for descriptor training from ground truth; written by the synthetic renderer
-(``featrecon synth --format posed_rgbd``) and by pseudo-ground-truth export.
+The on-disk format of descriptor training data: written by the synthetic renderer (``featrecon
+synth --format posed_rgbd``) and by the descriptor plugin's pseudo-ground-truth export, read as
+pairs by its dataset (:class:`featrecon_plugins.weerasekera.pairs.PosedRGBDPairs`, registered as
+``posed_rgbd``). This module is the format alone: writing views and scenes, reading them back.
 
 Layout::
 
@@ -18,7 +20,7 @@ A scene is any sub-directory of ROOT (at any depth) that holds a views.txt. Name
 no whitespace; blank lines and further '#' lines are ignored. Intrinsics are in the pixel
 units of the stored image.
 
-PAIR SAMPLE SCHEMA (``PosedRGBDPairs[i]``)::
+PAIR SAMPLE SCHEMA (of the descriptor plugin's ``PosedRGBDPairs[i]``)::
 
     "ref"          (3, H, W) float32 in [0, 1]   the view that has the depth
     "src"          (3, H, W) float32 in [0, 1]   the view that is sampled (warped)
@@ -39,17 +41,14 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
-from torch.utils.data import Dataset
 
-from featrecon.data import schema
-from featrecon.data.image_io import KITTI_DEPTH_SCALE, read_depth_png, read_rgb, write_depth_png, write_rgb
+from featrecon.data.image_io import write_depth_png, write_rgb
 from featrecon.errors import DataError
 from featrecon.io import atomic_write_text
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "View", "ViewRecord", "write_scene", "write_view_files",
-           "write_index", "write_format_marker", "read_scene", "read_pairs", "find_scenes", "PosedRGBDPairs"]
+           "write_index", "write_format_marker", "read_scene", "read_pairs", "find_scenes"]
 
 FORMAT_NAME, FORMAT_VERSION = "featrecon-posed-rgbd", 1
 HEADER = "# name rgb depth fx fy cx cy T_world_cam(3x4 row-major)"
@@ -218,58 +217,3 @@ def find_scenes(root) -> list:
     if not scenes:
         raise DataError(f"{root}: no posed RGB-D scenes (no */views.txt)")
     return scenes
-
-
-class PosedRGBDPairs(Dataset):
-    """Pairs of every scene under ``root`` (schema: module docstring), in scene then pair order.
-
-    Args:
-        width, height: output size (None = each image's own size; both or neither).
-        max_pairs: keep only the first ``max_pairs`` pairs.
-    """
-
-    depth_scale = KITTI_DEPTH_SCALE  # depth PNG value per metre
-
-    def __init__(self, root, width: int | None = None, height: int | None = None, max_pairs: int | None = None):
-        if (width is None) != (height is None):
-            raise DataError(f"{root}: give both width and height, or neither")
-        self.root, self.width, self.height = Path(root), width, height
-        self.items = []
-        for sd in find_scenes(self.root):
-            recs = read_scene(sd)
-            name = sd.relative_to(self.root).as_posix()
-            self.items += [(name, recs[a], recs[b]) for a, b in read_pairs(sd, recs)]
-        if max_pairs is not None:
-            self.items = self.items[: int(max_pairs)]
-        if not self.items:
-            raise DataError(f"{self.root}: no pairs found")
-
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def _load(self, rec: ViewRecord, depth: bool):
-        img = read_rgb(rec.rgb_path)
-        h0, w0 = img.shape[:2]
-        W, H = (w0, h0) if self.width is None else (self.width, self.height)
-        K = schema.scale_K(rec.K, W / w0, H / h0)
-        img = schema.resize_rgb(img, W, H)
-        if not depth:
-            return img, K, None
-        dep = read_depth_png(rec.depth_path, self.depth_scale)
-        if dep.shape != (h0, w0):
-            raise DataError(f"{rec.depth_path}: depth is {dep.shape[1]}x{dep.shape[0]}, image {w0}x{h0}")
-        if (W, H) != (w0, h0):
-            dep = cv2.resize(dep, (W, H), interpolation=cv2.INTER_NEAREST)
-        return img, K, dep
-
-    def __getitem__(self, i: int) -> dict:
-        scene, ref, src = self.items[i]
-        img_r, K_r, dep = self._load(ref, True)
-        img_s, K_s, _ = self._load(src, False)
-        if img_s.shape != img_r.shape:
-            raise DataError(f"{src.rgb_path}: size {img_s.shape[1]}x{img_s.shape[0]} differs from reference "
-                            f"{ref.rgb_path}; pass width and height")
-        T = np.linalg.inv(src.T_world_cam) @ ref.T_world_cam
-        return {"ref": schema.to_chw(img_r), "src": schema.to_chw(img_s), "depth_ref": schema.to_chw(dep),
-                "K_ref": schema.as_f32(K_r), "K_src": schema.as_f32(K_s), "T_ref_to_src": schema.as_f32(T),
-                "meta": {"scene": scene, "ref": ref.name, "src": src.name}}

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from featrecon.data import posed_rgbd
 from featrecon.data.image_io import write_depth_png, write_rgb
 from featrecon.data.kitti.files import write_calib, write_poses, write_times
 from featrecon.data.synthetic.render import render_view
@@ -205,9 +206,6 @@ def _render_chunk(out: Path, fmt: str, seed: int, k: int, frames: int, width: in
             write_depth_png(p["depth_left"], fr["depth_left"])
             write_depth_png(p["depth_right"], fr["depth_right"])
         else:
-            # lazy: posed_rgbd imports torch, only when that format is asked for (spawned render workers
-            # of the KITTI layout start without torch)
-            from featrecon.data import posed_rgbd
             for cam in ("left", "right"):
                 T = fr["T_world_left"] if cam == "left" else fr["T_world_left"] @ np.linalg.inv(fr["T_left_to_right"])
                 view = posed_rgbd.View(f"{cam}_{i:06d}", fr[cam], fr[f"depth_{cam}"], seq.K, T)
@@ -225,7 +223,6 @@ def _write_sequence_files(out: Path, fmt: str, seq: SynthSequence, name: str, re
         write_times(d / "times.txt", np.arange(seq.frames) / seq.config.frame_rate)
         write_poses(out / "poses" / f"{name}.txt", seq.poses)
         return
-    from featrecon.data import posed_rgbd  # lazy: imports torch, only for this format (see _render_chunk)
     pairs = []
     for i in range(seq.frames):
         pairs += [(f"left_{i:06d}", f"right_{i:06d}"), (f"right_{i:06d}", f"left_{i:06d}")]
@@ -271,7 +268,6 @@ def render_dataset(out_dir, sequences: int = 2, frames: int = 100, width: int = 
         recs = [r for lo in range(0, frames, chunk) for r in results[(k, lo)]]
         _write_sequence_files(out, format, build_sequence(seed, k, frames, width, height, config), f"{k:02d}", recs)
     if format == "posed_rgbd":
-        from featrecon.data import posed_rgbd  # lazy: imports torch, only for this format (see _render_chunk)
         posed_rgbd.write_format_marker(out)
     atomic_write_text(out / "synth.json", json.dumps(_meta(seed, sequences, frames, width, height, config, format),
                                                      indent=2, sort_keys=True) + "\n")

@@ -21,7 +21,7 @@ overridable with ``intrinsics=(fx, fy, cx, cy)`` in the stored images' pixels.
 
 Pairs: the ``i``-th associated frame (every ``step``-th) is paired with the frames
 ``i - gap`` and ``i + gap``. Samples are those of
-:class:`~featrecon.data.posed_rgbd.PosedRGBDPairs` (``meta``: scene, ref, src names =
+:class:`~featrecon_plugins.weerasekera.pairs.PosedRGBDPairs` (``meta``: scene, ref, src names =
 RGB timestamps).
 """
 from __future__ import annotations
@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from featrecon.data.image_io import TUM_DEPTH_SCALE
-from featrecon.data.posed_rgbd import PosedRGBDPairs, ViewRecord
+from featrecon.data.posed_rgbd import ViewRecord
+from featrecon_plugins.weerasekera.pairs import PosedRGBDPairs
 from featrecon.errors import DataError
 
 __all__ = ["TUM_DEFAULT_INTRINSICS", "read_file_list", "read_groundtruth", "quat_to_rot", "rot_to_quat",

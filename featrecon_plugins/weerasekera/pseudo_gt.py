@@ -21,7 +21,8 @@ A scene is a run of consecutive frames of one sequence: ``<seq>``, and
 ``<seq>_<first frame>`` for later runs when the split skips frames (KITTI raw holds
 validation frames out of its training drives). ``ROOT/format.json`` and
 ``ROOT/export.json`` (checkpoint, dataset, frame counts, scenes) plus ``export.md`` are
-written last; every file is written atomically. The output folder must be new or empty.
+written last; every file is written atomically, into a folder that becomes the output only when
+complete.
 """
 from __future__ import annotations
 
@@ -39,12 +40,13 @@ from featrecon.errors import CheckpointError, ConfigError, FeatreconError
 from featrecon.evaluation.depth_eval import load_for_eval, resolve_for_eval
 from featrecon.evaluation.odometry import chain_relative_poses
 from featrecon.evaluation.vo_eval import project_rotations
-from featrecon.io import atomic_write_text
+from featrecon.io import atomic_write_text, check_output_dir, staged_dir
 
 __all__ = ["NEEDS", "chain_left_poses", "right_pose", "export_pseudo_gt"]
 
 #: capabilities the exported dataset must declare (featrecon.data.capabilities.require)
 NEEDS = ("triplet", "stereo", "train")
+OWNER = "export-pseudo-gt"  # the output folder's marker (featrecon.io.staged_dir)
 
 
 def chain_left_poses(rel) -> np.ndarray:
@@ -131,7 +133,7 @@ class _SegmentWriter:
 @torch.no_grad()
 def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_frames=None, device="cpu",
                      batch_size: int = 8, max_depth: float = 80.0, overrides=None, num_workers=None,
-                     progress: bool = True) -> dict:
+                     progress: bool = True, overwrite: bool = False) -> dict:
     """Write the pseudo-ground-truth posed RGB-D folder ``out_dir`` (module docstring) -> export.json content.
 
     ``data_root`` (default: the checkpoint's) without ``dataset`` is read as the checkpoint's
@@ -140,12 +142,11 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
     declare the triplet schema with stereo (:data:`NEEDS`); ``max_frames``: export only the
     first N reference frames;
     ``overrides``: ``data.*`` / ``eval.*`` ``--set`` strings. A checkpoint without a VO net
-    (the stereo-only Baseline) raises CheckpointError.
+    (the stereo-only Baseline) raises CheckpointError. ``out_dir`` appears complete or not at all
+    (:func:`featrecon.io.staged_dir`: an earlier export there is replaced, other files need ``overwrite``).
     """
     out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise FeatreconError(f"{out}: output folder exists and is not empty; choose a new --out "
-                             "(or remove the earlier export)")
+    check_output_dir(out, overwrite, OWNER)
     cfg, depth_net, vo_net, explicit = load_for_eval(checkpoint, device, overrides, dataset, data_root)
     if vo_net is None:
         raise CheckpointError(f"{checkpoint}: the run has no VO network (trained without the temporal loss, e.g. "
@@ -163,7 +164,14 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(ds), desc="export-pseudo-gt", unit="frame", file=sys.stderr, dynamic_ncols=True)
-    writer = _SegmentWriter(out, max_depth)
+    with staged_dir(out, overwrite, OWNER) as stage:
+        info = _export_into(stage, loader, depth_net, vo_net, dev, bar, max_depth, checkpoint, cfg)
+    return info
+
+
+def _export_into(stage: Path, loader, depth_net, vo_net, dev, bar, max_depth: float, checkpoint, cfg) -> dict:
+    """Every batch's views into ``stage``, then the marker and the export's JSON / Markdown."""
+    writer = _SegmentWriter(stage, max_depth)
     try:
         for batch in loader:
             writer.add_batch(batch, depth_net, vo_net, dev, bar)
@@ -181,9 +189,9 @@ def export_pseudo_gt(checkpoint, out_dir, data_root=None, dataset=None, max_fram
             "width": W, "height": H, "max_depth": float(max_depth),
             "scenes": {sg.name: {"sequence": sg.seq, "first_frame": sg.first, "last_frame": sg.last,
                                  "views": len(sg.records), "pairs": len(sg.pairs)} for sg in segs}}
-    write_format_marker(out)
-    atomic_write_text(out / "export.md", _export_md(info))
-    atomic_write_text(out / "export.json", json.dumps(info, indent=2) + "\n")
+    write_format_marker(stage)
+    atomic_write_text(stage / "export.md", _export_md(info))
+    atomic_write_text(stage / "export.json", json.dumps(info, indent=2) + "\n")
     return info
 
 
