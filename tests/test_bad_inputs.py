@@ -446,6 +446,7 @@ def test_code_executing_checkpoint_is_refused(fx, capfd, argv, name):
     assert not fx["marker"].exists()  # the payload never ran
 
 
+@pytest.mark.slow
 def test_evil_checkpoint_refusal_names_the_payload(fx, capfd):
     assert main(["eval-depth", "--checkpoint", _p(fx, "evil.pt")]) == 2
     (line,) = _error_lines(capfd.readouterr().err)

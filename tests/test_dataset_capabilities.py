@@ -156,6 +156,7 @@ def test_plugin_dataset_without_poses_is_refused_by_eval_vo(world):
     assert not (base / "vo_plain").exists()
 
 
+@pytest.mark.slow
 def test_unknown_dataset_lists_the_registered_ones(world, capsys):
     # in this process the plugin is not installed: fake_odo is unknown, the message names what is registered
     for command in ("eval-depth", "eval-vo"):

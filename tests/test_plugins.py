@@ -56,6 +56,7 @@ def test_third_party_plugin_discovered_and_broken_one_reported(plugin_env):
     assert r.returncode == 1  # a failed plugin is an error worth a non-zero status
 
 
+@pytest.mark.slow
 def test_disabling_autoload_drops_only_third_parties(plugin_env):
     """Built-ins come through the same entry-point door, but the switch skips only other distributions."""
     r = _run(["plugins"], dict(plugin_env, FEATRECON_DISABLE_PLUGIN_AUTOLOAD="1"))

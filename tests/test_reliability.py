@@ -240,6 +240,7 @@ def _replace_failing_on(name: str, after: int):
     return replace
 
 
+@pytest.mark.slow
 def test_cli_train_stops_with_one_line_when_the_disk_fills(tmp_path, monkeypatch, capfd):
     run = tmp_path / "run"
     monkeypatch.setattr(os, "replace", _replace_failing_on("latest.pt", after=2))

@@ -51,6 +51,7 @@ def _records(run: Path) -> list[dict]:
             for x in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_a_registered_task_is_listed(site):
     text = subprocess.run([sys.executable, "-m", "featrecon", "plugins"], env=site, cwd=REPO, capture_output=True,
                           text=True).stdout
