@@ -181,6 +181,12 @@ def test_predict_reads_a_video(trained, tmp_path):
                  "--every", "4"]) == 0
     report = json.loads((out / "predictions.json").read_text())
     assert [f["frame"] for f in report["frames"]] == [0, 4, 8] and report["frames"][1]["name"] == "drive_000004"
+    # odometry streams the video frame by frame; --gt takes the same frames of the sequence's pose file
+    vo = tmp_path / "vo"
+    assert main(["odometry", "--checkpoint", str(trained["ckpt"]), str(tmp_path / "drive.avi"), "--out", str(vo),
+                 "--every", "2", "--gt", str(trained["root"] / "poses" / "00.txt"), "--lengths", "10"]) == 0
+    got = json.loads((vo / "odometry.json").read_text())
+    assert got["positions"] == list(range(0, len(images), 2)) and len(read_poses(vo / "poses.txt")) == len(got["positions"])
 
 
 @pytest.mark.slow

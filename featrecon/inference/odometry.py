@@ -1,7 +1,8 @@
 """``featrecon odometry``: the VO net's trajectory of a folder of frames or a video.
 
 The frames (a folder's images in name order, or a video's frames; every ``every``-th, at most
-``max_frames``) are resized to the checkpoint's training size as the loaders do, and the VO net
+``max_frames``; read one at a time, so a long video needs no more memory than a short one) are
+resized to the checkpoint's training size as the loaders do, and the VO net
 runs on consecutive pairs exactly as ``eval-vo --checkpoint`` does
 (:mod:`featrecon.evaluation.vo_eval`): ``VONet(live = frame k-1, ref = frame k)["T"]`` =
 ``T_k->k-1``, rotations projected onto SO(3), chained with frame 0 the identity; with ``calib``
@@ -33,7 +34,7 @@ from featrecon.evaluation import plots
 from featrecon.evaluation.odometry import KITTI_LENGTHS
 from featrecon.evaluation.vo_eval import _trajectory_result, fitting_lengths, path_length, trajectory_from_relative
 from featrecon.evaluation.vo_report import write_vo_report
-from featrecon.inference.frames import find_sources, iter_frames
+from featrecon.inference.frames import count_frames, find_sources, iter_frames
 from featrecon.inference.predict import check_counts
 from featrecon.io import atomic_write_text, staged_dir
 from featrecon.models.loading import load_trained
@@ -53,25 +54,27 @@ def calib_camera_offset(path) -> np.ndarray:
 
 
 def _frames(input_path, every: int, max_frames):
-    """``(frames, positions in the input, name)`` of a folder of images or one video."""
+    """``(frames, expected count, name)`` of a folder of images or one video: ``frames`` is an iterator
+    (one frame in memory at a time), each with ``position`` (its index among all frames of the input)."""
     path = Path(input_path)
     sources = find_sources([path])
     if sources[0].kind == "video":
-        frames = list(iter_frames(sources, every, max_frames))
-        return frames, [f.index for f in frames], path.stem
+        frames = iter_frames(sources, every, max_frames)
+        return ((f, f.index) for f in frames), count_frames(sources, every, max_frames), path.stem
     if not path.is_dir():
         raise ConfigError(f"{path}: one image; odometry needs a folder of frames or a video")
     positions = list(range(0, len(sources), every))[:max_frames]
-    frames = list(iter_frames([sources[i] for i in positions]))
+    frames = iter_frames([sources[i] for i in positions])
     # a KITTI-layout image folder (sequences/04/image_2) is named after its sequence
     name = path.parent.name if path.name.startswith("image_") and path.parent.name else path.name
-    return frames, positions, name
+    return zip(frames, positions), len(positions), name
 
 
 @torch.inference_mode()
-def _relative_poses(vo_net, frames, W: int, H: int, dev, batch_size: int, bar=None) -> np.ndarray:
-    """(N-1, 4, 4) float64 ``T_k->k-1`` of consecutive frames (the pairs of eval-vo)."""
-    out, prev, pairs = [], None, []
+def _relative_poses(vo_net, frames, W: int, H: int, dev, batch_size: int, bar=None) -> tuple[np.ndarray, list]:
+    """``((N-1, 4, 4) float64 T_k->k-1 of consecutive frames, [position of each frame])``: the pairs of
+    eval-vo, reading ``(frame, position)`` one at a time."""
+    out, prev, pairs, positions = [], None, [], []
 
     def flush():
         live = torch.stack([p[0] for p in pairs]).to(dev)
@@ -81,7 +84,8 @@ def _relative_poses(vo_net, frames, W: int, H: int, dev, batch_size: int, bar=No
             bar.update(len(pairs))
         pairs.clear()
 
-    for f in frames:
+    for f, position in frames:
+        positions.append(position)
         x = to_chw(resize_rgb(f.rgb, W, H))
         if prev is not None:
             pairs.append((prev, x))
@@ -90,7 +94,7 @@ def _relative_poses(vo_net, frames, W: int, H: int, dev, batch_size: int, bar=No
         prev = x
     if pairs:
         flush()
-    return np.concatenate(out, 0)
+    return (np.concatenate(out, 0) if out else np.zeros((0, 4, 4))), positions
 
 
 def odometry(ckpt, input_path, out, gt=None, calib=None, device: str = "cpu", batch_size: int = 8, every: int = 1,
@@ -106,18 +110,11 @@ def odometry(ckpt, input_path, out, gt=None, calib=None, device: str = "cpu", ba
     if lengths is not None and (not lengths or any(not (L > 0) for L in lengths)):
         raise ConfigError(f"--lengths={lengths}: expected segment lengths in metres > 0")
     dev = torch_device(device)
-    frames, positions, name = _frames(input_path, every, max_frames)
-    if len(frames) < 2:
-        raise DataError(f"{input_path}: {len(frames)} frame(s); odometry needs at least 2")
+    frames, expected, name = _frames(input_path, every, max_frames)
+    if expected < 2:
+        raise DataError(f"{input_path}: {expected} frame(s); odometry needs at least 2")
     C = calib_camera_offset(calib) if calib is not None else None
-    gt_poses = None
-    if gt is not None:
-        all_gt = read_poses(gt)
-        if len(all_gt) <= positions[-1]:
-            raise DataError(f"{gt}: {len(all_gt)} poses, but the input has frame {positions[-1]} "
-                            f"(one pose per frame of {input_path} expected)")
-        sel = all_gt[positions]
-        gt_poses = np.linalg.inv(sel[0]) @ sel
+    all_gt = read_poses(gt) if gt is not None else None
     trained = load_trained(ckpt, device=dev)
     if trained.vo_net is None:
         raise CheckpointError(f"{ckpt}: the run has no VO network (trained without the temporal loss, "
@@ -127,12 +124,21 @@ def odometry(ckpt, input_path, out, gt=None, calib=None, device: str = "cpu", ba
     if progress:
         from tqdm import tqdm  # lazy: the progress bar only when one is shown
 
-        bar = tqdm(total=len(frames) - 1, desc="odometry", unit="pair", file=sys.stderr, dynamic_ncols=True)
+        bar = tqdm(total=expected - 1, desc="odometry", unit="pair", file=sys.stderr, dynamic_ncols=True)
     try:
-        rel = _relative_poses(trained.vo_net, frames, W, H, dev, batch_size, bar)
+        rel, positions = _relative_poses(trained.vo_net, frames, W, H, dev, batch_size, bar)
     finally:
         if bar is not None:
             bar.close()
+    if len(positions) < 2:
+        raise DataError(f"{input_path}: {len(positions)} readable frame(s); odometry needs at least 2")
+    gt_poses = None
+    if all_gt is not None:
+        if len(all_gt) <= positions[-1]:
+            raise DataError(f"{gt}: {len(all_gt)} poses, but the input has frame {positions[-1]} "
+                            f"(one pose per frame of {input_path} expected)")
+        sel = all_gt[positions]
+        gt_poses = np.linalg.inv(sel[0]) @ sel
     poses = trajectory_from_relative(rel, C)
     result = {"checkpoint": str(ckpt), "input": str(input_path), "network_size": [H, W], "n_frames": len(poses),
               "positions": positions, "camera": "camera 0 of " + str(calib) if calib else "the images' camera",
