@@ -17,6 +17,12 @@ prerequisites:
     steps: descriptor.steps
     output: latest.pt
     into: feature.weights
+# The learnable decoder (its 32-channel map and skip connections at every scale): at the demo's 500
+# iterations the released bilinear decoder, whose fine skip scales start at 0.01 ... 1e-6 with
+# lr multiplier 0.01, still gives a smooth gradient, the learnable one shows the boxes and the road's
+# edge (docs/results.md, make demo). Schedule: the converged suite's step decay (x0.1 at 40 % and 80 %).
+model:
+  decoder: learnable
 data:
   width: 256
   height: 80
@@ -24,10 +30,10 @@ data:
   synthetic:
     frames: 150  # about 150 m per sequence: long enough for KITTI's 100 m segments
 train:
-  steps: 400
+  steps: 500
   batch_size: 4
   schedule: step
-  lr_step: 300
+  lr_step_fraction: 0.4
   log_every: 10
   ckpt_every: 100
   panel_every: 100
