@@ -140,6 +140,8 @@ def staged_dir(out: str | os.PathLike, overwrite: bool = False, owner: str | Non
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+        with contextlib.suppress(OSError):  # the usual permissions (0777 minus the umask), not mkdtemp's 0700
+            os.chmod(stage, 0o777 & ~_umask())
     except OSError as exc:
         raise FeatreconError(f"{out}: cannot write ({exc.strerror or exc})") from exc
     try:

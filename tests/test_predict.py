@@ -20,6 +20,7 @@ from featrecon.inference.camera import Camera, resolve_intrinsics
 from featrecon.inference.depth_files import bar_position, colorize_depth, depth_ticks
 from featrecon.inference.frames import count_frames, find_sources, iter_frames
 from featrecon.inference.pointcloud import depth_to_points, read_ply, write_ply
+from featrecon.io import _umask
 from tiny_checkpoint import tiny_temporal_checkpoint
 
 
@@ -244,3 +245,4 @@ def test_bad_inputs_exit_2_with_one_line_and_nothing_written(trained, tmp_path, 
     assert "holds other files" in _error_line(capsys) and (out / "mine.txt").read_text() == "keep"
     assert main(["predict", "--checkpoint", ckpt, str(images / "000000.png"), "--out", str(out), "--overwrite"]) == 0
     assert not (out / "mine.txt").exists() and (out / "000000_depth.npy").is_file()
+    assert (out.stat().st_mode & 0o777) == (0o777 & ~_umask())  # an ordinary folder, not mkdtemp's 0700
