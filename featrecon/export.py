@@ -49,6 +49,7 @@ from featrecon.io import atomic_write_bytes
 from featrecon.models.depth_net import BilinearDecoder, DepthNet, LearnableDecoder
 from featrecon.models.loading import load_trained
 from featrecon.models.vo_net import VONet
+from featrecon.runtime import torch_device
 
 __all__ = ["DepthExport", "VOExport", "export_model", "FORMATS", "DEFAULT_OPSET", "PARITY_BATCHES",
            "ONNX_INSTALL_HINT", "parity_line"]
@@ -164,20 +165,6 @@ def _check_out(out) -> Path:
     if not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"--out {out}: cannot write in {existing} (permission denied)")
     return out
-
-
-def _check_device(device) -> torch.device:
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError, ValueError):
-        raise ConfigError(f"--device {device!r}: not a device; use cpu, cuda or cuda:N") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"--device {device}: CUDA is not available here; use --device cpu")
-    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
-        raise ConfigError(f"--device {device}: there are {torch.cuda.device_count()} CUDA devices")
-    if dev.type not in ("cpu", "cuda"):
-        raise ConfigError(f"--device {device}: export supports cpu and cuda only")
-    return dev
 
 
 def _check_opset(fmt: str, opset) -> int | None:
@@ -396,7 +383,7 @@ def export_model(ckpt, fmt: str, out, vo: bool = False, device="cpu", opset: int
     t0 = time.perf_counter()
     fmt = _check_format(fmt)
     out = _check_out(out)
-    dev = _check_device(device)
+    dev = torch_device(device, "--device")  # the check every command's --device goes through
     opset = _check_opset(fmt, opset)
     if fmt == "onnx":
         _require("onnx", "--format onnx (torch's ONNX exporter)")

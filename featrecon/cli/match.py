@@ -298,8 +298,6 @@ def run(args) -> int:
     from featrecon.evaluation.matching import QUALITY_KEYS
     from featrecon.evaluation.plots import plot_cost_curves, plot_disparity_maps
 
-    if args.max_disp < 1:
-        raise ConfigError(f"--max-disp: must be >= 1, got {args.max_disp}")
     dataset = bool(args.data_root)
     if dataset and (args.left or args.right or args.disparity or args.depth or args.calib):
         raise ConfigError("--data-root: dataset mode takes no --left/--right/--disparity/--depth/--calib")

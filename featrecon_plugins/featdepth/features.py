@@ -22,7 +22,6 @@ from featrecon.features import FeatureExtractor, untrained_seed
 from featrecon_plugins.featdepth.network import FeatDepthAutoencoder
 
 NAME = "featdepth"
-OPTIONS = ("weights",)
 LAST_CONV = "encoder.6.weight"  # the feature layer of FeatDepthAutoencoder.encoder
 
 
@@ -74,9 +73,8 @@ def untrained_autoencoder(seed: int) -> FeatDepthAutoencoder:
 
 
 def build(options: dict, context) -> FeatDepthFeature:  # noqa: ARG001 - frozen: no context needed
-    unknown = sorted(set(options) - set(OPTIONS))
-    if unknown:
-        raise PluginError(f"feature.{unknown[0]}: unknown option for feature {NAME!r} (options: weights)")
+    """``options``: ``weights`` only (other keys are refused by :func:`featrecon.features.build_feature`,
+    the feature being registered with ``options=NoOptions``)."""
     weights = str(options.get("weights") or "")
     seed = untrained_seed(weights, NAME)
     if seed is not None:

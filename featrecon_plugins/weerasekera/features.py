@@ -32,7 +32,6 @@ from featrecon.errors import CheckpointError, PluginError
 from featrecon.features import untrained_seed
 from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
-OPTIONS = ("weights",)
 def _state_dict(path: str, name: str) -> dict:
     """The descriptor state dict in ``path`` (featrecon checkpoint or bare state dict)."""
     try:
@@ -96,9 +95,7 @@ def untrained_descriptor(seed: int) -> WeerasekeraDescriptor:
 def feature_factory(name: str):
     """``build(options, context)`` of feature ``name`` (one of the hook module's ``PRESETS``)."""
     def build(options: dict, context) -> WeerasekeraDescriptor:  # noqa: ARG001 - frozen: no context needed
-        unknown = sorted(set(options) - set(OPTIONS))
-        if unknown:
-            raise PluginError(f"feature.{unknown[0]}: unknown option for feature {name!r} (options: weights)")
+        # options: weights only; other keys are refused by build_feature (registered with options=NoOptions)
         weights = str(options.get("weights") or "")
         seed = untrained_seed(weights, name)
         if seed is not None:
