@@ -217,6 +217,8 @@ def validate(cfg: Config) -> Config:
                           "decides its rate from validation)")
     if not re.fullmatch(r"cpu|cuda(:\d+)?", cfg.train.device):
         raise ConfigError(f"train.device: expected cpu, cuda or cuda:N, got {cfg.train.device!r}")
+    if not 0 <= cfg.train.val_tail <= 1:
+        raise ConfigError(f"train.val_tail: expected a fraction of train.steps in [0, 1], got {cfg.train.val_tail}")
     if any(not L > 0 for L in cfg.eval.vo_lengths):
         raise ConfigError(f"eval.vo_lengths: segment lengths in metres must be > 0, got {cfg.eval.vo_lengths}")
     if not (cfg.loss.stereo or cfg.loss.temporal):

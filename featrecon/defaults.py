@@ -151,6 +151,10 @@ class TrainConfig:
     ckpt_every: int = positive(500)  # checkpoint interval (steps); a final one is always written
     panel_every: int = non_negative(500)  # PNG panel interval (steps); 0 = off
     val_every: int = non_negative(500)  # validation interval (steps); 0 = off
+    # > 0: also validate every N steps from step val_tail * train.steps on, the points through which the
+    # ablation's convergence rule fits its line over a run's last quarter (0 = off)
+    val_tail_every: int = non_negative(0)
+    val_tail: float = 0.75  # where the tail of val_tail_every starts, a fraction of train.steps in [0, 1]
     val_batches: int = positive(4)  # batches per validation round
     # stop after this many consecutive NaN/Inf steps (checked at log/ckpt/val steps)
     max_bad_steps: int = positive(10)

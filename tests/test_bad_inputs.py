@@ -167,6 +167,8 @@ CASES = [
     ("config-wrong-type", lambda f: ["config", "show", "--set", "train.steps=abc"], lambda f: ["train.steps"]),
     ("config-negative-size", lambda f: ["config", "show", "--set", "data.width=-3"], lambda f: ["data.width"]),
     ("config-zero-batch", lambda f: ["config", "show", "--set", "train.batch_size=0"], lambda f: ["train.batch_size"]),
+    ("config-val-tail-above-1", lambda f: ["config", "show", "--set", "train.val_tail=1.5"],
+     lambda f: ["train.val_tail", "[0, 1]"]),
     ("config-bad-choice", lambda f: ["config", "show", "--set", "model.encoder=resnet7"],
      lambda f: ["model.encoder", "resnet18"]),
     ("config-not-key-value", lambda f: ["config", "show", "--set", "train.steps"], lambda f: ["train.steps"]),

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from featrecon.ablation.budget import total_steps
-from featrecon.ablation.convergence import NO_CURVE, check_series, read_val, run_convergence, series
+from featrecon.ablation.convergence import NO_CURVE, check_series, fit_line, read_val, run_convergence, series
 from featrecon.ablation.planner import run_dir
 from featrecon.ablation.report import curve_band, write_report
 from featrecon.ablation.suite import parse_suite
@@ -20,30 +20,58 @@ PNG = b"\x89PNG\r\n\x1a\n"
 # ------------------------------------------------------------------ the rule on one series
 
 
+def _line(a, b, steps=range(750, 1001, 50)):
+    """Points of the straight line from ``a`` at step 750 to ``b`` at step 1000."""
+    return [(x, a + (b - a) * (x - 750) / 250) for x in steps]
+
+
 def test_a_curve_still_falling_over_the_last_quarter_has_not_converged():
-    ok, why = check_series([(250, 0.55), (500, 0.46), (750, 0.40), (1000, 0.33)], N)
-    assert not ok and why == "still changing: 0.400 -> 0.330 (-21.2 %) over the last quarter"
+    early = [(250, 0.55), (500, 0.46)]  # points before the last quarter do not enter the fit
+    ok, why = check_series(early + _line(0.40, 0.33), N)
+    assert not ok and why == "still changing: fitted 0.400 -> 0.330 (-21.2 %) over the last quarter (6 points)"
 
 
 def test_a_flat_curve_has_converged():
-    flat = [(200, 0.300), (400, 0.302), (600, 0.299), (800, 0.301), (1000, 0.300)]  # noise < 1 %
+    flat = [(600, 0.5), (750, 0.300), (800, 0.302), (850, 0.299), (900, 0.301), (950, 0.298), (1000, 0.300)]
     ok, why = check_series(flat, N)
-    assert ok and why.startswith("0.299 -> 0.300 (+0.3 %)")
+    assert ok and why.endswith("over the last quarter (6 points)")
 
 
-@pytest.mark.parametrize("points", [[], [(1000, 0.3)], [(500, 0.3), (800, 0.3)], [(800, 0.3), (1000, 0.3)]])
+def test_one_noisy_point_does_not_decide():
+    # flat at 0.76 with a +-3 % zig-zag: the two end points alone differ by 6 %, the fitted line by < 1 %
+    noisy = [(750, 0.74), (800, 0.78), (850, 0.74), (900, 0.78), (950, 0.74), (1000, 0.785)]
+    assert abs(noisy[-1][1] - noisy[0][1]) / noisy[-1][1] > 0.05
+    ok, why = check_series(noisy, N)
+    assert ok, why
+    # a steady fall of the same size as the noise is a trend, and is flagged
+    assert not check_series(_line(0.80, 0.74), N)[0]
+
+
+def test_the_fit_is_least_squares():
+    pts = [(750, 1.0), (800, 3.0), (900, 2.0), (1000, 6.0)]
+    slope, intercept = fit_line(pts)
+    ref = np.polyfit([x for x, _ in pts], [y for _, y in pts], 1)
+    assert slope == pytest.approx(ref[0]) and intercept == pytest.approx(ref[1])
+
+
+@pytest.mark.parametrize("points", [[], [(1000, 0.3)], [(500, 0.3), (800, 0.3)],
+                                    [(800, 0.3), (900, 0.3), (1000, 0.3)],  # 3 points in the quarter
+                                    [(750, 0.3), (800, 0.3), (850, 0.3), (900, 0.3)]])  # none at the end
 def test_too_few_validation_points_is_not_converged(points):
     ok, why = check_series(points, N)
     assert not ok and why.startswith("too few validation points")
 
 
-def test_the_boundary_is_exclusive_and_tol_is_an_argument():
-    assert check_series([(750, 0.3), (950, 0.3)], N)[0]  # 0.75 N and 0.95 N themselves count
-    assert not check_series([(750, 21.0), (1000, 20.0)], N)[0]  # exactly 5 % of v_end
-    assert not check_series([(750, 19.0), (1000, 20.0)], N)[0]
-    assert check_series([(750, 20.99), (1000, 20.0)], N)[0]
-    assert not check_series([(750, 5.0), (1000, 4.0)], N, tol=0.25)[0]  # exactly 25 %
-    assert check_series([(750, 5.0), (1000, 4.0)], N, tol=0.3)[0]
+def test_the_boundaries_and_tol():
+    assert check_series([(750, 0.3), (800, 0.3), (900, 0.3), (950, 0.3)], N)[0]  # 0.75 N and 0.95 N count
+    assert not check_series(_line(21.0, 20.0), N)[0]  # exactly 5 % of the end value
+    assert not check_series(_line(19.0, 20.0), N)[0]
+    assert check_series(_line(20.99, 20.0), N)[0]
+    assert not check_series(_line(5.0, 4.0), N, tol=0.2)[0]  # 25 %
+    assert check_series(_line(5.0, 4.0), N, tol=0.3)[0]
+    # the change is over the whole quarter even when the points span less of it
+    ok, why = check_series(_line(21.0, 20.0, steps=range(800, 1001, 50)), N)
+    assert not ok and "fitted 21.000 -> 20.000 (-5.0 %)" in why
 
 
 def _rec(step, abs_rel, t_err=None):
@@ -56,12 +84,12 @@ def _rec(step, abs_rel, t_err=None):
 def test_a_run_converges_iff_every_checked_metric_does(tmp_path):
     assert run_convergence(None, N, "cap50") == (False, NO_CURVE)
     assert run_convergence([], N, "cap50") == (False, NO_CURVE)
-    depth_only = [_rec(500, 0.3), _rec(750, 0.3), _rec(1000, 0.3)]
+    depth_only = [_rec(500, 0.3)] + [_rec(x, 0.3) for x in range(750, 1001, 50)]
     assert run_convergence(depth_only, N, "cap50")[0]
-    vo_falling = [_rec(500, 0.3, 30.0), _rec(750, 0.3, 20.0), _rec(1000, 0.3, 12.0)]
+    vo_falling = [_rec(x, 0.3, t) for x, t in _line(20.0, 12.0)]
     ok, why = run_convergence(vo_falling, N, "cap50")
-    assert not ok and why.startswith("t_err: still changing: 20.000 -> 12.000") and "abs rel" not in why
-    ok, why = run_convergence([_rec(750, 0.3, 12.1), _rec(1000, 0.3, 12.0)], N, "cap50")
+    assert not ok and why.startswith("t_err: still changing: fitted 20.000 -> 12.000") and "abs rel" not in why
+    ok, why = run_convergence([_rec(x, 0.3, t) for x, t in _line(12.1, 12.0)], N, "cap50")
     assert ok and why.startswith("abs rel: ") and "; t_err: " in why
     # read back: a line cut short is skipped, a step validated twice keeps its last record
     path = tmp_path / "val.jsonl"
@@ -106,17 +134,18 @@ def test_report_leaves_out_runs_that_had_not_converged(tmp_path):
                     "temporal": {"init_from": "baseline", "set": ["train.steps=60"]}}}
     s = parse_suite(doc, SUITES / "conv.yaml")
     out = tmp_path / "out"
-    _run(out, "baseline", 0, 40, [0.36, 0.351, 0.350, 0.350], 0.350)
-    _run(out, "baseline", 1, 40, [0.37, 0.361, 0.360, 0.360], 0.360)
-    _run(out, "temporal", 0, 60, [0.301, 0.300, 0.300, 0.300], 0.300, t_err=12.0)
-    _run(out, "temporal", 1, 60, [0.50, 0.45, 0.40, 0.33], 0.330, t_err=12.0)  # still falling
+    # 12 validation points each, 4 of them in the last quarter
+    _run(out, "baseline", 0, 40, [0.36, 0.351] + [0.350] * 10, 0.350)
+    _run(out, "baseline", 1, 40, [0.37, 0.361] + [0.360] * 10, 0.360)
+    _run(out, "temporal", 0, 60, [0.301] + [0.300] * 11, 0.300, t_err=12.0)
+    _run(out, "temporal", 1, 60, [0.50 - 0.17 * i / 11 for i in range(12)], 0.330, t_err=12.0)  # still falling
     files = write_report(s, out)
     assert {Path(f).name for f in files} >= {"report.md", "report.json", "learning_curves.png"}
     rep = json.loads((out / "report.json").read_text())
     flags = {(r, k): e["converged"] for r, v in rep["per_seed"].items() for k, e in v.items()}
     assert flags == {("baseline", "0"): True, ("baseline", "1"): True, ("temporal", "0"): True,
                      ("temporal", "1"): False}
-    assert rep["per_seed"]["temporal"]["1"]["reason"].startswith("abs rel: still changing: 0.400 -> 0.330")
+    assert rep["per_seed"]["temporal"]["1"]["reason"].startswith("abs rel: still changing: fitted 0.376 -> 0.330")
     agg = rep["aggregate"]["temporal"]
     assert agg["n"] == 1 and agg["cap50"]["abs_rel"][0] == pytest.approx(0.300) and list(agg["not_converged"]) == ["1"]
     assert rep["aggregate"]["baseline"]["cap50"]["abs_rel"][0] == pytest.approx(0.355)
@@ -124,9 +153,8 @@ def test_report_leaves_out_runs_that_had_not_converged(tmp_path):
     # x = iterations from random init: the fine-tuned row continues where its starting model ends
     offset = total_steps(s, "baseline")
     assert offset == 40
-    assert [x for x, _ in rep["per_seed"]["temporal"]["0"]["curve"]] == [15 + offset, 30 + offset, 45 + offset,
-                                                                         60 + offset]
-    assert [x for x, _ in rep["per_seed"]["baseline"]["0"]["curve"]] == [10, 20, 30, 40]
+    assert [x for x, _ in rep["per_seed"]["temporal"]["0"]["curve"]] == [5 * i + offset for i in range(1, 13)]
+    assert [x for x, _ in rep["per_seed"]["baseline"]["0"]["curve"]] == [40 * i // 12 for i in range(1, 13)]
     assert rep["per_seed"]["temporal"]["0"]["t_err_curve"][-1] == [100, 12.0]
     png = (out / "learning_curves.png").read_bytes()
     assert png[:8] == PNG and png[12:16] == b"IHDR" and png[-8:-4] == b"IEND"
@@ -135,7 +163,7 @@ def test_report_leaves_out_runs_that_had_not_converged(tmp_path):
     md = (out / "report.md").read_text()
     assert "1 of 4 runs had not converged (rule: a run has converged when" in md
     assert "![learning curves](learning_curves.png)" in md
-    assert "*0.330 not converged*" in md and "yes / no (abs rel: still changing: 0.400 -> 0.330 (-21.2 %))" in md
+    assert "*0.330 not converged*" in md and "yes / no (abs rel: still changing: fitted 0.376 -> 0.330 (-14.0 %) (4 points))" in md
     assert "| Temporal | ours (fixture) | 1 | 1 |" in md and "| Baseline | ours (fixture) | 2 | 0 |" in md
     # no val.jsonl: no validation curve, not converged, its final numbers still shown
     (run_dir(out, "baseline", 1) / "val.jsonl").unlink()
@@ -154,13 +182,13 @@ def test_starting_models_are_shown_but_never_compared(tmp_path):
                     "baseline2": {}}}
     s = parse_suite(doc, SUITES / "conv.yaml")
     out = tmp_path / "out"
-    _run(out, "baseline", 0, 40, [0.2, 0.2, 0.2], 0.20)  # the lowest abs rel, yet never bold
-    _run(out, "temporal", 0, 60, [0.3, 0.3, 0.3], 0.30)
-    _run(out, "baseline2", 0, 100, [0.4, 0.4, 0.4], 0.40)
+    _run(out, "baseline", 0, 40, [0.2] * 12, 0.20)  # the lowest abs rel, yet never bold
+    _run(out, "temporal", 0, 60, [0.3] * 12, 0.30)
+    _run(out, "baseline2", 0, 100, [0.4] * 12, 0.40)
     write_report(s, out)
     md = (out / "report.md").read_text()
     assert "| Baseline (starting model) | ours (this suite) | 1 | 0 | 0.200 |" in md
     assert "| Temporal | ours (this suite) | 1 | 0 | **0.300** |" in md
     rep = json.loads((out / "report.json").read_text())
     assert rep["paired"]["rows"] == {"baseline2": {**rep["paired"]["rows"]["baseline2"], "against": "temporal"}}
-    assert rep["per_seed"]["temporal"]["0"]["curve"][0][0] == 20 + 40
+    assert rep["per_seed"]["temporal"]["0"]["curve"][0][0] == 5 + 40

@@ -122,3 +122,22 @@ def test_every_task_is_seeded_in_torch_numpy_and_random():
     seed_all(8)
     c = (torch.rand(1).item(), float(np.random.rand()), random.random())
     assert a == b and all(x != y for x, y in zip(a, c))
+
+
+def test_validation_runs_every_val_every_steps_and_densely_over_the_tail(tmp_path):
+    # 20 steps, every 10, and every 2 from step 0.75 x 20 = 15 on: 10, 16, 18, 20 (20 is a multiple of both)
+    cfg = load_config(None, BASE + ["train.steps=20", "train.val_every=10", "train.val_tail_every=2",
+                                    "train.val_tail=0.75"])
+    task = build_task(cfg, own_section=False)
+    images = type(task).Images(6, 8)
+    task.datasets = lambda: (images, type(task).Images(2, 8))
+    Run(task, tmp_path / "run", quiet=True).run()
+    steps = [json.loads(x)["step"] for x in (tmp_path / "run" / "val.jsonl").read_text().splitlines()]
+    assert steps == [10, 16, 18, 20]
+    # without a tail: every val_every steps only, and once at the end when the end is not one of them
+    cfg = load_config(None, BASE + ["train.steps=15", "train.val_every=10"])
+    task = build_task(cfg, own_section=False)
+    task.datasets = lambda: (images, type(task).Images(2, 8))
+    Run(task, tmp_path / "run2", quiet=True).run()
+    steps = [json.loads(x)["step"] for x in (tmp_path / "run2" / "val.jsonl").read_text().splitlines()]
+    assert steps == [10, 15]

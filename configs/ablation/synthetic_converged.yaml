@@ -17,7 +17,10 @@
 # * Schedule: the released code's step decay (x0.1), its period 0.4 of each run's own iterations
 #   (train.lr_step_fraction; the code: 80k of 200k), so every run ends at 1e-5 after 1e-3 and 1e-4.
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
-#   sequences for rows with a VO net): the report's learning curves and convergence rule.
+#   sequences for rows with a VO net), and every 10 over each run's last quarter (train.val_tail_every):
+#   the report's learning curves and the points its convergence rule fits a line through (6 per
+#   200-iteration stage, 16 for a 600-iteration run). Cost: a validation round takes 5-8 s at 1 thread,
+#   so the tail adds 4 rounds to each stage and 12 to each 600-iteration run.
 # Wall time and per-step times of a run of this file: docs/results.md.
 # ImageNet Feat. runs only with local weights: --set artifacts.imagenet.path=W.pt
 suite: synthetic_converged
@@ -45,6 +48,7 @@ set:
   - train.log_every=10
   - train.ckpt_every=100
   - train.val_every=50
+  - train.val_tail_every=10
   - train.val_batches=8
   - train.panel_every=0
 rows:

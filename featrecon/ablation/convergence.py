@@ -4,15 +4,19 @@ The rule, for one run and one metric series ``[(step, value), ...]`` of its vali
 counting the run's own iterations and ``N`` its own total steps (``own_steps``): the run has
 *converged* on that metric iff
 
-- there is a validation point at or before step ``0.75 N`` (the last such one is ``v_q``),
-- the run's last point ``v_end`` lies at its end (step ``>= 0.95 N``), and
-- ``|v_end - v_q| / |v_end| < tol`` (``tol = 0.05`` by default),
+- at least ``MIN_POINTS`` validation points lie in its last quarter (steps ``>= 0.75 N``) and the
+  last of them at its end (step ``>= 0.95 N``), and
+- the least-squares line through those points changes by less than ``tol`` of its end value over
+  the quarter: ``|slope * N / 4| / |fit(step_end)| < tol`` (``tol = 0.05`` by default),
 
-else it has not ("too few validation points", or "still changing: v_q -> v_end (change in %
-of v_end) over the last quarter"). The metrics checked are abs rel at the first cap of
-``eval.caps`` and, for a run whose validation has VO records (``"vo"``), VO t_err; a run has
-converged iff every checked metric has. A run without ``val.jsonl`` (or with no record in it)
-has no validation curve and counts as not converged.
+else it has not ("too few validation points", or "still changing: fit(0.75 N) -> fit(end)
+(change in % of the end value) over the last quarter"). A fitted line, not two points: at the
+final learning rate of a short run a single validation point of the bilinear decoder moves by
+about +-3 % between rounds 10 iterations apart (docs/results.md), so two points judge that noise
+rather than a trend. ``train.val_tail_every`` gives a run the validation points of its last quarter.
+The metrics checked are abs rel at the first cap of ``eval.caps`` and, for a run whose validation
+has VO records (``"vo"``), VO t_err; a run has converged iff every checked metric has. A run
+without ``val.jsonl`` (or with no record in it) has no validation curve and counts as not converged.
 """
 from __future__ import annotations
 
@@ -20,22 +24,24 @@ import json
 import math
 from pathlib import Path
 
-__all__ = ["TOL", "QUARTER", "END", "NO_CURVE", "rule_text", "read_val", "series", "check_series",
-           "run_convergence"]
+__all__ = ["TOL", "QUARTER", "END", "MIN_POINTS", "NO_CURVE", "rule_text", "read_val", "series",
+           "fit_line", "check_series", "run_convergence"]
 
 TOL = 0.05  # default relative change over the last quarter below which a metric has converged
-QUARTER = 0.75  # v_q: the last validation point at or before QUARTER * N
-END = 0.95  # v_end: the last validation point, at or after END * N
+QUARTER = 0.75  # the last quarter: validation points at steps >= QUARTER * N
+END = 0.95  # the last validation point lies at or after END * N
+MIN_POINTS = 4  # validation points the last quarter needs for a fitted line
 NO_CURVE = "no validation curve"
 
 
 def rule_text(cap: str, tol: float = TOL) -> str:
     """The rule in one sentence, for the report (``cap``: the first cap of ``eval.caps``)."""
     return (f"a run has converged when, for abs rel ({cap}) of its held-out validation and, for a run with a VO "
-            f"net, VO t_err, its last validation point v_end (at step >= {END:g} N, N = the run's own "
-            f"iterations) differs from its last point v_q at or before step {QUARTER:g} N by less than "
-            f"{100 * tol:g} % of v_end (|v_end - v_q| / |v_end| < {tol:g}); a run without val.jsonl has "
-            f"{NO_CURVE} and counts as not converged")
+            f"net, VO t_err, the least-squares line through its validation points of the last quarter (steps "
+            f">= {QUARTER:g} N, N = the run's own iterations; at least {MIN_POINTS}, the last at step >= {END:g} N) "
+            f"changes by less than {100 * tol:g} % of its end value over that quarter "
+            f"(|slope x N/4| / |fit(end)| < {tol:g}); a run without val.jsonl has {NO_CURVE} and counts as "
+            f"not converged")
 
 
 def read_val(path) -> list[dict] | None:
@@ -75,22 +81,37 @@ def series(records: list[dict], metric: str = "abs_rel", cap: str = "cap50") -> 
     return sorted(by_step.items())
 
 
+def fit_line(points) -> tuple[float, float]:
+    """Least-squares line through ``[(step, value), ...]`` (two or more distinct steps) ->
+    ``(slope, intercept)``."""
+    n = len(points)
+    mx = sum(x for x, _ in points) / n
+    my = sum(y for _, y in points) / n
+    sxx = sum((x - mx) ** 2 for x, _ in points)
+    slope = sum((x - mx) * (y - my) for x, y in points) / sxx
+    return slope, my - slope * mx
+
+
 def check_series(points, n_steps: int, tol: float = TOL) -> tuple[bool, str]:
     """The rule on one series ``[(step, value), ...]`` of a run with ``n_steps`` own iterations ->
-    ``(converged, reason)``; the reason gives ``v_q -> v_end`` and their change in % of ``v_end``,
-    or why the curve is too short to tell."""
+    ``(converged, reason)``; the reason gives the fitted values at ``0.75 N`` and at the last
+    point and their change in % of the end value, or why the curve is too short to tell."""
     pts = sorted(points)
     if not pts or not n_steps or n_steps <= 0:
         return False, "too few validation points"
-    before = [p for p in pts if p[0] <= QUARTER * n_steps]
-    if not before:
-        return False, f"too few validation points (none at step <= {math.floor(QUARTER * n_steps)})"
-    end = pts[-1]
-    if end[0] < END * n_steps:
-        return False, f"too few validation points (the last at step {end[0]}, before {END:g} x {n_steps})"
-    vq, ve = before[-1][1], end[1]
-    change = (ve - vq) / abs(ve) if ve != 0 else (0.0 if vq == ve else math.copysign(math.inf, ve - vq))
-    text = f"{vq:.3f} -> {ve:.3f} ({100 * change:+.1f} %) over the last quarter"
+    tail = [p for p in pts if p[0] >= QUARTER * n_steps]
+    if len(tail) < MIN_POINTS:
+        return False, (f"too few validation points ({len(tail)} at step >= {math.ceil(QUARTER * n_steps)}, "
+                       f"{MIN_POINTS} needed)")
+    end = tail[-1][0]
+    if end < END * n_steps:
+        return False, f"too few validation points (the last at step {end}, before {END:g} x {n_steps})"
+    slope, intercept = fit_line(tail)
+    start_step = QUARTER * n_steps
+    v0, ve = slope * start_step + intercept, slope * end + intercept
+    delta = slope * (n_steps - start_step)
+    change = delta / abs(ve) if ve != 0 else (0.0 if delta == 0 else math.copysign(math.inf, delta))
+    text = f"fitted {v0:.3f} -> {ve:.3f} ({100 * change:+.1f} %) over the last quarter ({len(tail)} points)"
     if abs(change) < tol:
         return True, text
     return False, "still changing: " + text

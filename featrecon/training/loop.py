@@ -35,7 +35,7 @@ from featrecon.training.run_dir import json_safe, prepare_run_dir
 from featrecon.training.run_info import write_run_info
 
 __all__ = ["guard_run_dir", "start_run", "StopSignals", "progress_bar", "JsonlLog", "append_jsonl", "BadSteps",
-           "Throughput", "every", "is_log_step", "is_ckpt_step", "BufferSnapshot"]
+           "Throughput", "every", "is_log_step", "is_ckpt_step", "is_val_step", "BufferSnapshot"]
 
 
 # ------------------------------------------------------------------ run directory
@@ -186,6 +186,16 @@ def every(step: int, n: int) -> bool:
 def is_log_step(step: int, log_every: int, total: int) -> bool:
     """Log every ``log_every`` steps and at the last step."""
     return step % log_every == 0 or step == total
+
+
+def is_val_step(step: int, t) -> bool:
+    """Validate at step ``step`` of train config ``t``: every ``t.val_every`` steps and, when
+    ``t.val_tail_every`` > 0, also every ``t.val_tail_every`` steps from ``t.val_tail * t.steps`` on
+    (the points the ablation's convergence rule fits over a run's last quarter)."""
+    if not t.val_every:
+        return False
+    tail = bool(t.val_tail_every) and step >= t.val_tail * t.steps and step % t.val_tail_every == 0
+    return tail or step % t.val_every == 0
 
 
 def is_ckpt_step(step: int, ckpt_every: int, total: int) -> bool:

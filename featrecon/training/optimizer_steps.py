@@ -19,7 +19,7 @@ import torch
 
 from featrecon.checkpoint import LATEST
 from featrecon.errors import FeatreconError
-from featrecon.training.loop import BufferSnapshot, every
+from featrecon.training.loop import BufferSnapshot, is_val_step
 
 __all__ = ["NumericalFault", "OptimizerSteps"]
 
@@ -54,7 +54,7 @@ class OptimizerSteps:
         """Steps at which the host reads the device: logging, checkpoint, validation, the last."""
         t = self.t
         return (self.step % t.log_every == 0 or self.step % t.ckpt_every == 0 or self.step >= t.steps
-                or every(self.step, t.val_every))
+                or is_val_step(self.step, t))
 
     def _apply_step_sync_free(self, total: torch.Tensor) -> torch.Tensor:
         """Backward + fused Adam step that the device skips when the loss or gradient is not finite.

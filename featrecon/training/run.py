@@ -41,7 +41,7 @@ from featrecon.io import atomic_write_text
 from featrecon.runtime import flush_denormals
 from featrecon.training import distributed as dist_utils
 from featrecon.training.loop import (BadSteps, BufferSnapshot, JsonlLog, StopSignals, Throughput, append_jsonl, every,
-                                     guard_run_dir, is_ckpt_step, is_log_step, progress_bar, start_run)
+                                     guard_run_dir, is_ckpt_step, is_log_step, is_val_step, progress_bar, start_run)
 from featrecon.training.nonfinite_counters import NonFiniteCounters
 from featrecon.training.optimizer_steps import NumericalFault, OptimizerSteps
 from featrecon.training.panels import write_png
@@ -308,7 +308,7 @@ class Run(OptimizerSteps):
                     bar.update(1)
                 if self.is_main and every(self.step, t.panel_every):
                     self._write_panel(batch, out)
-                if self.val_ds is not None and every(self.step, t.val_every):
+                if self.val_ds is not None and is_val_step(self.step, t):
                     self._validate()
                 if is_ckpt_step(self.step, t.ckpt_every, t.steps):
                     self.save()
@@ -326,7 +326,7 @@ class Run(OptimizerSteps):
             raise NumericalFault(f"all {self.step} steps had a non-finite {self.task.WHAT} or gradient, so nothing "
                                  f"was trained; {self._last_checkpoint()}")
         interrupted = self.stop.signum is not None and self.step < t.steps
-        if self.val_ds is not None and not interrupted and self.step % t.val_every != 0:
+        if self.val_ds is not None and not interrupted and not is_val_step(self.step, t):
             self._validate()
         return self._finish(self.save(), interrupted)
 
