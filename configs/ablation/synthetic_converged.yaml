@@ -14,8 +14,12 @@
 #   control of "more training"), Baseline-Temporal-Temporal (Temporal), Baseline-Baseline-Feature
 #   (NYUv2 / KITTI Feat.), Baseline-Temporal-Full (Full-NYUv2); the learnable rows likewise.
 #   Baseline itself trains the whole budget in one run.
-# * Schedule: the released code's step decay (x0.1), its period 0.4 of each run's own iterations
-#   (train.lr_step_fraction; the code: 80k of 200k), so every run ends at 1e-5 after 1e-3 and 1e-4.
+# * Schedule: the released code's step decay (x0.1), its period 0.375 of each run's own iterations
+#   (train.lr_step_fraction; the code: 80k of 200k, 0.4), so every run ends at 1e-5 after 1e-3 and 1e-4
+#   and its final rate spans exactly the last quarter, the window of the convergence rule. Measured
+#   (2026-12-23, stage 2 of Temporal2, seeds 0 / 1, validated every 10 iterations): with 0.4 the last
+#   quarter's first point lies inside the 1e-4 phase, where VO t_err jumps by up to 7 points in 10
+#   iterations (34.9 -> 28.8, 31.8 -> 24.6), and that one point decided the fitted trend.
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
 #   sequences for rows with a VO net), and every 10 over each run's last quarter (train.val_tail_every):
 #   the report's learning curves and the points its convergence rule fits a line through (6 per
@@ -44,7 +48,7 @@ set:
   - model.encoder=resnet50_1by2
   - train.batch_size=4
   - train.schedule=step
-  - train.lr_step_fraction=0.4
+  - train.lr_step_fraction=0.375
   - train.log_every=10
   - train.ckpt_every=100
   - train.val_every=50
