@@ -141,3 +141,21 @@ def test_validation_runs_every_val_every_steps_and_densely_over_the_tail(tmp_pat
     Run(task, tmp_path / "run2", quiet=True).run()
     steps = [json.loads(x)["step"] for x in (tmp_path / "run2" / "val.jsonl").read_text().splitlines()]
     assert steps == [10, 15]
+
+
+def test_tail_validation_is_measurement_only_under_the_plateau_schedule(tmp_path):
+    # patience 0: every round without improvement decays the rate, so rounds that counted would show
+    def train(name, extra):
+        cfg = load_config(None, [b for b in BASE if not b.startswith("train.schedule")] + [
+            "train.steps=20", "train.val_every=10", "train.schedule=plateau", "train.plateau_patience=0",
+            "train.seed=3"] + extra)
+        task = build_task(cfg, own_section=False)
+        task.datasets = lambda: (type(task).Images(6, 8), type(task).Images(2, 8))
+        run = Run(task, tmp_path / name, quiet=True)
+        run.run()
+        return [p.detach().clone() for p in run.system.parameters()], run.optimizer.param_groups[0]["lr"]
+
+    plain, lr_plain = train("plain", [])
+    tail, lr_tail = train("tail", ["train.val_tail_every=1", "train.val_tail=0.5"])
+    assert len((tmp_path / "tail" / "val.jsonl").read_text().splitlines()) == 11  # steps 10..20
+    assert lr_tail == lr_plain and all(torch.equal(a, b) for a, b in zip(plain, tail))

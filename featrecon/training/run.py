@@ -309,7 +309,7 @@ class Run(OptimizerSteps):
                 if self.is_main and every(self.step, t.panel_every):
                     self._write_panel(batch, out)
                 if self.val_ds is not None and is_val_step(self.step, t):
-                    self._validate()
+                    self._validate(plateau=every(self.step, t.val_every))  # tail-only rounds: measurement only
                 if is_ckpt_step(self.step, t.ckpt_every, t.steps):
                     self.save()
                 # under DDP asking the other ranks costs a sync: sync-free runs ask at check steps only
@@ -385,7 +385,9 @@ class Run(OptimizerSteps):
         self.step += 1
         self.samples += self.t.batch_size * self.world
 
-    def _validate(self) -> None:
+    def _validate(self, plateau: bool = True) -> None:
+        """One validation round: ``val.jsonl``, TensorBoard, and (``plateau``) a step of the plateau
+        schedule, which the extra rounds of ``train.val_tail_every`` do not take."""
         was = self.system.training
         res = self.task.validate(self, self.val_ds)
         self.system.train(was)
@@ -395,7 +397,8 @@ class Run(OptimizerSteps):
         if self.step == 0:
             self.metrics["val_initial"] = res
         self.metrics["val"] = res
-        if isinstance(self.scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau) and res.get("loss") is not None:
+        if (plateau and isinstance(self.scheduler, torch.optim.lr_scheduler.ReduceLROnPlateau)
+                and res.get("loss") is not None):
             self.scheduler.step(res["loss"])
         if self.is_main:
             append_jsonl(self.out / "val.jsonl", res, default=float)
