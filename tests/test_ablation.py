@@ -266,9 +266,9 @@ def _fake_run(out, row, seed, base, vo=None):
     (d / "eval_depth").mkdir(parents=True)
     (d / "summary.json").write_text(json.dumps({"finished": True}))
     (d / "metrics.jsonl").write_text('{"step": 1}\n')
-    n = 200000  # train.steps of configs/rows/*.yaml: a flat validation curve to the run's end (converged)
+    n = 200000  # train.steps of configs/rows/*.yaml: a flat curve to the run's end, 4 points in its last quarter
     (d / "val.jsonl").write_text("".join(json.dumps({"step": k, "depth": {"cap50": {"abs_rel": base}}}) + "\n"
-                                         for k in (n // 2, n)))
+                                         for k in (n // 2, 3 * n // 4, 7 * n // 8, 15 * n // 16, n)))
     (d / "eval_depth" / "metrics.json").write_text(json.dumps(
         {cap: {m: base + i * 0.01 + (0.5 if cap == "cap80" else 0.0) for i, m in enumerate(METRICS)}
          for cap in ("cap50", "cap80")}))
