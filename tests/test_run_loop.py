@@ -19,10 +19,12 @@ BASE = ["data.num_workers=0", "train.log_every=1", "train.val_every=0", "train.p
         "train.ckpt_every=1000", "train.batch_size=2", "train.lr=0.01", "train.schedule=none"]
 
 
-def _task(cfg, nan_at=(), n=6):
+def _task(cfg, nan_at=(), n=6, held_out=0):
+    """The toy task on ``n`` training images (``nan_at``: NaN ones) and ``held_out`` validation images."""
     task = build_task(cfg, own_section=False)
     images = type(task).Images(n, 8, nan_at)
-    task.datasets = lambda: (images, None)
+    val = type(task).Images(held_out, 8) if held_out else None
+    task.datasets = lambda: (images, val)
     return task
 
 
@@ -128,17 +130,12 @@ def test_validation_runs_every_val_every_steps_and_densely_over_the_tail(tmp_pat
     # 20 steps, every 10, and every 2 from step 0.75 x 20 = 15 on: 10, 16, 18, 20 (20 is a multiple of both)
     cfg = load_config(None, BASE + ["train.steps=20", "train.val_every=10", "train.val_tail_every=2",
                                     "train.val_tail=0.75"])
-    task = build_task(cfg, own_section=False)
-    images = type(task).Images(6, 8)
-    task.datasets = lambda: (images, type(task).Images(2, 8))
-    Run(task, tmp_path / "run", quiet=True).run()
+    Run(_task(cfg, held_out=2), tmp_path / "run", quiet=True).run()
     steps = [json.loads(x)["step"] for x in (tmp_path / "run" / "val.jsonl").read_text().splitlines()]
     assert steps == [10, 16, 18, 20]
     # without a tail: every val_every steps only, and once at the end when the end is not one of them
     cfg = load_config(None, BASE + ["train.steps=15", "train.val_every=10"])
-    task = build_task(cfg, own_section=False)
-    task.datasets = lambda: (images, type(task).Images(2, 8))
-    Run(task, tmp_path / "run2", quiet=True).run()
+    Run(_task(cfg, held_out=2), tmp_path / "run2", quiet=True).run()
     steps = [json.loads(x)["step"] for x in (tmp_path / "run2" / "val.jsonl").read_text().splitlines()]
     assert steps == [10, 15]
 
@@ -149,9 +146,7 @@ def test_tail_validation_is_measurement_only_under_the_plateau_schedule(tmp_path
         cfg = load_config(None, [b for b in BASE if not b.startswith("train.schedule")] + [
             "train.steps=20", "train.val_every=10", "train.schedule=plateau", "train.plateau_patience=0",
             "train.seed=3"] + extra)
-        task = build_task(cfg, own_section=False)
-        task.datasets = lambda: (type(task).Images(6, 8), type(task).Images(2, 8))
-        run = Run(task, tmp_path / name, quiet=True)
+        run = Run(_task(cfg, held_out=2), tmp_path / name, quiet=True)
         run.run()
         return [p.detach().clone() for p in run.system.parameters()], run.optimizer.param_groups[0]["lr"]
 
