@@ -157,6 +157,22 @@ def test_vonet_conv_map_matches_pool_grid_at_kitti_size():
     assert net.fc1.in_features == 256 * 3 * 10
 
 
+def test_vonet_fc1_alive_counts_units_active_on_any_pair():
+    """The training-mode share of live fc1 units against a hook on fc1's pre-activations."""
+    net = VONet().train()
+    pre = []
+    net.fc1.register_forward_hook(lambda m, i, o: pre.append(o.detach()))
+    live, ref = torch.rand(3, 3, 64, 128), torch.rand(3, 3, 64, 128)
+    share = net(live, ref)["fc1_alive"]
+    expected = (pre[-1] > 0).any(0).float().mean()
+    assert 0.0 < float(expected) < 1.0 and torch.equal(share, expected)
+    with torch.no_grad():
+        net.fc1.bias[:256] = -1e6  # half the units below 0 on every input
+        net.fc1.bias[256:] = 1e6  # the other half active on every input
+    assert float(net(live, ref)["fc1_alive"]) == 0.5
+    assert "fc1_alive" not in net.eval()(live, ref)  # inference outputs pose_vec and T only
+
+
 def _perturbed_vonets(**kwargs):
     nets = {c: VONet(pose_convention=c, **kwargs) for c in ("se3", "caffe", "rt")}
     torch.nn.init.normal_(nets["se3"].fc3.weight, std=0.05)

@@ -280,6 +280,8 @@ def test_health_on_a_case_with_known_answers():
     assert h["health/vo_rot_deg"] == 0.0 and h["health/vo_trans_m"] == 0.0
     assert h["health/gt_rot_deg"] == pytest.approx(5.0, abs=1e-3) and h["health/gt_trans_m"] == pytest.approx(0.5)
     assert h["health/depth_grad_norm"] == pytest.approx(float(system.depth_net.w.grad.abs()))
+    assert h["health/vo_fc1_alive"] == pytest.approx(float(out["vo_fc1_alive"]))
+    assert 0.0 < h["health/vo_fc1_alive"] <= 1.0
     assert rotation_angle_deg(torch.eye(4)[None]).item() == 0.0
 
 

@@ -8,6 +8,10 @@ mean-subtracted BGR in 0..255; ``"imagenet"``: the ImageNet mean/std, as :class:
 * ``"T"``: ``(B, 4, 4)`` = ``pose_vec_to_mat(pose_vec, pose_convention)``, the transform
   T_ref_to_live = T_{t+1 -> t}: it maps points of the reference camera (t+1) into the
   live camera (t).
+* ``"fc1_alive"`` (training mode only): scalar, the share of the first FC layer's 512 units
+  active (> 0) on at least one pair of the batch. Every input of fc1 is a ReLU output, so all
+  weights of a unit get a gradient of one sign and Adam moves them together: units die early
+  in training (docs/results.md, "What the VO learns").
 
 Architecture (paper / released Caffe): input ``concat([live, ref])`` (6 ch); convs 16 k7,
 32 k5, 64 k3, 128 k3, 256 k3, 256 k3, all stride 2 with padding k//2, each + ReLU, no BN;
@@ -122,6 +126,10 @@ class VONet(nn.Module):
     def forward(self, live: torch.Tensor, ref: torch.Tensor) -> dict:
         x = self.convs(self.normalize(torch.cat([live, ref], 1)))
         x = F.adaptive_avg_pool2d(x, self.pool_size).flatten(1)
-        x = F.relu(self.fc2(F.relu(self.fc1(x))))
+        h1 = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(h1))
         vec = self.fc3(x) * self.output_scale.to(x.dtype)
-        return {"pose_vec": vec, "T": pose_vec_to_mat(vec, self.pose_convention)}
+        out = {"pose_vec": vec, "T": pose_vec_to_mat(vec, self.pose_convention)}
+        if self.training:  # read by the training health; a unit at 0 on every input passes no gradient
+            out["fc1_alive"] = (h1.detach() > 0).any(0).float().mean()
+        return out

@@ -16,6 +16,8 @@ key                         meaning
 ``health/gt_rot_deg``,      the same for the ground-truth motion, when the batch has ``pose_gt``
 ``health/gt_trans_m``
 ``health/depth_grad_norm``  L2 norm of the depth net's gradient of this step
+``health/vo_fc1_alive``     share of the VO net's fc1 units active on at least one pair of the
+                            batch (a unit at 0 on every input is dead; 0.8 at initialisation)
 ==========================  ================================================================
 
 :class:`CollapseMonitor` turns these into one verdict: a run looks collapsed when, at
@@ -47,7 +49,7 @@ def training_health(batch: dict, out: dict, depth_net: torch.nn.Module | None = 
 
     batch: the training batch (``pose_gt`` (B, 4, 4) optional); out: the system's outputs
     (``inv_depth`` (B, 1, H, W), ``valid_<view>`` (B, 1, H, W) bool, ``T_temporal`` (B, 4, 4)
-    optional); depth_net: read for ``gradient_everywhere`` and its parameters' ``.grad`` (skipped
+    and ``vo_fc1_alive`` () optional); depth_net: read for ``gradient_everywhere`` and its parameters' ``.grad`` (skipped
     when None).
     One host read for all values.
     """
@@ -68,6 +70,8 @@ def training_health(batch: dict, out: dict, depth_net: torch.nn.Module | None = 
             G = batch["pose_gt"].float()
             vals["health/gt_rot_deg"] = rotation_angle_deg(G).mean()
             vals["health/gt_trans_m"] = G[:, :3, 3].norm(dim=1).mean()
+    if "vo_fc1_alive" in out:
+        vals["health/vo_fc1_alive"] = out["vo_fc1_alive"].detach().float()
     if depth_net is not None:
         grads = [p.grad.detach().float().norm() for p in depth_net.parameters() if p.grad is not None]
         if grads:

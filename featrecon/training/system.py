@@ -83,8 +83,10 @@ class DepthVOSystem(nn.Module):
         if self.stereo:
             live_views.append(("stereo", batch["live_stereo"], batch["T_ref_to_stereo"], batch["K_stereo"]))
         if self.temporal:
-            T_t = self.vo_net(batch["live_temporal"], ref)["T"]
-            out["T_temporal"] = T_t
+            vo = self.vo_net(batch["live_temporal"], ref)
+            T_t = out["T_temporal"] = vo["T"]
+            if "fc1_alive" in vo:
+                out["vo_fc1_alive"] = vo["fc1_alive"]
             live_views.append(("temporal", batch["live_temporal"], T_t, K))
 
         views = []
