@@ -53,6 +53,18 @@ def test_parameter_groups_carry_the_released_code_multipliers():
     assert len(plain) == 1 and plain[0]["lr"] == 1e-3 and plain[0]["weight_decay"] == 1e-4
 
 
+def test_vo_fc_lr_mult_scales_fc1_and_fc2_only():
+    cfg = load_config("configs/rows/temporal.yaml", ["model.vo_fc_lr_mult=0.01", "model.encoder=resnet18"])
+    _, vo_net = build_networks(cfg)
+    groups = param_groups(vo_net, 1e-3, 1e-4, bias_lr_mult=2.0)
+    lr = lambda p: _group_of(groups, p)["lr"]  # noqa: E731
+    for fc in (vo_net.fc1, vo_net.fc2):
+        assert lr(fc.weight) == pytest.approx(1e-5) and lr(fc.bias) == pytest.approx(2e-5)
+        assert _group_of(groups, fc.weight)["weight_decay"] == pytest.approx(1e-4)
+        assert _group_of(groups, fc.bias)["weight_decay"] == 0.0
+    assert lr(vo_net.convs[0].weight) == pytest.approx(1e-3) and lr(vo_net.fc3.weight) == pytest.approx(1e-4)
+
+
 def test_trainer_adam_uses_the_groups(tmp_path):
     cfg = load_config("configs/rows/temporal.yaml", ["train.lr=1e-3", "model.encoder=resnet18"])
     tr = Trainer(cfg, tmp_path, quiet=True)

@@ -85,12 +85,13 @@ class VONet(nn.Module):
         pool_size: (h, w) grid the last conv map is average-pooled to before the FCs.
         init: ``"caffe"`` (xavier, released code) or ``"kaiming"``.
         input_norm: ``"caffe"`` (BGR 0..255 minus the mean, released code) or ``"imagenet"``.
+        fc_lr_mult: ``lr_mult`` of fc1 / fc2 weights (biases 2x this, no weight decay); 1 = the code.
     """
 
     POSE_LR_MULT = (0.1, 0.2)  # temporal_pose_0: weights, bias
 
     def __init__(self, pose_convention: str = "se3", output_scale=1.0, pool_size=(3, 10),
-                 init: str = "caffe", input_norm: str = "imagenet") -> None:
+                 init: str = "caffe", input_norm: str = "imagenet", fc_lr_mult: float = 1.0) -> None:
         super().__init__()
         if pose_convention not in ("se3", "caffe", "rt"):
             raise ValueError(f"pose_convention must be 'se3', 'caffe' or 'rt', got {pose_convention!r}")
@@ -121,6 +122,9 @@ class VONet(nn.Module):
         nn.init.zeros_(self.fc3.weight)
         nn.init.zeros_(self.fc3.bias)
         declare_lr_mult(self.fc3, weight=self.POSE_LR_MULT[0], bias=(self.POSE_LR_MULT[1], 0.0))
+        if fc_lr_mult != 1.0:
+            for fc in (self.fc1, self.fc2):
+                declare_lr_mult(fc, weight=float(fc_lr_mult), bias=(2.0 * float(fc_lr_mult), 0.0))
         self.register_buffer("output_scale", _scale_vector(output_scale), persistent=False)
 
     def forward(self, live: torch.Tensor, ref: torch.Tensor) -> dict:
