@@ -20,9 +20,16 @@ prerequisites:
 # The learnable decoder (its 32-channel map and skip connections at every scale): at the demo's 500
 # iterations the released bilinear decoder, whose fine skip scales start at 0.01 ... 1e-6 with
 # lr multiplier 0.01, still gives a smooth gradient, the learnable one shows the boxes and the road's
-# edge (docs/results.md, make demo). Schedule: the converged suite's step decay (x0.1 at 40 % and 80 %).
+# edge (docs/results.md, make demo). Schedule: the released code's step decay (x0.1 at 40 % and 80 %,
+# its 80k of 200k; the converged suite's period is 0.375). Validation and panels at 250 and 500 only.
+# VO input: the released code's (BGR in 0..255 minus its mean). Measured on the demo's data
+# (2026-12-23): with the ImageNet-normalised input (one run) the VO predicted an almost constant
+# yaw on the held-out sequences (spread 0.008-0.016 degrees against the truth's 0.34-0.49; slope
+# of estimate on truth 0.00-0.02); with the code's input (two runs) it follows part of the turns
+# (spread 0.21-0.28 degrees, slope 0.21-0.37). docs/results.md, make demo.
 model:
   decoder: learnable
+  vo_input: caffe
 data:
   width: 256
   height: 80
@@ -36,8 +43,8 @@ train:
   lr_step_fraction: 0.4
   log_every: 10
   ckpt_every: 100
-  panel_every: 100
-  val_every: 100
+  panel_every: 250
+  val_every: 250
   val_batches: 4
 descriptor:
   steps: 200
