@@ -17,7 +17,7 @@ key                         meaning
 ``health/gt_trans_m``
 ``health/depth_grad_norm``  L2 norm of the depth net's gradient of this step
 ``health/vo_fc1_alive``     share of the VO net's fc1 units active on at least one pair of the
-                            batch (a unit at 0 on every input is dead; 0.8 at initialisation)
+                            batch (a unit at 0 on every input is dead; about 0.8 at initialisation)
 ==========================  ================================================================
 
 :class:`CollapseMonitor` turns these into one verdict: a run looks collapsed when, at
@@ -49,8 +49,8 @@ def training_health(batch: dict, out: dict, depth_net: torch.nn.Module | None = 
 
     batch: the training batch (``pose_gt`` (B, 4, 4) optional); out: the system's outputs
     (``inv_depth`` (B, 1, H, W), ``valid_<view>`` (B, 1, H, W) bool, ``T_temporal`` (B, 4, 4)
-    and ``vo_fc1_alive`` () optional); depth_net: read for ``gradient_everywhere`` and its parameters' ``.grad`` (skipped
-    when None).
+    and ``vo_fc1_alive`` () optional); depth_net: read for ``gradient_everywhere`` and its
+    parameters' ``.grad`` (skipped when None).
     One host read for all values.
     """
     inv = out["inv_depth"].detach().float()
