@@ -9,7 +9,7 @@ docs/results.md ("What the VO learns").
       trains featrecon's VONet from random init on the ground-truth relative poses of a
       synthetic (KITTI odometry layout) dataset, batch 4, Adam 1e-3 on the suite's step
       schedule (x0.1 at 0.375 and 0.75 of STEPS), pose layer at lr_mult 0.1 / 0.2 as in
-      training, loss = 10 |R - R_gt|_1 + |t - t_gt|_1; prints the yaw slope on held-out and
+      training (the other biases at the weights' rate, not the code's 2x), loss = 10 |R - R_gt|_1 + |t - t_gt|_1; prints the yaw slope on held-out and
       training pairs five times, and the share of fc1 units alive (also after steps 1, 2, 5, 10
       and 20). Variants: --warmup N (linear learning-rate warm-up over N steps), --lr-scale F
       (every layer's rate x F), --fc-lr-scale F (fc1 and fc2 only). 1 torch thread, seed 0.
@@ -34,10 +34,14 @@ def read_poses(path) -> np.ndarray:
     return T
 
 
+def yaw_deg(T: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) or (N, 3, 3) rotations -> (N,) angle about the camera's y axis (degrees)."""
+    return np.degrees(np.arctan2(T[:, 0, 2], T[:, 2, 2]))
+
+
 def frame_yaw(T_world_cam: np.ndarray) -> np.ndarray:
     """(N, 4, 4) camera poses -> (N - 1,) yaw of each step (degrees)."""
-    rel = np.linalg.inv(T_world_cam[:-1]) @ T_world_cam[1:]
-    return np.degrees(np.arctan2(rel[:, 0, 2], rel[:, 2, 2]))
+    return yaw_deg(np.linalg.inv(T_world_cam[:-1]) @ T_world_cam[1:])
 
 
 def yaw_fit(gt_deg: np.ndarray, est_deg: np.ndarray) -> dict:
@@ -53,14 +57,6 @@ def cmd_yaw(a) -> None:
               f"{f['est_std']:.3f} deg | slope {f['slope']:+.2f} corr {f['corr']:+.2f}")
 
 
-def hidden(net, live, ref) -> dict:
-    """VONet's post-ReLU activations: last conv (B, C, h, w), fc1 and fc2 (B, 512)."""
-    import torch.nn.functional as F
-    x = net.convs(net.normalize(torch.cat([live, ref], 1)))
-    h1 = F.relu(net.fc1(F.adaptive_avg_pool2d(x, net.pool_size).flatten(1)))
-    return {"conv6": x, "fc1": h1, "fc2": F.relu(net.fc2(h1))}
-
-
 def alive_shares(net, ds, n: int = 128) -> dict:
     """Share of units active on at least one of the first ``n`` pairs of ``ds``."""
     acts = {}
@@ -68,7 +64,7 @@ def alive_shares(net, ds, n: int = 128) -> dict:
     with torch.no_grad():
         for i in range(0, min(n, len(ds)), 16):
             s = [ds[j] for j in range(i, min(i + 16, n, len(ds)))]
-            h = hidden(net, torch.stack([x["live_temporal"] for x in s]), torch.stack([x["ref"] for x in s]))
+            h = net.hidden(torch.stack([x["live_temporal"] for x in s]), torch.stack([x["ref"] for x in s]))
             for k, v in h.items():
                 on = (v > 0).flatten(2).any(2) if v.dim() == 4 else v > 0
                 acts[k] = on.any(0) | acts.get(k, torch.zeros_like(on[0]))
@@ -77,8 +73,8 @@ def alive_shares(net, ds, n: int = 128) -> dict:
 
 
 def cmd_alive(a) -> None:
-    from featrecon.checkpoint import load_checkpoint
     from featrecon.data.kitti.odometry import KittiOdometry
+    from featrecon.models.loading import load_trained
     from featrecon.models.vo_net import VONet
 
     torch.set_num_threads(1)
@@ -86,9 +82,7 @@ def cmd_alive(a) -> None:
         torch.manual_seed(0)
         net = VONet(input_norm=a.checkpoint[5:])
     else:
-        ck = load_checkpoint(a.checkpoint)
-        net = VONet(input_norm=ck["config"]["model"].get("vo_input", "imagenet"))
-        net.load_state_dict(ck["models"]["vo_net"])
+        net = load_trained(a.checkpoint).vo_net
     shares = alive_shares(net, KittiOdometry(a.root, a.seqs, 256, 80, depth_gt=False))
     print(" | ".join(f"{k} alive {v:.2f}" for k, v in shares.items()))
 
@@ -123,11 +117,10 @@ def cmd_supervised(a) -> None:
             idx = list(range(len(ds) if n is None else min(n, len(ds))))
             for i in range(0, len(idx), 16):
                 live, ref, T = batch(ds, idx[i:i + 16])
-                P = net(live, ref)["T"]
-                gt.append(torch.rad2deg(torch.atan2(T[:, 0, 2], T[:, 2, 2])))
-                est.append(torch.rad2deg(torch.atan2(P[:, 0, 2], P[:, 2, 2])))
+                gt.append(T.numpy())
+                est.append(net(live, ref)["T"].numpy())
         net.train()
-        return yaw_fit(torch.cat(gt).numpy(), torch.cat(est).numpy())["slope"]
+        return yaw_fit(yaw_deg(np.concatenate(gt)), yaw_deg(np.concatenate(est)))["slope"]
 
     rng, t0 = np.random.default_rng(0), time.time()
     for step in range(1, a.steps + 1):

@@ -127,13 +127,16 @@ class VONet(nn.Module):
                 declare_lr_mult(fc, weight=float(fc_lr_mult), bias=(2.0 * float(fc_lr_mult), 0.0))
         self.register_buffer("output_scale", _scale_vector(output_scale), persistent=False)
 
+    def hidden(self, live: torch.Tensor, ref: torch.Tensor) -> dict:
+        """The post-ReLU activations: ``"conv6"`` (B, 256, h, w), ``"fc1"`` and ``"fc2"`` (B, 512)."""
+        conv6 = self.convs(self.normalize(torch.cat([live, ref], 1)))
+        fc1 = F.relu(self.fc1(F.adaptive_avg_pool2d(conv6, self.pool_size).flatten(1)))
+        return {"conv6": conv6, "fc1": fc1, "fc2": F.relu(self.fc2(fc1))}
+
     def forward(self, live: torch.Tensor, ref: torch.Tensor) -> dict:
-        x = self.convs(self.normalize(torch.cat([live, ref], 1)))
-        x = F.adaptive_avg_pool2d(x, self.pool_size).flatten(1)
-        h1 = F.relu(self.fc1(x))
-        x = F.relu(self.fc2(h1))
-        vec = self.fc3(x) * self.output_scale.to(x.dtype)
+        h = self.hidden(live, ref)
+        vec = self.fc3(h["fc2"]) * self.output_scale.to(h["fc2"].dtype)
         out = {"pose_vec": vec, "T": pose_vec_to_mat(vec, self.pose_convention)}
         if self.training:  # read by the training health; a unit at 0 on every input passes no gradient
-            out["fc1_alive"] = (h1.detach() > 0).any(0).float().mean()
+            out["fc1_alive"] = (h["fc1"].detach() > 0).any(0).float().mean()
         return out
