@@ -4,14 +4,15 @@ base: rows/full_nyuv2.yaml
 # Commands featrecon/demo.py runs before the main job, each through the command registry as
 # `featrecon COMMAND --config configs/demo.yaml --out OUT/<out> [--data-root DATA] [--set ...]`
 # (skipped when OUT/<out>/summary.json exists, resumed when OUT/<out>/<output> does):
-#   data: render the training sequences' ground truth in this layout first (--data-root)
+#   data: render the training sequences in this layout first (--data-root; the main job's KITTI-layout
+#     render comes first and the other layout links its files)
 #   steps: the config key FEATRECON_DEMO_STEPS sets too; into: the main job's key set to OUT/<out>/<output>
 #   title / data_title: the stage lines ({cfg.KEY} = a value of this config, {n} = training sequences)
 prerequisites:
   - command: train-descriptor
     title: "descriptor training ({cfg.descriptor.steps} steps)"
     data: posed_rgbd
-    data_title: "synthetic ground truth for the descriptor ({n} training sequences, posed RGB-D)"
+    data_title: "synthetic data ({cfg.data.synthetic.sequences} sequences; the {n} training ones also as posed RGB-D for the descriptor)"
     out: descriptor
     set: [data.dataset=posed_rgbd]
     steps: descriptor.steps

@@ -23,7 +23,7 @@ import yaml
 
 from featrecon.commands import run_command
 from featrecon.config import load_config, set_value
-from featrecon.data.builtin import default_cache_dir
+from featrecon.data.builtin import default_cache_dir, synthetic_root
 from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 from featrecon.errors import ConfigError
 from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
@@ -66,8 +66,12 @@ def prerequisites(path: Path = CONFIG) -> list[dict]:
 
 
 def _render_ground_truth(cfg, layout: str) -> Path:
-    """The training sequences of the synthetic config, rendered once (cached) in ``layout``."""
+    """The training sequences of the synthetic config, rendered once (cached) in ``layout``.
+
+    The main job's KITTI-layout render of all sequences comes first, so another layout of the
+    same frames links its files instead of ray casting them a second time."""
     sc = cfg.data.synthetic
+    synthetic_root(cfg.data)
     return ensure_synthetic_dataset(default_cache_dir(cfg.data), sequences=sc.sequences - sc.test_sequences,
                                     frames=sc.frames, width=cfg.data.width, height=cfg.data.height, seed=sc.seed,
                                     config=SynthConfig(clean=sc.clean), format=layout)

@@ -296,3 +296,44 @@ def test_cli_synth_and_bad_arguments(tmp_path, capsys):
     assert "frames >= 2" in capsys.readouterr().err
     with pytest.raises(ConfigError):
         render_dataset(tmp_path / "q", format="tum")
+
+
+def test_posed_rgbd_twin_links_a_kitti_render_byte_for_byte(tmp_path, monkeypatch):
+    """A posed-RGB-D request whose frames a KITTI-layout render in the cache holds gives the files a
+    direct render writes, without ray casting; a render of other parameters is not used."""
+    from featrecon.errors import DataError
+
+    kw = dict(frames=3, width=48, height=16, seed=2)
+    direct = synthetic.render_dataset(tmp_path / "direct", sequences=2, workers=1, format="posed_rgbd", **kw)
+    cache = tmp_path / "cache"
+    kitti = ensure_synthetic_dataset(cache, sequences=3, **kw)
+    clean = ensure_synthetic_dataset(cache, sequences=3, config=SynthConfig(clean=True), **kw)
+
+    def no_ray_casting(*a, **k):
+        raise AssertionError("ray cast although the KITTI-layout render holds these frames")
+
+    monkeypatch.setattr(synthetic, "render_view", no_ray_casting)
+    twin = ensure_synthetic_dataset(cache, sequences=2, format="posed_rgbd", **kw)
+    names = sorted(p.relative_to(direct) for p in direct.rglob("*") if p.is_file())
+    assert names == sorted(p.relative_to(twin) for p in twin.rglob("*") if p.is_file()) and len(names) == 30
+    assert all((direct / n).read_bytes() == (twin / n).read_bytes() for n in names)
+    with pytest.raises(AssertionError, match="ray cast"):  # no render of this config in the cache
+        ensure_synthetic_dataset(cache, sequences=2, format="posed_rgbd", config=SynthConfig(clean=False,
+                                 exposure=False), **kw)
+    with pytest.raises(DataError, match="not a complete KITTI-layout render"):
+        synthetic.render_dataset(tmp_path / "x", sequences=2, format="posed_rgbd", source=clean, **kw)
+    with pytest.raises(DataError, match="at least 4 sequences"):
+        synthetic.render_dataset(tmp_path / "y", sequences=4, format="posed_rgbd", source=kitti, **kw)
+
+
+def test_turn_radius_and_straight_length_bound_the_road():
+    rng = lambda: np.random.default_rng(5)  # noqa: E731
+    default = synthetic.scene.RoadPath.generate(rng(), 2000.0, -120.0, np.radians(60))
+    sharp = synthetic.scene.RoadPath.generate(rng(), 2000.0, -120.0, np.radians(60), (15.0, 20.0), (10.0, 12.0))
+    for path, (r0, r1), (l0, l1) in ((default, (40, 90), (40, 120)), (sharp, (15, 20), (10, 12))):
+        k = path.kappa[path.kappa != 0]
+        assert len(k) > 5 and np.all((1 / np.abs(k) >= r0 - 1e-9) & (1 / np.abs(k) <= r1 + 1e-9))
+        straights = path.length[1:-1][path.kappa[1:-1] == 0]  # the first and the last are special
+        assert len(straights) > 3 and np.all((straights >= l0) & (straights <= l1))
+    seq = build_sequence(0, 0, frames=40, config=SynthConfig(turn_radius_min=15, turn_radius_max=16))
+    assert np.all(np.abs(seq.scene.path.kappa[seq.scene.path.kappa != 0]) > 1 / 16.01)

@@ -12,7 +12,8 @@ docs/results.md ("What the VO learns").
       training (the other biases at the weights' rate, not the code's 2x), loss = 10 |R - R_gt|_1 + |t - t_gt|_1; prints the yaw slope on held-out and
       training pairs five times, and the share of fc1 units alive (also after steps 1, 2, 5, 10
       and 20). Variants: --warmup N (linear learning-rate warm-up over N steps), --lr-scale F
-      (every layer's rate x F), --fc-lr-scale F (fc1 and fc2 only). 1 torch thread, seed 0.
+      (every layer's rate x F), --fc-lr-scale F (fc1 and fc2 only), --pose-lr-scale F (the pose
+      layer fc3 only). 1 torch thread, seed 0.
   python docs/probes/vo_rotation.py alive CHECKPOINT DATA_ROOT SEQ [SEQ ...]   (or CHECKPOINT = init:caffe|init:imagenet)
       the share of the VO net's last conv channels and fc1 / fc2 units that are active (> 0)
       on at least one of the first 128 frame pairs of SEQ: a ReLU unit that is 0 on every
@@ -99,7 +100,8 @@ def cmd_supervised(a) -> None:
     convs = [p for n, p in net.named_parameters() if n.startswith("convs.")]
     fcs = [p for n, p in net.named_parameters() if n.startswith(("fc1.", "fc2."))]
     groups = [{"params": convs, "lr": 1e-3}, {"params": fcs, "lr": 1e-3 * a.fc_lr_scale},
-              {"params": [net.fc3.weight], "lr": 1e-4}, {"params": [net.fc3.bias], "lr": 2e-4}]
+              {"params": [net.fc3.weight], "lr": 1e-4 * a.pose_lr_scale},
+              {"params": [net.fc3.bias], "lr": 2e-4 * a.pose_lr_scale}]
     for g in groups:
         g["lr"] *= a.lr_scale
     opt = torch.optim.Adam(groups, betas=(0.9, 0.999), eps=1e-8)
@@ -157,6 +159,7 @@ def main() -> None:
     s.add_argument("--warmup", type=int, default=0)
     s.add_argument("--lr-scale", type=float, default=1.0)
     s.add_argument("--fc-lr-scale", type=float, default=1.0)
+    s.add_argument("--pose-lr-scale", type=float, default=1.0)
     al = sub.add_parser("alive")
     al.add_argument("checkpoint")
     al.add_argument("root")

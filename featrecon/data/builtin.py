@@ -60,16 +60,23 @@ def default_cache_dir(cfg) -> Path:
     return (Path(env).expanduser() if env else Path.home() / ".cache" / "featrecon") / "synthetic"
 
 
+def synthetic_root(cfg) -> Path:
+    """The rendered (cached) KITTI-layout folder of data config ``cfg``'s synthetic sequences."""
+    from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
+
+    sc = cfg.synthetic
+    return ensure_synthetic_dataset(default_cache_dir(cfg), sequences=sc.sequences, frames=sc.frames,
+                                    width=cfg.width, height=cfg.height, seed=sc.seed,
+                                    config=SynthConfig(clean=sc.clean))
+
+
 def synthetic_factory(cfg, split: str, **kwargs):
     _check_split(split)
     # lazy: keeps featrecon --help free of torch (the dataset modules import torch, cv2)
     from featrecon.data.kitti.odometry import KittiOdometry, find_sequences
-    from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 
     sc = cfg.synthetic
-    root = ensure_synthetic_dataset(default_cache_dir(cfg), sequences=sc.sequences, frames=sc.frames,
-                                    width=cfg.width, height=cfg.height, seed=sc.seed,
-                                    config=SynthConfig(clean=sc.clean))
+    root = synthetic_root(cfg)
     seqs = find_sequences(root)
     if len(seqs) != sc.sequences:
         raise ConfigError(f"{root}: synthetic cache has {len(seqs)} sequences, data.synthetic.sequences="

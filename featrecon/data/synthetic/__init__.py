@@ -215,6 +215,53 @@ def _render_chunk(out: Path, fmt: str, seed: int, k: int, frames: int, width: in
     return records
 
 
+def _link_or_copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:  # another file system, or links not allowed: copy the bytes
+        shutil.copyfile(src, dst)
+
+
+def _twin_from_kitti(out: Path, source: Path, seed: int, k: int, frames: int, width: int, height: int,
+                     config: SynthConfig) -> list:
+    """Posed-RGB-D records of sequence k made from the image and depth files of ``source``, a complete
+    KITTI-layout render of the same parameters (linked or copied, not ray cast again): the files are
+    the ones a render would write, byte for byte, and the poses come from the same trajectory."""
+    seq = build_sequence(seed, k, frames, width, height, config)
+    name, records = f"{k:02d}", []
+    for i in range(frames):
+        src = _frame_paths(source, "kitti_odometry", name, i)
+        for cam in ("left", "right"):
+            T = seq.poses[i] if cam == "left" else seq.poses[i] @ np.linalg.inv(seq.T_left_to_right)
+            view = f"{cam}_{i:06d}"
+            rgb, depth = out / name / "rgb" / f"{view}.png", out / name / "depth" / f"{view}.png"
+            _link_or_copy(src[cam], rgb)
+            _link_or_copy(src[f"depth_{cam}"], depth)
+            records.append(posed_rgbd.ViewRecord(view, rgb, depth, seq.K.astype(np.float64), T))
+    return records
+
+
+def _holds_frames_of(folder: Path, meta: dict) -> bool:
+    """True when ``folder`` is a complete KITTI-layout render whose parameters are ``meta``'s
+    (format aside, and at least ``meta``'s number of sequences)."""
+    try:
+        m = json.loads((folder / "synth.json").read_text())
+    except (OSError, ValueError):
+        return False
+    drop = ("format", "sequences")
+    want = json.loads(json.dumps(meta))  # the form read back from synth.json (tuples -> lists)
+    return (isinstance(m, dict) and m.get("format") == "kitti_odometry"
+            and isinstance(m.get("sequences"), int) and m["sequences"] >= want["sequences"]
+            and {k: v for k, v in m.items() if k not in drop} == {k: v for k, v in want.items() if k not in drop})
+
+
+def _kitti_render_in(cache: Path, meta: dict) -> Path | None:
+    """The first folder of ``cache`` for which :func:`_holds_frames_of` holds, or None."""
+    return next((m.parent for m in sorted(cache.glob("synth_*/synth.json")) if _holds_frames_of(m.parent, meta)),
+                None)
+
+
 def _write_sequence_files(out: Path, fmt: str, seq: SynthSequence, name: str, records: list) -> None:
     """Per-sequence text files: calib/times/poses (KITTI) or views.txt + pairs.txt (posed RGB-D)."""
     if fmt == "kitti_odometry":
@@ -233,18 +280,35 @@ def _write_sequence_files(out: Path, fmt: str, seq: SynthSequence, name: str, re
 
 def render_dataset(out_dir, sequences: int = 2, frames: int = 100, width: int = 256, height: int = 80,
                    seed: int = 0, config: SynthConfig = SynthConfig(), format: str = "kitti_odometry",
-                   workers: int = 0) -> Path:
+                   workers: int = 0, source: Path | None = None) -> Path:
     """Render ``sequences`` x ``frames`` stereo frames into ``out_dir`` (layout: module docstring).
 
     Sequence names are ``00``, ``01``, ...; ``synth.json`` is written last. ``workers``:
     processes (0 = auto: up to the CPU count for renders of 64+ frames, else 1); the
-    files are identical for any number of workers. Returns ``out_dir``.
+    files are identical for any number of workers. ``source`` (posed RGB-D only): a complete
+    KITTI-layout render of the same seed, frames, size and config with at least ``sequences``
+    sequences, whose files are linked instead of ray casting again (the same output).
+    Returns ``out_dir``.
     """
     if format not in FORMATS:
         raise ConfigError(f"synthetic format must be one of {', '.join(FORMATS)}, got {format!r}")
     if sequences < 1 or frames < 2:
         raise ConfigError(f"synthetic: need sequences >= 1 and frames >= 2, got {sequences}, {frames}")
     out = Path(out_dir)
+    if source is not None:
+        if format != "posed_rgbd":
+            raise ConfigError(f"synthetic: a source render is only used for format posed_rgbd, got {format!r}")
+        want = _meta(seed, sequences, frames, width, height, config, format)
+        if not _holds_frames_of(Path(source), want):
+            raise DataError(f"{source}: not a complete KITTI-layout render of seed {seed}, {frames} frames, "
+                            f"{width}x{height}, this config and at least {sequences} sequences")
+        for k in tqdm(range(sequences), desc=f"posed RGB-D twin {out.name}", unit="sequence"):
+            recs = _twin_from_kitti(out, Path(source), seed, k, frames, width, height, config)
+            _write_sequence_files(out, format, build_sequence(seed, k, frames, width, height, config), f"{k:02d}",
+                                  recs)
+        posed_rgbd.write_format_marker(out)
+        atomic_write_text(out / "synth.json", json.dumps(want, indent=2, sort_keys=True) + "\n")
+        return out
     total = sequences * frames
     if workers <= 0:
         workers = min(os.cpu_count() or 1, 8) if total >= 64 else 1
@@ -288,7 +352,10 @@ def ensure_synthetic_dataset(cache_dir, sequences: int = 2, frames: int = 100, w
 
     A folder whose ``synth.json`` matches the parameters is reused as is. A render goes to
     a temporary sibling folder that is renamed into place when complete, so an interrupted
-    render never looks complete (an incomplete folder is re-rendered).
+    render never looks complete (an incomplete folder is re-rendered). A posed-RGB-D request
+    whose frames a KITTI-layout render in the same cache already holds (same seed, frames,
+    size and config, at least as many sequences) links that render's files instead of ray
+    casting them again.
     """
     meta = _meta(seed, sequences, frames, width, height, config, format)
     meta_json = json.loads(json.dumps(meta))  # the form read back from synth.json (tuples -> lists)
@@ -300,7 +367,8 @@ def ensure_synthetic_dataset(cache_dir, sequences: int = 2, frames: int = 100, w
     tmp = cache / f".synth_{key}.tmp{os.getpid()}"
     try:
         shutil.rmtree(tmp, ignore_errors=True)
-        render_dataset(tmp, sequences, frames, width, height, seed, config, format, workers)
+        source = _kitti_render_in(cache, meta_json) if format == "posed_rgbd" else None
+        render_dataset(tmp, sequences, frames, width, height, seed, config, format, workers, source)
         if final.exists() and not _complete(final, meta_json):
             shutil.rmtree(final)
         try:

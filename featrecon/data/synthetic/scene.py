@@ -46,6 +46,10 @@ class SynthConfig:
     speed_min: float = 0.5  # metres per frame (10 Hz), lower clip of the speed profile
     speed_max: float = 1.5  # metres per frame, upper clip
     max_heading_deg: float = 60.0  # road heading stays within +-this of the start heading
+    turn_radius_min: float = 40.0  # metres; each curve's radius is uniform in [min, max]
+    turn_radius_max: float = 90.0
+    straight_min: float = 40.0  # metres; length of a straight piece between curves, uniform in [min, max]
+    straight_max: float = 120.0
     camera_shake: float = 1.0  # scale of pitch/roll/heave oscillations (0 = perfectly level)
     frame_rate: float = 10.0  # Hz; times.txt steps by 1 / frame_rate
     supersample: int = 2  # s x s colour samples per pixel (box filter); depth at pixel centres
@@ -78,19 +82,20 @@ class RoadPath:
     psi0: np.ndarray  # (P,) start heading
 
     @classmethod
-    def generate(cls, rng, total: float, start: float, max_heading: float) -> "RoadPath":
+    def generate(cls, rng, total: float, start: float, max_heading: float, radius=(40.0, 90.0),
+                 straight_len=(40.0, 120.0)) -> "RoadPath":
         s0, ln, ka, p0, psi0 = [], [], [], [], []
         s, p, psi, straight = start, np.zeros(2), 0.0, True
         p = np.array([0.0, start])  # the first piece is straight along +z through the origin
         while s < total:
             if straight:
-                L, k = (rng.uniform(40, 120) if s0 else -start + rng.uniform(15, 70)), 0.0
+                L, k = (rng.uniform(*straight_len) if s0 else -start + rng.uniform(15, 70)), 0.0
             else:
                 for _ in range(20):
                     target = rng.uniform(-max_heading, max_heading)
                     if abs(target - psi) > np.radians(15):
                         break
-                R = rng.uniform(40, 90)
+                R = rng.uniform(*radius)
                 k, L = np.sign(target - psi) / R, abs(target - psi) * R
             s0.append(s), ln.append(L), ka.append(k), p0.append(p.copy()), psi0.append(psi)
             p, psi = cls._advance(p, psi, k, L)
@@ -262,7 +267,8 @@ def _car(scene: Scene, rng, cfg: SynthConfig, s: float, lat: float, yaw_extra: f
 def build_scene(rng, frames_length: float, cfg: SynthConfig) -> Scene:
     """Generate one sequence's scene; ``frames_length`` = arc length the camera drives (m)."""
     total = frames_length + 350.0
-    path = RoadPath.generate(rng, total, -120.0, np.radians(cfg.max_heading_deg))
+    path = RoadPath.generate(rng, total, -120.0, np.radians(cfg.max_heading_deg),
+                             (cfg.turn_radius_min, cfg.turn_radius_max), (cfg.straight_min, cfg.straight_max))
     lane = rng.uniform(3.2, 3.8)
     park = rng.uniform(2.0, 2.5)
     curb_r, curb_l = lane / 2 + park, -1.5 * lane - park
