@@ -74,6 +74,9 @@ class ModelConfig:
     # lr_mult of the VO net's fc1 / fc2 weights (biases: 2x this, the code's bias rule). 1 = the code;
     # below 1 keeps more fc1 units alive early on (docs/results.md, "What the VO learns")
     vo_fc_lr_mult: float = positive(1.0)
+    # lr_mult of the pose layer's weights (bias: 2x). 0.1 = the code; higher learns the rotation
+    # sooner under supervision but moves the first self-supervised steps more (docs/results.md)
+    vo_pose_lr_mult: float = positive(0.1)
     # learnable decoder output: sigmoid_st (inverse depth in [1/max_depth, 1/min_depth]; the gradient
     # back inside floored, so a saturated head recovers) | sigmoid (exact gradient: saturation is
     # absorbing) | relu (paper; an all-negative head is dead for good). The bilinear decoder is the

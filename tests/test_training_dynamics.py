@@ -65,6 +65,16 @@ def test_vo_fc_lr_mult_scales_fc1_and_fc2_only():
     assert lr(vo_net.convs[0].weight) == pytest.approx(1e-3) and lr(vo_net.fc3.weight) == pytest.approx(1e-4)
 
 
+def test_vo_pose_lr_mult_scales_the_pose_layer_only():
+    cfg = load_config("configs/rows/temporal.yaml", ["model.vo_pose_lr_mult=1", "model.encoder=resnet18"])
+    _, vo_net = build_networks(cfg)
+    groups = param_groups(vo_net, 1e-3, 1e-4, bias_lr_mult=2.0)
+    lr = lambda p: _group_of(groups, p)["lr"]  # noqa: E731
+    assert lr(vo_net.fc3.weight) == pytest.approx(1e-3) and lr(vo_net.fc3.bias) == pytest.approx(2e-3)
+    assert _group_of(groups, vo_net.fc3.bias)["weight_decay"] == 0.0
+    assert lr(vo_net.fc1.weight) == pytest.approx(1e-3) and lr(vo_net.convs[0].weight) == pytest.approx(1e-3)
+
+
 def test_trainer_adam_uses_the_groups(tmp_path):
     cfg = load_config("configs/rows/temporal.yaml", ["train.lr=1e-3", "model.encoder=resnet18"])
     tr = Trainer(cfg, tmp_path, quiet=True)

@@ -86,12 +86,14 @@ class VONet(nn.Module):
         init: ``"caffe"`` (xavier, released code) or ``"kaiming"``.
         input_norm: ``"caffe"`` (BGR 0..255 minus the mean, released code) or ``"imagenet"``.
         fc_lr_mult: ``lr_mult`` of fc1 / fc2 weights (biases 2x this, no weight decay); 1 = the code.
+        pose_lr_mult: ``lr_mult`` of the pose layer's weights (bias 2x, no weight decay); 0.1 = the code.
     """
 
-    POSE_LR_MULT = (0.1, 0.2)  # temporal_pose_0: weights, bias
+    POSE_LR_MULT = 0.1  # temporal_pose_0's weights in the released code (bias: 0.2)
 
     def __init__(self, pose_convention: str = "se3", output_scale=1.0, pool_size=(3, 10),
-                 init: str = "caffe", input_norm: str = "imagenet", fc_lr_mult: float = 1.0) -> None:
+                 init: str = "caffe", input_norm: str = "imagenet", fc_lr_mult: float = 1.0,
+                 pose_lr_mult: float = POSE_LR_MULT) -> None:
         super().__init__()
         if pose_convention not in ("se3", "caffe", "rt"):
             raise ValueError(f"pose_convention must be 'se3', 'caffe' or 'rt', got {pose_convention!r}")
@@ -121,7 +123,7 @@ class VONet(nn.Module):
                 nn.init.zeros_(m.bias)
         nn.init.zeros_(self.fc3.weight)
         nn.init.zeros_(self.fc3.bias)
-        declare_lr_mult(self.fc3, weight=self.POSE_LR_MULT[0], bias=(self.POSE_LR_MULT[1], 0.0))
+        declare_lr_mult(self.fc3, weight=float(pose_lr_mult), bias=(2.0 * float(pose_lr_mult), 0.0))
         if fc_lr_mult != 1.0:
             for fc in (self.fc1, self.fc2):
                 declare_lr_mult(fc, weight=float(fc_lr_mult), bias=(2.0 * float(fc_lr_mult), 0.0))
