@@ -27,12 +27,7 @@ import time
 import numpy as np
 import torch
 
-
-def read_poses(path) -> np.ndarray:
-    rows = np.loadtxt(path, ndmin=2).reshape(-1, 3, 4)
-    T = np.tile(np.eye(4), (len(rows), 1, 1))
-    T[:, :3, :] = rows
-    return T
+from featrecon.data.kitti.files import read_poses
 
 
 def yaw_deg(T: np.ndarray) -> np.ndarray:

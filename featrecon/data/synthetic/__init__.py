@@ -223,14 +223,12 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copyfile(src, dst)
 
 
-def _twin_from_kitti(out: Path, source: Path, seed: int, k: int, frames: int, width: int, height: int,
-                     config: SynthConfig) -> list:
-    """Posed-RGB-D records of sequence k made from the image and depth files of ``source``, a complete
-    KITTI-layout render of the same parameters (linked or copied, not ray cast again): the files are
-    the ones a render would write, byte for byte, and the poses come from the same trajectory."""
-    seq = build_sequence(seed, k, frames, width, height, config)
-    name, records = f"{k:02d}", []
-    for i in range(frames):
+def _twin_from_kitti(out: Path, source: Path, seq: SynthSequence) -> list:
+    """Posed-RGB-D records of sequence ``seq`` made from the image and depth files of ``source``, a
+    complete KITTI-layout render of the same parameters (linked or copied, not ray cast again): the
+    files are the ones a render would write, byte for byte, and the poses are ``seq``'s trajectory."""
+    name, records = f"{seq.index:02d}", []
+    for i in range(seq.frames):
         src = _frame_paths(source, "kitti_odometry", name, i)
         for cam in ("left", "right"):
             T = seq.poses[i] if cam == "left" else seq.poses[i] @ np.linalg.inv(seq.T_left_to_right)
@@ -303,9 +301,8 @@ def render_dataset(out_dir, sequences: int = 2, frames: int = 100, width: int = 
             raise DataError(f"{source}: not a complete KITTI-layout render of seed {seed}, {frames} frames, "
                             f"{width}x{height}, this config and at least {sequences} sequences")
         for k in tqdm(range(sequences), desc=f"posed RGB-D twin {out.name}", unit="sequence"):
-            recs = _twin_from_kitti(out, Path(source), seed, k, frames, width, height, config)
-            _write_sequence_files(out, format, build_sequence(seed, k, frames, width, height, config), f"{k:02d}",
-                                  recs)
+            seq = build_sequence(seed, k, frames, width, height, config)
+            _write_sequence_files(out, format, seq, f"{k:02d}", _twin_from_kitti(out, Path(source), seq))
         posed_rgbd.write_format_marker(out)
         atomic_write_text(out / "synth.json", json.dumps(want, indent=2, sort_keys=True) + "\n")
         return out

@@ -82,8 +82,9 @@ class RoadPath:
     psi0: np.ndarray  # (P,) start heading
 
     @classmethod
-    def generate(cls, rng, total: float, start: float, max_heading: float, radius=(40.0, 90.0),
-                 straight_len=(40.0, 120.0)) -> "RoadPath":
+    def generate(cls, rng, total: float, start: float, max_heading: float,
+                 radius=(SynthConfig.turn_radius_min, SynthConfig.turn_radius_max),
+                 straight_len=(SynthConfig.straight_min, SynthConfig.straight_max)) -> "RoadPath":
         s0, ln, ka, p0, psi0 = [], [], [], [], []
         s, p, psi, straight = start, np.zeros(2), 0.0, True
         p = np.array([0.0, start])  # the first piece is straight along +z through the origin
