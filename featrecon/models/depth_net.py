@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from featrecon.models.batchnorm import use_running_stats
 from featrecon.models.encoders import build_encoder
 from featrecon.models.lr_mult import declare_lr_mult
 
@@ -302,6 +303,8 @@ class DepthNet(nn.Module):
         bilinear_upsample, bilinear_activation, bilinear_gain: the bilinear decoder's upsampling,
             output and per-step gain (:class:`BilinearDecoder`).
         scales: inverse depths at 1..4 scales (learnable decoder; ``"inv_depth_scales"``).
+        bn_stats: how the encoder's BatchNorm layers average their running statistics, ``"caffe"``
+            or ``"torch"`` (:mod:`featrecon.models.batchnorm`).
     """
 
     def __init__(
@@ -318,10 +321,12 @@ class DepthNet(nn.Module):
         bilinear_activation: str = "relu_st",
         bilinear_gain: float = 2.0,
         scales: int = 1,
+        bn_stats: str = "caffe",
     ) -> None:
         super().__init__()
         self.normalize = ImageNormalizer()
         self.encoder = build_encoder(encoder, encoder_weights)
+        use_running_stats(self.encoder, bn_stats)
         self.encoder.use_checkpoint = bool(checkpoint_encoder)
         if decoder == "bilinear":
             self.decoder: nn.Module = BilinearDecoder(self.encoder.channels, bilinear_upsample, bilinear_activation,

@@ -26,7 +26,7 @@ def build_networks(cfg: Config) -> tuple[DepthNet, VONet | None]:
                          checkpoint_encoder=m.checkpoint_encoder, activation=m.depth_activation,
                          min_depth=m.min_depth, max_depth=m.max_depth,
                          bilinear_upsample=m.bilinear_upsample, bilinear_activation=m.bilinear_activation,
-                         bilinear_gain=m.bilinear_gain, scales=m.scales)
+                         bilinear_gain=m.bilinear_gain, scales=m.scales, bn_stats=m.bn_stats)
     vo_net = VONet(pose_convention=m.pose_convention, output_scale=m.vo_output_scale, init=m.vo_init,
                    input_norm=m.vo_input, fc_lr_mult=m.vo_fc_lr_mult,
                    pose_lr_mult=m.vo_pose_lr_mult) \
