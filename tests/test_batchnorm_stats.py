@@ -6,7 +6,7 @@ import torch
 
 from featrecon.config import load_config
 from featrecon.errors import ConfigError
-from featrecon.models.batchnorm import caffe_momentum, use_running_stats
+from featrecon.models.batchnorm import CaffeBatchNorm2d, caffe_weight, use_running_stats
 from featrecon.models.depth_net import DepthNet
 
 
@@ -18,7 +18,8 @@ def _batches(n, seed=0):
 
 def _caffe_reference(batches, f):
     """Caffe's BatchNorm accumulators: mean, unbiased variance (m / (m - 1)), scale factor."""
-    a_mean, a_var, s = torch.zeros(3), torch.zeros(3), 0.0
+    c = batches[0].shape[1]
+    a_mean, a_var, s = torch.zeros(c), torch.zeros(c), 0.0
     for x in batches:
         m = x.numel() / x.shape[1]
         a_mean = f * a_mean + x.mean((0, 2, 3))
@@ -44,7 +45,7 @@ def test_the_first_batch_replaces_the_initial_values_and_torch_keeps_them():
     x = _batches(1)[0] + 3.0
     caffe, torch_bn = torch.nn.BatchNorm2d(3), torch.nn.BatchNorm2d(3)
     use_running_stats(caffe, "caffe")
-    assert use_running_stats(torch_bn, "torch") == 0
+    assert use_running_stats(torch_bn, "torch") == 1 and type(torch_bn) is torch.nn.BatchNorm2d
     caffe.train(), torch_bn.train()
     caffe(x), torch_bn(x)
     torch.testing.assert_close(caffe.running_mean, x.mean((0, 2, 3)))
@@ -85,26 +86,60 @@ def test_eval_mode_leaves_the_statistics_alone():
     assert int(bn.num_batches_tracked) == 1
 
 
-def test_momentum_formula_and_bad_arguments():
-    assert caffe_momentum(1) == pytest.approx(1.0)
-    assert caffe_momentum(10**6) == pytest.approx(0.001, rel=1e-6)
-    with pytest.raises(ValueError):
-        caffe_momentum(0)
+def test_weight_formula_and_bad_arguments():
+    assert float(caffe_weight(torch.tensor(1))) == 1.0  # the first batch replaces the initial values
+    assert float(caffe_weight(torch.tensor(10**6))) == pytest.approx(0.001, rel=1e-4)
     with pytest.raises(ValueError, match="expected one of caffe, torch"):
         use_running_stats(torch.nn.BatchNorm2d(3), "keras")
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
         use_running_stats(torch.nn.BatchNorm2d(3), "caffe", 1.0)
 
 
+def test_training_outputs_and_gradients_are_pytorchs():
+    """Only the running statistics differ: a training step normalises with its own batch either way."""
+    torch.manual_seed(0)
+    plain = torch.nn.BatchNorm2d(3)
+    torch.nn.init.uniform_(plain.weight), torch.nn.init.uniform_(plain.bias)
+    caffe = torch.nn.BatchNorm2d(3)
+    caffe.load_state_dict(plain.state_dict())
+    use_running_stats(caffe, "caffe")
+    for x in _batches(3):
+        xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
+        ya, yb = plain(xa), caffe(xb)
+        torch.testing.assert_close(ya, yb)
+        (ya ** 2).sum().backward(), (yb ** 2).sum().backward()
+        torch.testing.assert_close(xa.grad, xb.grad)
+    torch.testing.assert_close(plain.weight.grad, caffe.weight.grad)
+    assert set(plain.state_dict()) == set(caffe.state_dict())
+
+
+def test_compiled_training_does_not_recompile_per_step():
+    from torch._dynamo.utils import counters
+
+    torch._dynamo.reset()
+    counters.clear()
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4))
+    use_running_stats(net, "caffe")
+    compiled = torch.compile(net, backend="aot_eager")
+    batches = _batches(6)
+    for x in batches:
+        compiled(x).sum().backward()
+    assert int(net[1].num_batches_tracked) == 6
+    assert counters["stats"]["unique_graphs"] <= 2, dict(counters["recompiles"])
+    feats = [net[0](x).detach() for x in batches]  # no optimiser: the conv is what the compiled run saw
+    mean, var = _caffe_reference(feats, 0.999)
+    torch.testing.assert_close(net[1].running_mean, mean, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(net[1].running_var, var, rtol=1e-4, atol=1e-5)
+
+
 def test_depth_net_encoder_follows_the_config():
-    cfg = load_config(overrides=["model.bn_stats=caffe"])
-    assert cfg.model.bn_stats == "caffe"
-    net = DepthNet(encoder="resnet18", bn_stats="caffe")
+    cfg = load_config(overrides=["model.bn_stats=torch"])
+    assert cfg.model.bn_stats == "torch" and load_config().model.bn_stats == "caffe"
+    net = DepthNet(encoder="resnet18")
     layers = [m for m in net.encoder.modules() if isinstance(m, torch.nn.BatchNorm2d)]
-    assert layers and all(m.caffe_fraction == 0.999 for m in layers)
-    net.train()
-    with torch.no_grad():
-        net(torch.rand(1, 3, 64, 96))
-    assert all(m.momentum == pytest.approx(1.0) for m in layers)  # the first batch's momentum
+    assert layers and all(type(m) is CaffeBatchNorm2d and m.fraction == 0.999 for m in layers)
+    plain = DepthNet(encoder="resnet18", bn_stats="torch")
+    assert all(type(m) is torch.nn.BatchNorm2d for m in plain.encoder.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    plain.load_state_dict(net.state_dict())  # one state dict for both readings
     with pytest.raises(ConfigError, match="model.bn_stats"):
         load_config(overrides=["model.bn_stats=keras"])

@@ -9,48 +9,71 @@ running statistics at test time. How those running statistics average the batche
   released prototxts set only ``use_global_stats: false``): accumulators ``a <- f a + x`` and
   ``s <- f s + 1``, used as ``a / s``, i.e. an exponential average over about the last
   ``1 / (1 - f)`` = 1000 batches, corrected for its start (the first batch replaces the initial
-  values). That is PyTorch's update with momentum ``(1 - f) / (1 - f^n)`` at the n-th batch, which
-  :func:`use_running_stats` sets before every training forward pass from the layer's own
-  ``num_batches_tracked``; so a run resumed or fine-tuned from a checkpoint continues the average,
-  as a caffemodel's scale-factor blob does (encoder weights loaded from a file bring their own count).
+  values). That is ``r <- r + w (x - r)`` with ``w = (1 - f) / (1 - f^n)`` at the n-th batch,
+  n counted by the layer's own ``num_batches_tracked``; so a run resumed or fine-tuned from a
+  checkpoint continues the average, as a caffemodel's scale-factor blob does (encoder weights
+  loaded from a file bring their own count).
 
-Both keep the unbiased batch variance (Caffe's ``m / (m - 1)``) and eps 1e-5; only the averaging
-differs. The state dict is the same either way.
+Both keep the unbiased batch variance (Caffe's ``m / (m - 1)``) and eps 1e-5, and both train the
+same weights (a training step normalises with its own batch); only the averaging differs, and
+the state dict is the same. :class:`CaffeBatchNorm2d` updates with tensor operations only: no
+host synchronisation per layer, and nothing that changes between steps for ``torch.compile`` to
+recompile on.
 """
 from __future__ import annotations
 
+import torch
+import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["BN_STATS", "CAFFE_FRACTION", "caffe_momentum", "use_running_stats"]
+__all__ = ["BN_STATS", "CAFFE_FRACTION", "CaffeBatchNorm2d", "caffe_weight", "use_running_stats"]
 
 BN_STATS = ("caffe", "torch")
 CAFFE_FRACTION = 0.999  # Caffe's BatchNormParameter.moving_average_fraction default
 
 
-def caffe_momentum(n: int, fraction: float = CAFFE_FRACTION) -> float:
-    """PyTorch momentum that makes the ``n``-th update (n >= 1) equal Caffe's: (1 - f) / (1 - f^n)."""
-    if n < 1:
-        raise ValueError(f"n: expected a batch count >= 1, got {n}")
-    return (1.0 - fraction) / (1.0 - fraction ** n)
+def caffe_weight(n: torch.Tensor, fraction: float = CAFFE_FRACTION) -> torch.Tensor:
+    """Weight of the ``n``-th batch (n >= 1) in Caffe's average: (1 - f) / (1 - f^n), float32;
+    exactly 1 at n = 1 (numerator and denominator from the same rounded f)."""
+    f = torch.tensor(fraction, dtype=torch.float32, device=n.device)
+    return (1.0 - f) / (1.0 - f ** n.to(torch.float32))
 
 
-def _caffe_pre_hook(module: nn.modules.batchnorm._BatchNorm, args) -> None:  # noqa: ARG001
-    if module.training and module.track_running_stats and module.num_batches_tracked is not None:
-        module.momentum = caffe_momentum(int(module.num_batches_tracked) + 1, module.caffe_fraction)
+class CaffeBatchNorm2d(nn.BatchNorm2d):
+    """``nn.BatchNorm2d`` whose running statistics follow Caffe's average (module docstring);
+    ``fraction`` is Caffe's ``moving_average_fraction``. Evaluation is ``nn.BatchNorm2d``'s."""
+
+    fraction: float = CAFFE_FRACTION
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not (self.training and self.track_running_stats):
+            return super().forward(x)
+        self._check_input_dim(x)
+        # momentum 1 into fresh buffers: F.batch_norm leaves this batch's mean and unbiased variance there
+        mean, var = torch.zeros_like(self.running_mean), torch.ones_like(self.running_var)
+        y = F.batch_norm(x, mean, var, self.weight, self.bias, True, 1.0, self.eps)
+        with torch.no_grad():
+            self.num_batches_tracked.add_(1)
+            w = caffe_weight(self.num_batches_tracked, self.fraction).to(self.running_mean.dtype)
+            self.running_mean.lerp_(mean, w)
+            self.running_var.lerp_(var, w)
+        return y
 
 
 def use_running_stats(module: nn.Module, mode: str, fraction: float = CAFFE_FRACTION) -> int:
-    """Make every BatchNorm layer under ``module`` average its statistics as ``mode`` (see the module
-    docstring). Returns the number of layers changed; ``"torch"`` leaves them as built."""
+    """Make every ``nn.BatchNorm2d`` under ``module`` average its statistics as ``mode`` (module
+    docstring): ``"caffe"`` turns each into a :class:`CaffeBatchNorm2d` in place (same parameters,
+    buffers and state-dict keys), ``"torch"`` into a plain ``nn.BatchNorm2d``. Returns the number
+    of layers."""
     if mode not in BN_STATS:
         raise ValueError(f"BatchNorm statistics: expected one of {', '.join(BN_STATS)}, got {mode!r}")
     if not 0.0 < fraction < 1.0:
         raise ValueError(f"moving-average fraction: expected a value in (0, 1), got {fraction}")
-    layers = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
-    if mode == "torch":
-        return 0
+    layers = [m for m in module.modules() if isinstance(m, nn.BatchNorm2d)]
     for m in layers:
-        if getattr(m, "caffe_fraction", None) is None:
-            m.register_forward_pre_hook(_caffe_pre_hook)
-        m.caffe_fraction = float(fraction)
+        m.__class__ = CaffeBatchNorm2d if mode == "caffe" else nn.BatchNorm2d
+        if mode == "caffe":
+            m.fraction = float(fraction)
+        else:
+            m.__dict__.pop("fraction", None)
     return len(layers)
