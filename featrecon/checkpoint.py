@@ -32,9 +32,7 @@ from featrecon.io import atomic_write_bytes
 FORMAT = "featrecon-checkpoint"
 #: 2 (2026-12-21): the stored config holds every field of its time, so a field it lacks takes today's
 #: default; version-1 checkpoints (earlier) get the rules of :func:`_migrate_config` first.
-#: 3 (2026-12-23): ``model.bn_stats`` (default ``caffe``); earlier configs lack it and averaged the
-#: encoder's BatchNorm statistics as PyTorch does (``torch``).
-VERSION = 3
+VERSION = 2
 LATEST = "latest.pt"
 
 
@@ -86,9 +84,7 @@ def _unpickling_reason(exc: Exception) -> str:
 
 def _migrate_config(stored: dict, version: int = 1) -> dict:
     """The stored config of a checkpoint of format ``version`` -> the current keys (checkpoints stay
-    loadable). Version 3 needs nothing. Versions 1 and 2 lack ``model.bn_stats``: their encoders
-    averaged BatchNorm statistics as PyTorch does (``torch``). A version-1 checkpoint was also
-    written while these changed:
+    loadable). Version 2 needs nothing; a version-1 checkpoint was written while these changed:
 
     * ``loss.mask`` (bool) became ``loss.out_of_view``: true -> ``ignore``, false -> ``zeros``.
     * configs without ``model.bilinear_upsample`` / ``model.depth_activation`` were trained with the
@@ -96,11 +92,6 @@ def _migrate_config(stored: dict, version: int = 1) -> dict:
       (``bilinear_gain=1``, plain ReLU) and a ReLU head on the learnable decoder (``relu``).
     * configs without ``model.vo_input`` fed the VO net ImageNet-normalised images (``imagenet``).
     """
-    if version >= 3:
-        return stored
-    model = stored.get("model")
-    if isinstance(model, dict) and "bn_stats" not in model:
-        stored = {**stored, "model": {**model, "bn_stats": "torch"}}
     if version >= 2:
         return stored
     model = stored.get("model")

@@ -85,9 +85,10 @@ class ModelConfig:
     min_depth: float = positive(0.1)  # sigmoid head: nearest depth (m)
     max_depth: float = positive(100.0)  # sigmoid head: farthest depth (m)
     checkpoint_encoder: bool = False  # gradient checkpointing of encoder stages
-    # encoder BatchNorm running statistics: caffe (Caffe's average over ~1000 batches, corrected for
-    # its start; the released code) | torch (PyTorch's momentum 0.1, ~10 batches). featrecon/models/batchnorm.py
-    bn_stats: str = one_of("caffe", ("caffe", "torch"))
+    # encoder BatchNorm running statistics: torch (PyTorch's momentum 0.1, ~10 batches) | caffe (the
+    # released code: Caffe's average over ~1000 batches, corrected for its start, which in a run of a
+    # few hundred steps still holds the first steps' statistics; docs/training.md). models/batchnorm.py
+    bn_stats: str = one_of("torch", ("caffe", "torch"))
     # inverse depth at this many scales (1 = the paper's single scale; 2..4 add outputs at strides
     # 2, 4, 8 of the learnable decoder, which the loss term multiscale reads)
     scales: int = 1

@@ -133,12 +133,12 @@ def test_compiled_training_does_not_recompile_per_step():
 
 
 def test_depth_net_encoder_follows_the_config():
-    cfg = load_config(overrides=["model.bn_stats=torch"])
-    assert cfg.model.bn_stats == "torch" and load_config().model.bn_stats == "caffe"
-    net = DepthNet(encoder="resnet18")
+    assert load_config().model.bn_stats == "torch"  # featrecon's default (docs/differences.md)
+    assert load_config(overrides=["model.bn_stats=caffe"]).model.bn_stats == "caffe"
+    net = DepthNet(encoder="resnet18", bn_stats="caffe")
     layers = [m for m in net.encoder.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     assert layers and all(type(m) is CaffeBatchNorm2d and m.fraction == 0.999 for m in layers)
-    plain = DepthNet(encoder="resnet18", bn_stats="torch")
+    plain = DepthNet(encoder="resnet18")
     assert all(type(m) is torch.nn.BatchNorm2d for m in plain.encoder.modules() if isinstance(m, torch.nn.BatchNorm2d))
     plain.load_state_dict(net.state_dict())  # one state dict for both readings
     with pytest.raises(ConfigError, match="model.bn_stats"):

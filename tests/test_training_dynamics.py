@@ -213,21 +213,9 @@ def test_checkpoint_config_migrates_by_the_stored_format_version(tmp_path):
     del stored["model"]["bilinear_gain"], stored["model"]["bilinear_upsample"]
     save_checkpoint(tmp_path / "new.pt", {"kind": "depth_vo", "step": 0, "config": stored, "models": {}})
     new = load_checkpoint(tmp_path / "new.pt")
-    assert new["version"] == VERSION == 3 and checkpoint_config(new).model.bilinear_gain == 2.0  # today's default
+    assert new["version"] == VERSION == 2 and checkpoint_config(new).model.bilinear_gain == 2.0  # today's default
     old = {**new, "version": 1}
     assert checkpoint_config(old).model.bilinear_gain == 1.0  # the decoder of its time
-
-
-def test_checkpoints_before_bn_stats_keep_pytorchs_batchnorm_averaging():
-    from featrecon.checkpoint import checkpoint_config
-    from featrecon.config import Config, to_dict
-
-    stored = to_dict(Config())
-    assert stored["model"]["bn_stats"] == "caffe"  # today's default: the released code's
-    del stored["model"]["bn_stats"]
-    for version in (1, 2):  # written before the key existed: trained with PyTorch's averaging
-        assert checkpoint_config({"version": version, "config": stored}).model.bn_stats == "torch"
-    assert checkpoint_config({"version": 3, "config": stored}).model.bn_stats == "caffe"
 
 
 # ------------------------------------------------------------------ absorbing states

@@ -321,7 +321,7 @@ class DepthNet(nn.Module):
         bilinear_activation: str = "relu_st",
         bilinear_gain: float = 2.0,
         scales: int = 1,
-        bn_stats: str = "caffe",
+        bn_stats: str = "torch",
     ) -> None:
         super().__init__()
         self.normalize = ImageNormalizer()
