@@ -89,6 +89,13 @@ def test_eval_mode_leaves_the_statistics_alone():
 def test_weight_formula_and_bad_arguments():
     assert float(caffe_weight(torch.tensor(1))) == 1.0  # the first batch replaces the initial values
     assert float(caffe_weight(torch.tensor(10**6))) == pytest.approx(0.001, rel=1e-4)
+    class Frozen(torch.nn.BatchNorm2d):  # someone else's subclass: not ours to change
+        pass
+
+    net = torch.nn.Sequential(torch.nn.BatchNorm2d(3), Frozen(3))
+    assert use_running_stats(net, "caffe") == 1 and type(net[0]) is CaffeBatchNorm2d and type(net[1]) is Frozen
+    assert use_running_stats(net, "torch") == 1 and type(net[0]) is torch.nn.BatchNorm2d
+    assert "fraction" not in vars(net[0])
     with pytest.raises(ValueError, match="expected one of caffe, torch"):
         use_running_stats(torch.nn.BatchNorm2d(3), "keras")
     with pytest.raises(ValueError, match=r"\(0, 1\)"):

@@ -61,19 +61,21 @@ class CaffeBatchNorm2d(nn.BatchNorm2d):
 
 
 def use_running_stats(module: nn.Module, mode: str, fraction: float = CAFFE_FRACTION) -> int:
-    """Make every ``nn.BatchNorm2d`` under ``module`` average its statistics as ``mode`` (module
-    docstring): ``"caffe"`` turns each into a :class:`CaffeBatchNorm2d` in place (same parameters,
-    buffers and state-dict keys), ``"torch"`` into a plain ``nn.BatchNorm2d``. Returns the number
-    of layers."""
+    """Make every BatchNorm layer under ``module`` average its statistics as ``mode`` (module
+    docstring): ``"caffe"`` turns each ``nn.BatchNorm2d`` into a :class:`CaffeBatchNorm2d` in place
+    (same parameters, buffers and state-dict keys), ``"torch"`` turns a :class:`CaffeBatchNorm2d`
+    back. Other subclasses of ``nn.BatchNorm2d`` are left as they are. Returns the number of
+    layers that now follow ``mode``."""
     if mode not in BN_STATS:
         raise ValueError(f"BatchNorm statistics: expected one of {', '.join(BN_STATS)}, got {mode!r}")
     if not 0.0 < fraction < 1.0:
         raise ValueError(f"moving-average fraction: expected a value in (0, 1), got {fraction}")
-    layers = [m for m in module.modules() if isinstance(m, nn.BatchNorm2d)]
+    layers = [m for m in module.modules() if type(m) in (nn.BatchNorm2d, CaffeBatchNorm2d)]
     for m in layers:
-        m.__class__ = CaffeBatchNorm2d if mode == "caffe" else nn.BatchNorm2d
         if mode == "caffe":
+            m.__class__ = CaffeBatchNorm2d
             m.fraction = float(fraction)
         else:
+            m.__class__ = nn.BatchNorm2d
             m.__dict__.pop("fraction", None)
     return len(layers)
