@@ -23,8 +23,7 @@ import yaml
 
 from featrecon.commands import run_command
 from featrecon.config import load_config, set_value
-from featrecon.data.builtin import default_cache_dir, synthetic_root
-from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
+from featrecon.data.builtin import synthetic_root
 from featrecon.errors import ConfigError
 from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
 from featrecon.evaluation.depth_metrics import metrics_markdown
@@ -72,9 +71,7 @@ def _render_ground_truth(cfg, layout: str) -> Path:
     same frames links its files instead of ray casting them a second time."""
     sc = cfg.data.synthetic
     synthetic_root(cfg.data)
-    return ensure_synthetic_dataset(default_cache_dir(cfg.data), sequences=sc.sequences - sc.test_sequences,
-                                    frames=sc.frames, width=cfg.data.width, height=cfg.data.height, seed=sc.seed,
-                                    config=SynthConfig(clean=sc.clean), format=layout)
+    return synthetic_root(cfg.data, sequences=sc.sequences - sc.test_sequences, format=layout)
 
 
 def _run_prerequisite(p: dict, run: Path, data: Path | None, overrides: list[str]) -> int:

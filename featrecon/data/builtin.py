@@ -60,14 +60,15 @@ def default_cache_dir(cfg) -> Path:
     return (Path(env).expanduser() if env else Path.home() / ".cache" / "featrecon") / "synthetic"
 
 
-def synthetic_root(cfg) -> Path:
-    """The rendered (cached) KITTI-layout folder of data config ``cfg``'s synthetic sequences."""
+def synthetic_root(cfg, sequences: int | None = None, format: str = "kitti_odometry") -> Path:
+    """The rendered (cached) folder of data config ``cfg``'s synthetic sequences in ``format``:
+    all of them, or the first ``sequences``."""
     from featrecon.data.synthetic import SynthConfig, ensure_synthetic_dataset
 
     sc = cfg.synthetic
-    return ensure_synthetic_dataset(default_cache_dir(cfg), sequences=sc.sequences, frames=sc.frames,
-                                    width=cfg.width, height=cfg.height, seed=sc.seed,
-                                    config=SynthConfig(clean=sc.clean))
+    return ensure_synthetic_dataset(default_cache_dir(cfg), sequences=sc.sequences if sequences is None else sequences,
+                                    frames=sc.frames, width=cfg.width, height=cfg.height, seed=sc.seed,
+                                    config=SynthConfig(clean=sc.clean), format=format)
 
 
 def synthetic_factory(cfg, split: str, **kwargs):

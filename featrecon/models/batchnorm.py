@@ -22,6 +22,7 @@ recompile on.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -33,9 +34,10 @@ CAFFE_FRACTION = 0.999  # Caffe's BatchNormParameter.moving_average_fraction def
 
 
 def caffe_weight(n: torch.Tensor, fraction: float = CAFFE_FRACTION) -> torch.Tensor:
-    """Weight of the ``n``-th batch (n >= 1) in Caffe's average: (1 - f) / (1 - f^n), float32;
-    exactly 1 at n = 1 (numerator and denominator from the same rounded f)."""
-    f = torch.tensor(fraction, dtype=torch.float32, device=n.device)
+    """Weight of the ``n``-th batch (n >= 1) in Caffe's average: (1 - f) / (1 - f^n), float32 on
+    ``n``'s device; exactly 1 at n = 1 (f rounded to float32 once, so both differences are exact).
+    f enters as a Python number: no host-to-device copy, which would wait for the device."""
+    f = float(np.float32(fraction))
     return (1.0 - f) / (1.0 - f ** n.to(torch.float32))
 
 
