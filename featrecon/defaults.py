@@ -59,6 +59,10 @@ class ModelConfig:
     # se3 (exp map, paper) | caffe ([R | R v]) | rt ([R | v])
     pose_convention: str = one_of("se3", ("se3", "caffe", "rt"))
     vo_output_scale: float = 1.0  # multiplies the VO net's raw 6-vector (1.0 = paper)
+    # multiplies the translation part v of that vector once more (1.0 = paper and code). The truth
+    # is ~1 m per frame against ~0.006 rad: at 1 Adam's per-weight steps, sized alike for all six
+    # outputs, leave v short of the truth for hundreds of steps (docs/training.md, "VO translation")
+    vo_translation_scale: float = positive(1.0)
     # bilinear decoder x2 steps: interpolate (paper: bilinear interpolation, border replicated) | deconv
     # (released code: Caffe's zero-padded bilinear deconvolution; darkens every level's border)
     bilinear_upsample: str = one_of("interpolate", ("interpolate", "deconv"))

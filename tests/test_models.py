@@ -210,6 +210,32 @@ def test_vonet_output_scale():
         VONet(output_scale=(1.0, 2.0, 3.0))
 
 
+def test_vo_translation_scale_from_config_and_checkpoint(tmp_path):
+    """model.vo_translation_scale multiplies v only, on top of vo_output_scale, and a checkpoint
+    rebuilds the same scaling from its stored config."""
+    from featrecon.checkpoint import save_checkpoint
+    from featrecon.config import Config, to_dict
+    from featrecon.models.loading import build_networks, load_trained
+    plain = _perturbed_vonets()["se3"]
+    cfg = Config()
+    cfg.model.encoder = "resnet18"
+    cfg.model.vo_output_scale, cfg.model.vo_translation_scale = 0.5, 10.0
+    depth_net, scaled = build_networks(cfg)
+    scaled.load_state_dict(plain.state_dict())
+    live, ref = torch.rand(2, 3, 64, 128), torch.rand(2, 3, 64, 128)
+    with torch.no_grad():
+        raw, vec = plain(live, ref)["pose_vec"], scaled(live, ref)["pose_vec"]
+    assert raw[:, 3:].abs().min() > 0  # the perturbed net gives a translation to scale
+    assert torch.allclose(vec[:, :3], 0.5 * raw[:, :3], atol=1e-7)
+    assert torch.allclose(vec[:, 3:], 5.0 * raw[:, 3:], atol=1e-6)
+    path = tmp_path / "vo.pt"
+    save_checkpoint(path, {"kind": "depth_vo", "step": 0, "config": to_dict(cfg),
+                           "models": {"depth_net": depth_net.state_dict(), "vo_net": scaled.state_dict()}})
+    with torch.no_grad():
+        again = load_trained(path).vo_net(live, ref)["pose_vec"]
+    assert torch.allclose(again, vec, atol=1e-6)
+
+
 @pytest.mark.parametrize("name", ["resnet50_1by2", "resnet18"])
 def test_encoder_weights_round_trip(tmp_path, name):
     src = build_encoder(name)
