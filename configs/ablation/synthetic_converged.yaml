@@ -20,6 +20,12 @@
 #   (2026-12-23, stage 2 of Temporal2, seeds 0 / 1, validated every 10 iterations): with 0.4 the last
 #   quarter's first point lies inside the 1e-4 phase, where VO t_err jumps by up to 7 points in 10
 #   iterations (34.9 -> 28.8, 31.8 -> 24.6), and that one point decided the fitted trend.
+# * VO translation x10 on every row with a VO net (model.vo_translation_scale=10, featrecon's own;
+#   the default 1 is the paper's and the code's raw pose vector). Measured (2026-12-24, stage 2 from
+#   this suite's stage-1 models, seed 0): at 1 the VO's translation was 0.02 / 0.09 m at step 40
+#   against the truth's 0.87 (Temporal / Temporal2), at 10 0.79 / 0.69 m; t_err at the end 37.1 ->
+#   24.3 % and 25.3 -> 20.3 %, abs rel 0.840 -> 0.570 and 0.400 -> 0.368 (docs/training.md,
+#   "VO translation"). Cost: none (one multiplication).
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
 #   sequences for rows with a VO net), and every 10 over each run's last quarter (train.val_tail_every):
 #   the report's learning curves and the points its convergence rule fits a line through (6 per
@@ -62,12 +68,12 @@ rows:
                 set: [train.steps=200]}
   baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2}
   temporal_s2: {config: ../rows/temporal.yaml, label: "Temporal (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=200]}
-  temporal: {init_from: temporal_s2, reference: baseline_continued}
+                set: [train.steps=200, model.vo_translation_scale=10]}
+  temporal: {init_from: temporal_s2, reference: baseline_continued, set: [model.vo_translation_scale=10]}
   imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued}
   kitti_feat: {weights: kitti_descriptor, init_from: baseline_s2, reference: baseline_continued}
   nyuv2_feat: {weights: gt_descriptor, init_from: baseline_s2, reference: baseline_continued}
-  full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal}
+  full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal, set: [model.vo_translation_scale=10]}
   baseline2: {}
   baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=200]}
   baseline2_s2: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 2)", start: true, init_from: baseline2_s1,
@@ -75,10 +81,10 @@ rows:
   baseline2_continued: {config: ../rows/baseline2.yaml, label: "Baseline2, continued", init_from: baseline2_s2,
                         reference: baseline2}
   temporal2_s2: {config: ../rows/temporal2.yaml, label: "Temporal2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=200]}
-  temporal2: {init_from: temporal2_s2, reference: baseline2_continued}
+                 set: [train.steps=200, model.vo_translation_scale=10]}
+  temporal2: {init_from: temporal2_s2, reference: baseline2_continued, set: [model.vo_translation_scale=10]}
   depth_feat: {init_from: baseline2_s2, reference: baseline2_continued}
-  full_depth: {init_from: temporal2_s2, reference: temporal2}
+  full_depth: {init_from: temporal2_s2, reference: temporal2, set: [model.vo_translation_scale=10]}
 artifacts:
   imagenet:
     kind: file
