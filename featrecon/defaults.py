@@ -62,7 +62,8 @@ class ModelConfig:
     # multiplies the translation part v of that vector once more (1.0 = paper and code). The truth
     # is ~1 m per frame against ~0.006 rad: at 1 Adam's per-weight steps, sized alike for all six
     # outputs, leave v short of the truth for hundreds of steps (docs/training.md, "VO translation").
-    # For the ImageNet input: with vo_input=caffe, whose steps are already ~57x larger, 10 left the frame
+    # Meant for the ImageNet input: with vo_input=caffe, whose steps are already ~57x larger, 10 threw
+    # the temporal view out of the frame within 10 steps
     vo_translation_scale: float = positive(1.0)
     # bilinear decoder x2 steps: interpolate (paper: bilinear interpolation, border replicated) | deconv
     # (released code: Caffe's zero-padded bilinear deconvolution; darkens every level's border)
