@@ -9,8 +9,11 @@ import pytest
 import torch
 import torchvision
 
+from featrecon.checkpoint import save_checkpoint
+from featrecon.config import Config, to_dict
 from featrecon.errors import CheckpointError
 from featrecon.models import DepthNet, ResNet50Half, VONet, build_encoder
+from featrecon.models.loading import build_networks, load_trained
 from featrecon.models.encoders import convert_torchvision_resnet50
 from featrecon_plugins.weerasekera.network import WeerasekeraDescriptor
 
@@ -213,9 +216,6 @@ def test_vonet_output_scale():
 def test_vo_translation_scale_from_config_and_checkpoint(tmp_path):
     """model.vo_translation_scale multiplies v only, on top of vo_output_scale, and a checkpoint
     rebuilds the same scaling from its stored config."""
-    from featrecon.checkpoint import save_checkpoint
-    from featrecon.config import Config, to_dict
-    from featrecon.models.loading import build_networks, load_trained
     plain = _perturbed_vonets()["se3"]
     cfg = Config()
     cfg.model.encoder = "resnet18"
