@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from featrecon.config import load_config
+from featrecon.errors import ConfigError
 from featrecon.geometry import inverse_warp
 from featrecon.models import DepthNet, VONet
 from featrecon.models.depth_net import bilinear_kernel, caffe_upsample2x
@@ -107,6 +108,46 @@ def test_first_adam_step_of_the_pose_layer_is_a_tenth():
         assert torch.allclose(moved, expected.expand(6), rtol=1e-3), (use, moved, expected)
         steps.append(abs(float(expected)))
     assert steps[0] < 0.11 * steps[1]  # a tenth of the plain-Adam jump (plus the bias's 0.2)
+
+
+def test_bilinear_score_lr_mult_scales_score_fr_only():
+    """model.bilinear_score_lr_mult scales score_fr's rate (weight; bias 2x, no decay) and nothing else;
+    Adam's first step then moves the score at every coarse pixel by lr_w * sum(a) + lr_b, a being
+    score_fr's non-negative input (the sign of each gradient is shared by all its weights)."""
+    torch.manual_seed(0)
+    base = DepthNet(encoder="resnet18")
+    img = torch.rand(1, 3, 64, 128)
+    moved = {}
+    for mult in (1.0, 0.01):
+        cfg = load_config("configs/rows/baseline.yaml", ["model.encoder=resnet18",
+                                                         f"model.bilinear_score_lr_mult={mult}"])
+        net, _ = build_networks(cfg)
+        net.load_state_dict(base.state_dict())
+        groups = param_groups(net, 1e-3, 1e-4, bias_lr_mult=2.0)
+        lr = lambda p: _group_of(groups, p)["lr"]  # noqa: E731
+        dec = net.decoder
+        assert lr(dec.top.weight) == pytest.approx(1e-3 * mult) and lr(dec.top.bias) == pytest.approx(2e-3 * mult)
+        assert _group_of(groups, dec.top.bias)["weight_decay"] == 0.0
+        assert _group_of(groups, dec.top.weight)["weight_decay"] == pytest.approx(1e-4)
+        assert all(lr(s) == pytest.approx(1e-5) for s in dec.skip_scales)  # scale_pool4..1 as before
+        assert lr(dec.skip_convs[0].weight) == pytest.approx(1e-3) and lr(net.encoder.conv1.weight) == pytest.approx(1e-3)
+        net.eval()  # fixed BatchNorm statistics: the top conv's input is the same before and after the step
+        opt = torch.optim.Adam(param_groups(net, 1e-3, 0.0, 2.0))
+        with torch.no_grad():
+            a = net.encoder(net.normalize(img))[4]
+            before = dec.top(a)
+        net(img)["inv_depth"].sum().backward()  # dL/d(inv depth) = +1 everywhere, > 0 at every coarse pixel
+        opt.step()
+        with torch.no_grad():
+            after = dec.top(a)
+        expected = -(1e-3 * mult * a.sum(1, keepdim=True) + 2e-3 * mult)
+        assert torch.allclose(after - before, expected, rtol=1e-3), (mult, (after - before).flatten()[:3])
+        moved[mult] = float((after - before).abs().mean())
+    assert moved[0.01] == pytest.approx(0.01 * moved[1.0], rel=1e-3)
+    with pytest.raises(ValueError, match="bilinear"):
+        DepthNet(encoder="resnet18", decoder="learnable", bilinear_score_lr_mult=0.01)
+    with pytest.raises(ConfigError, match="model.bilinear_score_lr_mult=0.01: needs model.decoder=bilinear"):
+        load_config("configs/rows/baseline2.yaml", ["model.bilinear_score_lr_mult=0.01"])
 
 
 # -------------------------------------------------------------------- out-of-view fill

@@ -118,6 +118,12 @@ class BilinearDecoder(nn.Module):
     ``lr * 1000 * 2^4 * 0.01 = 0.16`` per step, the whole range of plausible values; with the
     plain ReLU one swing below 0 ended a run at step 3 (``tests/test_trainer.py``'s pair).
 
+    ``score_lr_mult`` scales ``score_fr``'s learning rate (weight and bias) against the code's
+    ``lr_mult`` 1 / 2. The same sum makes ``score_fr`` the one layer whose lr-sized Adam steps move
+    the global depth scale: at the code's last rate, 1e-5, one coherent step still moves inverse
+    depth by ~1e-5 * 1000 * 16 * 0.01 = 1.6e-3, about 2 % at 10 m (docs/training.md, "Score layer
+    rate").
+
     featrecon's earlier decoder is ``upsample="interpolate", gain=1`` with the plain ReLU
     (initial inverse depth 1e-4, 5000 m); checkpoints from before load with it.
     """
@@ -131,8 +137,10 @@ class BilinearDecoder(nn.Module):
     UPSAMPLING = ("interpolate", "deconv")
 
     def __init__(self, channels: list[int], upsample: str = "interpolate", activation: str = "relu_st",
-                 gain: float = 2.0) -> None:
+                 gain: float = 2.0, score_lr_mult: float = 1.0) -> None:
         super().__init__()
+        if not score_lr_mult > 0:
+            raise ValueError(f"score_lr_mult must be positive, got {score_lr_mult}")
         if upsample not in self.UPSAMPLING:
             raise ValueError(f"upsample must be one of {self.UPSAMPLING}, got {upsample!r}")
         if activation not in self.ACTIVATIONS:
@@ -141,6 +149,8 @@ class BilinearDecoder(nn.Module):
         self.top = nn.Conv2d(channels[4], 1, kernel_size=1)
         nn.init.zeros_(self.top.weight)
         nn.init.constant_(self.top.bias, 0.01)
+        if score_lr_mult != 1.0:  # the code's lr_mult 1 / 2 (weight / bias) times score_lr_mult
+            declare_lr_mult(self.top, weight=score_lr_mult, bias=(2.0 * score_lr_mult, 0.0))
         skip_ch = [channels[3], channels[2], channels[1], channels[0]]
         self.skip_scales = nn.ParameterList(
             [nn.Parameter(torch.full((1, c, 1, 1), s)) for c, s in zip(skip_ch, self.SKIP_SCALE_INIT)]
@@ -300,8 +310,8 @@ class DepthNet(nn.Module):
         feature_channels: channels of the learnable decoder's last feature map.
         checkpoint_encoder: run encoder stages under gradient checkpointing.
         activation, min_depth, max_depth: the learnable decoder's output (:class:`LearnableDecoder`).
-        bilinear_upsample, bilinear_activation, bilinear_gain: the bilinear decoder's upsampling,
-            output and per-step gain (:class:`BilinearDecoder`).
+        bilinear_upsample, bilinear_activation, bilinear_gain, bilinear_score_lr_mult: the bilinear
+            decoder's upsampling, output, per-step gain and score-layer rate (:class:`BilinearDecoder`).
         scales: inverse depths at 1..4 scales (learnable decoder; ``"inv_depth_scales"``).
         bn_stats: how the encoder's BatchNorm layers average their running statistics, ``"caffe"``
             or ``"torch"`` (:mod:`featrecon.models.batchnorm`).
@@ -320,6 +330,7 @@ class DepthNet(nn.Module):
         bilinear_upsample: str = "interpolate",
         bilinear_activation: str = "relu_st",
         bilinear_gain: float = 2.0,
+        bilinear_score_lr_mult: float = 1.0,
         scales: int = 1,
         bn_stats: str = "torch",
     ) -> None:
@@ -330,7 +341,7 @@ class DepthNet(nn.Module):
         self.encoder.use_checkpoint = bool(checkpoint_encoder)
         if decoder == "bilinear":
             self.decoder: nn.Module = BilinearDecoder(self.encoder.channels, bilinear_upsample, bilinear_activation,
-                                                            bilinear_gain)
+                                                      bilinear_gain, bilinear_score_lr_mult)
             self.feature_channels = 0
         elif decoder == "learnable":
             self.decoder = LearnableDecoder(self.encoder.channels, feature_channels, activation=activation,
@@ -338,6 +349,9 @@ class DepthNet(nn.Module):
             self.feature_channels = int(feature_channels)
         else:
             raise ValueError(f"decoder must be 'bilinear' or 'learnable', got {decoder!r}")
+        if bilinear_score_lr_mult != 1.0 and decoder != "bilinear":
+            raise ValueError(f"bilinear_score_lr_mult={bilinear_score_lr_mult} applies to the bilinear decoder only "
+                             f"(its score_fr layer), not to decoder {decoder!r}")
         if scales > 1 and decoder != "learnable":
             raise ValueError("scales > 1 needs the learnable decoder (its up-blocks give the coarser outputs)")
         self.encoder_name, self.decoder_name = encoder, decoder

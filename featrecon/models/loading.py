@@ -26,7 +26,8 @@ def build_networks(cfg: Config) -> tuple[DepthNet, VONet | None]:
                          checkpoint_encoder=m.checkpoint_encoder, activation=m.depth_activation,
                          min_depth=m.min_depth, max_depth=m.max_depth,
                          bilinear_upsample=m.bilinear_upsample, bilinear_activation=m.bilinear_activation,
-                         bilinear_gain=m.bilinear_gain, scales=m.scales, bn_stats=m.bn_stats)
+                         bilinear_gain=m.bilinear_gain, bilinear_score_lr_mult=m.bilinear_score_lr_mult,
+                         scales=m.scales, bn_stats=m.bn_stats)
     vo_net = VONet(pose_convention=m.pose_convention,
                    output_scale=(m.vo_output_scale, m.vo_output_scale * m.vo_translation_scale), init=m.vo_init,
                    input_norm=m.vo_input, fc_lr_mult=m.vo_fc_lr_mult,
