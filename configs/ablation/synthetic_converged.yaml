@@ -26,6 +26,17 @@
 #   against the truth's 0.87 (Temporal / Temporal2), at 10 0.79 / 0.69 m; t_err at the end 37.1 ->
 #   24.3 % and 25.3 -> 20.3 %, abs rel 0.840 -> 0.570 and 0.400 -> 0.368 (docs/training.md,
 #   "VO translation"). Cost: none (one multiplication).
+# * The bilinear decoder's score layer (score_fr, the 1x1 conv over the encoder's 1024 channels) at
+#   lr_mult 0.01 on every bilinear row (model.bilinear_score_lr_mult=0.01, featrecon's own; the
+#   default 1 is the code's; 0.01 is the code's own multiplier of the decoder's skip Scale layers).
+#   That conv sums ~1000 non-negative inputs, so each lr-sized Adam step moves the depth scale: at
+#   1 the held-out abs rel of 3 of 5 Baseline stage-1 runs still drifted 5-9 % at the final rate 1e-5,
+#   and swapping score_fr's weights alone back to those of 20 steps before undid the drift (seed 2:
+#   0.773 -> 0.711; every other part swapped: 0.773-0.775). Measured (2026-12-24, Baseline stage 1,
+#   seeds 0-4, validation frames): lr_mult 1 / 0.1 / 0.01 / 0.001: 2 / 5 / 5 / 5 of 5 converged, abs rel
+#   0.743-0.785 / 0.768-0.805 / 0.604-0.704 / 0.565-0.630; seed 0 through stage 2 and NYUv2 Feat.:
+#   0.735 / - / 0.564 / 0.603 and 0.246 / - / 0.184 / 0.201 (docs/training.md, "Score layer rate").
+#   Cost: none.
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
 #   sequences for rows with a VO net), and every 10 over each run's last quarter (train.val_tail_every):
 #   the report's learning curves and the points its convergence rule fits a line through (6 per
@@ -62,18 +73,25 @@ set:
   - train.val_batches=8
   - train.panel_every=0
 rows:
-  baseline: {}
-  baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true, set: [train.steps=200]}
+  baseline: {set: [model.bilinear_score_lr_mult=0.01]}
+  baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true,
+                set: [train.steps=200, model.bilinear_score_lr_mult=0.01]}
   baseline_s2: {config: ../rows/baseline.yaml, label: "Baseline (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=200]}
-  baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2}
+                set: [train.steps=200, model.bilinear_score_lr_mult=0.01]}
+  baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2,
+                        set: [model.bilinear_score_lr_mult=0.01]}
   temporal_s2: {config: ../rows/temporal.yaml, label: "Temporal (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=200, model.vo_translation_scale=10]}
-  temporal: {init_from: temporal_s2, reference: baseline_continued, set: [model.vo_translation_scale=10]}
-  imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued}
-  kitti_feat: {weights: kitti_descriptor, init_from: baseline_s2, reference: baseline_continued}
-  nyuv2_feat: {weights: gt_descriptor, init_from: baseline_s2, reference: baseline_continued}
-  full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal, set: [model.vo_translation_scale=10]}
+                set: [train.steps=200, model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
+  temporal: {init_from: temporal_s2, reference: baseline_continued,
+             set: [model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
+  imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued,
+                 set: [model.bilinear_score_lr_mult=0.01]}
+  kitti_feat: {weights: kitti_descriptor, init_from: baseline_s2, reference: baseline_continued,
+              set: [model.bilinear_score_lr_mult=0.01]}
+  nyuv2_feat: {weights: gt_descriptor, init_from: baseline_s2, reference: baseline_continued,
+              set: [model.bilinear_score_lr_mult=0.01]}
+  full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal,
+               set: [model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   baseline2: {}
   baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=200]}
   baseline2_s2: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 2)", start: true, init_from: baseline2_s1,
