@@ -111,8 +111,8 @@ def test_first_adam_step_of_the_pose_layer_is_a_tenth():
 
 
 def test_bilinear_score_lr_mult_scales_score_fr_only():
-    """model.bilinear_score_lr_mult scales score_fr's rate (weight; bias 2x, no decay) and nothing else;
-    Adam's first step then moves the score at every coarse pixel by lr_w * sum(a) + lr_b, a being
+    """model.bilinear_score_lr_mult scales score_fr's rate (the weight's lr_mult 1 and the bias rule) and
+    nothing else; Adam's first step then moves the score at every coarse pixel by lr_w * sum(a) + lr_b, a being
     score_fr's non-negative input (the sign of each gradient is shared by all its weights)."""
     torch.manual_seed(0)
     base = DepthNet(encoder="resnet18")
@@ -144,6 +144,10 @@ def test_bilinear_score_lr_mult_scales_score_fr_only():
         assert torch.allclose(after - before, expected, rtol=1e-3), (mult, (after - before).flatten()[:3])
         moved[mult] = float((after - before).abs().mean())
     assert moved[0.01] == pytest.approx(0.01 * moved[1.0], rel=1e-3)
+    other = build_networks(cfg)[0]  # at mult 0.01: the bias follows the bias rule, here 1
+    groups = param_groups(other, 1e-3, 1e-4, bias_lr_mult=1.0)
+    assert _group_of(groups, other.decoder.top.bias)["lr"] == pytest.approx(1e-5)
+    assert _group_of(groups, other.decoder.top.weight)["lr"] == pytest.approx(1e-5)
     with pytest.raises(ValueError, match="bilinear"):
         DepthNet(encoder="resnet18", decoder="learnable", bilinear_score_lr_mult=0.01)
     with pytest.raises(ConfigError, match="model.bilinear_score_lr_mult=0.01: needs model.decoder=bilinear"):

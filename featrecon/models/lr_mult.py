@@ -9,16 +9,18 @@ Depth-VO-Feat nets rely on them (``experiments/depth_odometry/train.prototxt``):
 * the depth decoder's skip ``Scale`` layers (``scale_pool4`` ... ``scale_pool1``): 0.01.
 
 A network declares an exception with :func:`declare_lr_mult` on the submodule that owns
-the parameters; :func:`param_groups` turns a model into Adam parameter groups. Nothing in
-the trainer names a layer.
+the parameters, or scales whatever the rules give a submodule's parameters with
+:func:`scale_lr_mult`; :func:`param_groups` turns a model into Adam parameter groups. Nothing
+in the trainer names a layer.
 """
 from __future__ import annotations
 
 from torch import nn
 
-__all__ = ["declare_lr_mult", "lr_mult_of", "param_groups", "BIAS_LAYERS"]
+__all__ = ["declare_lr_mult", "scale_lr_mult", "lr_mult_of", "param_groups", "BIAS_LAYERS"]
 
 _ATTR = "_featrecon_lr_mult"
+_SCALE = "_featrecon_lr_scale"
 # layers whose ``bias`` follows the bias rule (Caffe's Convolution / Deconvolution / InnerProduct)
 BIAS_LAYERS = (nn.Conv1d, nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.Linear)
 
@@ -38,16 +40,29 @@ def declare_lr_mult(module: nn.Module, **mults) -> nn.Module:
     return module
 
 
+def scale_lr_mult(module: nn.Module, factor: float) -> nn.Module:
+    """Multiply the ``lr_mult`` of each of ``module``'s own parameters, as the rules above give it
+    (a declared value or the bias rule), by ``factor``; ``decay_mult`` is kept. Returns ``module``.
+    Example: a conv scaled by 0.01 trains its weight at 0.01 and its bias at 0.01 x the bias rule."""
+    if not factor > 0:
+        raise ValueError(f"lr_mult scale must be positive, got {factor}")
+    setattr(module, _SCALE, float(factor))
+    return module
+
+
 def lr_mult_of(module: nn.Module, name: str, bias_lr_mult: float) -> tuple[float, float]:
     """``(lr_mult, decay_mult)`` of ``module``'s own parameter ``name`` under the rules above."""
     table = getattr(module, _ATTR, {})
+    scale = getattr(module, _SCALE, 1.0)
     if name in table:
-        return table[name]
-    if "all" in table:
-        return table["all"]
-    if name == "bias" and isinstance(module, BIAS_LAYERS):
-        return float(bias_lr_mult), 0.0
-    return 1.0, 1.0
+        lr, decay = table[name]
+    elif "all" in table:
+        lr, decay = table["all"]
+    elif name == "bias" and isinstance(module, BIAS_LAYERS):
+        lr, decay = float(bias_lr_mult), 0.0
+    else:
+        lr, decay = 1.0, 1.0
+    return lr * scale, decay
 
 
 def param_groups(model: nn.Module, lr: float, weight_decay: float, bias_lr_mult: float = 2.0,
