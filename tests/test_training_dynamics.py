@@ -116,7 +116,7 @@ def test_bilinear_score_lr_mult_scales_score_fr_only():
     score_fr's non-negative input (the sign of each gradient is shared by all its weights)."""
     torch.manual_seed(0)
     base = DepthNet(encoder="resnet18")
-    img = torch.rand(1, 3, 64, 128)
+    img = torch.rand(1, 3, 64, 96)
     moved = {}
     for mult in (1.0, 0.01):
         cfg = load_config("configs/rows/baseline.yaml", ["model.encoder=resnet18",
@@ -144,10 +144,9 @@ def test_bilinear_score_lr_mult_scales_score_fr_only():
         assert torch.allclose(after - before, expected, rtol=1e-3), (mult, (after - before).flatten()[:3])
         moved[mult] = float((after - before).abs().mean())
     assert moved[0.01] == pytest.approx(0.01 * moved[1.0], rel=1e-3)
-    other = build_networks(cfg)[0]  # at mult 0.01: the bias follows the bias rule, here 1
-    groups = param_groups(other, 1e-3, 1e-4, bias_lr_mult=1.0)
-    assert _group_of(groups, other.decoder.top.bias)["lr"] == pytest.approx(1e-5)
-    assert _group_of(groups, other.decoder.top.weight)["lr"] == pytest.approx(1e-5)
+    groups = param_groups(net, 1e-3, 1e-4, bias_lr_mult=1.0)  # at mult 0.01: the bias follows the bias rule, here 1
+    assert _group_of(groups, net.decoder.top.bias)["lr"] == pytest.approx(1e-5)
+    assert _group_of(groups, net.decoder.top.weight)["lr"] == pytest.approx(1e-5)
     with pytest.raises(ValueError, match="bilinear"):
         DepthNet(encoder="resnet18", decoder="learnable", bilinear_score_lr_mult=0.01)
     with pytest.raises(ConfigError, match="model.bilinear_score_lr_mult=0.01: needs model.decoder=bilinear"):
