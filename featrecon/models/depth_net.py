@@ -139,8 +139,6 @@ class BilinearDecoder(nn.Module):
     def __init__(self, channels: list[int], upsample: str = "interpolate", activation: str = "relu_st",
                  gain: float = 2.0, score_lr_mult: float = 1.0) -> None:
         super().__init__()
-        if not score_lr_mult > 0:
-            raise ValueError(f"score_lr_mult must be positive, got {score_lr_mult}")
         if upsample not in self.UPSAMPLING:
             raise ValueError(f"upsample must be one of {self.UPSAMPLING}, got {upsample!r}")
         if activation not in self.ACTIVATIONS:
