@@ -208,8 +208,8 @@ def validate(cfg: Config) -> Config:
     if cfg.model.scales > 1 and cfg.model.decoder != "learnable":
         raise ConfigError(f"model.scales={cfg.model.scales}: needs model.decoder=learnable (got {cfg.model.decoder})")
     if cfg.model.bilinear_score_lr_mult != 1.0 and cfg.model.decoder != "bilinear":
-        raise ConfigError(f"model.bilinear_score_lr_mult={cfg.model.bilinear_score_lr_mult}: needs model.decoder=bilinear "
-                          f"(the rate of its score layer; got {cfg.model.decoder})")
+        raise ConfigError(f"model.bilinear_score_lr_mult={cfg.model.bilinear_score_lr_mult}: needs "
+                          f"model.decoder=bilinear (the rate of its score layer; got {cfg.model.decoder})")
     if not cfg.model.min_depth < cfg.model.max_depth:
         raise ConfigError(f"model.min_depth: must be below model.max_depth ({cfg.model.max_depth}), "
                           f"got {cfg.model.min_depth}")

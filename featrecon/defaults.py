@@ -72,9 +72,9 @@ class ModelConfig:
     # bilinear decoder output, the code's ReLU in the forward pass: relu_st (gradient passed straight
     # through where it clips: a map at 0 is not dead) | relu (the code's gradient; 0 is absorbing)
     bilinear_activation: str = one_of("relu_st", ("relu_st", "relu"))
-    # lr_mult of the bilinear decoder's score layer score_fr (its bias: this x the bias rule). 1 = the code. Its 1x1
-    # conv sums ~1000 non-negative channels, so each lr-sized Adam step moves the depth scale: at
-    # the code's last rate a run's held-out abs rel still drifted 5-9 % (docs/training.md)
+    # lr_mult of the bilinear decoder's score layer score_fr (its bias: this x the bias rule); 1 = the
+    # code. Its 1x1 conv sums ~1000 non-negative channels, so each lr-sized Adam step moves the depth
+    # scale: at the code's last rate a run's held-out abs rel still drifted 5-9 % (docs/training.md)
     bilinear_score_lr_mult: float = positive(1.0)
     # VO net input: imagenet (ImageNet mean/std, as the depth net) | caffe (released code: BGR in
     # 0..255 minus its mean, ~57x the magnitude; docs/training.md has the measurement)

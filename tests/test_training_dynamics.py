@@ -130,7 +130,8 @@ def test_bilinear_score_lr_mult_scales_score_fr_only():
         assert _group_of(groups, dec.top.bias)["weight_decay"] == 0.0
         assert _group_of(groups, dec.top.weight)["weight_decay"] == pytest.approx(1e-4)
         assert all(lr(s) == pytest.approx(1e-5) for s in dec.skip_scales)  # scale_pool4..1 as before
-        assert lr(dec.skip_convs[0].weight) == pytest.approx(1e-3) and lr(net.encoder.conv1.weight) == pytest.approx(1e-3)
+        assert lr(dec.skip_convs[0].weight) == pytest.approx(1e-3)
+        assert lr(net.encoder.conv1.weight) == pytest.approx(1e-3)
         net.eval()  # fixed BatchNorm statistics: the top conv's input is the same before and after the step
         opt = torch.optim.Adam(param_groups(net, 1e-3, 0.0, 2.0))
         with torch.no_grad():
@@ -144,7 +145,7 @@ def test_bilinear_score_lr_mult_scales_score_fr_only():
         assert torch.allclose(after - before, expected, rtol=1e-3), (mult, (after - before).flatten()[:3])
         moved[mult] = float((after - before).abs().mean())
     assert moved[0.01] == pytest.approx(0.01 * moved[1.0], rel=1e-3)
-    groups = param_groups(net, 1e-3, 1e-4, bias_lr_mult=1.0)  # at mult 0.01: the bias follows the bias rule, here 1
+    groups = param_groups(net, 1e-3, 1e-4, bias_lr_mult=1.0)  # at 0.01 the bias follows the bias rule, here 1
     assert _group_of(groups, net.decoder.top.bias)["lr"] == pytest.approx(1e-5)
     assert _group_of(groups, net.decoder.top.weight)["lr"] == pytest.approx(1e-5)
     with pytest.raises(ValueError, match="bilinear"):

@@ -119,10 +119,10 @@ class BilinearDecoder(nn.Module):
     plain ReLU one swing below 0 ended a run at step 3 (``tests/test_trainer.py``'s pair).
 
     ``score_lr_mult`` scales ``score_fr``'s learning rate (weight and bias) against the code's
-    ``lr_mult`` 1 and bias rule (2, ``train.bias_lr_mult``). The same sum makes ``score_fr`` the one layer whose lr-sized Adam steps move
-    the global depth scale: at the code's last rate, 1e-5, one coherent step still moves inverse
-    depth by ~1e-5 * 1000 * 16 * 0.01 = 1.6e-3, about 2 % at 10 m (docs/training.md, "Score layer
-    rate").
+    ``lr_mult`` 1 and bias rule (2, ``train.bias_lr_mult``). The same sum makes ``score_fr`` the
+    one layer whose lr-sized Adam steps move the global depth scale: at the code's last rate,
+    1e-5, one coherent step still moves inverse depth by ~1e-5 * 1000 * 16 * 0.01 = 1.6e-3,
+    about 2 % at 10 m (docs/training.md, "Score layer rate").
 
     featrecon's earlier decoder is ``upsample="interpolate", gain=1`` with the plain ReLU
     (initial inverse depth 1e-4, 5000 m); checkpoints from before load with it.
@@ -147,8 +147,7 @@ class BilinearDecoder(nn.Module):
         self.top = nn.Conv2d(channels[4], 1, kernel_size=1)
         nn.init.zeros_(self.top.weight)
         nn.init.constant_(self.top.bias, 0.01)
-        if score_lr_mult != 1.0:  # the code's lr_mult 1 (weight) and bias rule (2), times score_lr_mult
-            scale_lr_mult(self.top, score_lr_mult)
+        scale_lr_mult(self.top, score_lr_mult)  # the code's lr_mult 1 and bias rule, times score_lr_mult
         skip_ch = [channels[3], channels[2], channels[1], channels[0]]
         self.skip_scales = nn.ParameterList(
             [nn.Parameter(torch.full((1, c, 1, 1), s)) for c, s in zip(skip_ch, self.SKIP_SCALE_INIT)]
