@@ -8,6 +8,7 @@ import errno
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -378,3 +379,23 @@ def test_process_group_signal_with_loader_workers_checkpoints_and_exits(tmp_path
     assert not (run / "summary.json").exists()  # written only when a run finishes
     summary = json.loads([ln for ln in text.splitlines() if ln.startswith("{")][-1])  # the command's last stdout line
     assert summary["finished"] is False and summary["step"] == c["step"]
+
+
+@pytest.mark.slow
+def test_test_run_stops_with_one_line_when_the_temp_disk_is_too_small(tmp_path):
+    """conftest's start check: a disk with less room than asked for ends the run before collection."""
+    def collect(min_free_gb, basetemp):
+        env = {**os.environ, "FEATRECON_TEST_MIN_FREE_GB": str(min_free_gb)}
+        return subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
+                               "--basetemp", str(basetemp), str(REPO / "tests" / "test_convergence.py")],
+                              cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+
+    free_gb = shutil.disk_usage(tmp_path).free / 1e9
+    r = collect(free_gb * 10 + 1, tmp_path / "bt")
+    out = r.stdout + r.stderr
+    assert r.returncode == 1, out
+    (line,) = [ln for ln in out.splitlines() if "GB free, the tests need" in ln]
+    assert f"{tmp_path}: " in line
+    assert "collected" not in out
+    ok = collect(0, tmp_path / "bt2")
+    assert ok.returncode == 0 and "tests collected" in ok.stdout, ok.stdout + ok.stderr
