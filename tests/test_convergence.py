@@ -81,6 +81,14 @@ def _rec(step, abs_rel, t_err=None):
     return rec
 
 
+def why_falling_loss(records):
+    """The held-out-loss part of the reason of a run that has not converged."""
+    ok, why = run_convergence(records, N, "cap50")
+    assert not ok
+    (part,) = [p for p in why.split("; ") if p.startswith("held-out loss (not part of the rule): ")]
+    return part.removeprefix("held-out loss (not part of the rule): ")
+
+
 def test_a_run_converges_iff_every_checked_metric_does(tmp_path):
     assert run_convergence(None, N, "cap50") == (False, NO_CURVE)
     assert run_convergence([], N, "cap50") == (False, NO_CURVE)
@@ -90,7 +98,13 @@ def test_a_run_converges_iff_every_checked_metric_does(tmp_path):
     ok, why = run_convergence(vo_falling, N, "cap50")
     assert not ok and why.startswith("t_err: still changing: fitted 20.000 -> 12.000") and "abs rel" not in why
     ok, why = run_convergence([_rec(x, 0.3, t) for x, t in _line(12.1, 12.0)], N, "cap50")
-    assert ok and why.startswith("abs rel: ") and "; t_err: " in why
+    assert ok and why.startswith("abs rel: ") and "; t_err: " in why and "loss" not in why
+    # a run that has not converged also gets its held-out loss's change (context, not the verdict)
+    assert why_falling_loss(vo_falling) == "fitted 0.100 -> 0.100 (+0.0 %) over the last quarter (6 points)"
+    falling_loss = [{**r, "loss": 2.0 - i / 10} for i, r in enumerate(vo_falling)]
+    assert why_falling_loss(falling_loss) == "fitted 2.000 -> 1.500 (-33.3 %) over the last quarter (6 points)"
+    assert run_convergence([{k: v for k, v in r.items() if k != "loss"} for r in vo_falling], N, "cap50")[1] == \
+        run_convergence(vo_falling, N, "cap50")[1].split("; held-out loss")[0]  # no loss records: no context
     # read back: a line cut short is skipped, a step validated twice keeps its last record
     path = tmp_path / "val.jsonl"
     path.write_text("".join(json.dumps(r) + "\n" for r in [_rec(750, 0.5), _rec(750, 0.3), _rec(1000, 0.3)])
@@ -163,7 +177,9 @@ def test_report_leaves_out_runs_that_had_not_converged(tmp_path):
     md = (out / "report.md").read_text()
     assert "1 of 4 runs had not converged (rule: a run has converged when" in md
     assert "![learning curves](learning_curves.png)" in md
-    assert "*0.330 not converged*" in md and "yes / no (abs rel: still changing: fitted 0.376 -> 0.330 (-14.0 %) (4 points))" in md
+    assert "*0.330 not converged*" in md
+    assert ("yes / no (abs rel: still changing: fitted 0.376 -> 0.330 (-14.0 %) (4 points); "
+            "held-out loss (not part of the rule): fitted 0.100 -> 0.100 (+0.0 %) (4 points))") in md
     assert "| Temporal | ours (fixture) | 1 | 1 |" in md and "| Baseline | ours (fixture) | 2 | 0 |" in md
     # no val.jsonl: no validation curve, not converged, its final numbers still shown
     (run_dir(out, "baseline", 1) / "val.jsonl").unlink()

@@ -17,6 +17,8 @@ rather than a trend. ``train.val_tail_every`` gives a run the validation points 
 The metrics checked are abs rel at the first cap of ``eval.caps`` and, for a run whose validation
 has VO records (``"vo"``), VO t_err; a run has converged iff every checked metric has. A run
 without ``val.jsonl`` (or with no record in it) has no validation curve and counts as not converged.
+The reason given for a run that has not converged also states how its held-out loss changed over
+the same quarter (:func:`loss_context`; context, not part of the rule).
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import math
 from pathlib import Path
 
 __all__ = ["TOL", "QUARTER", "END", "MIN_POINTS", "NO_CURVE", "rule_text", "read_val", "series",
-           "fit_line", "check_series", "run_convergence"]
+           "fit_line", "check_series", "run_convergence", "loss_context"]
 
 TOL = 0.05  # default relative change over the last quarter below which a metric has converged
 QUARTER = 0.75  # the last quarter: validation points at steps >= QUARTER * N
@@ -132,4 +134,21 @@ def run_convergence(records: list[dict] | None, n_steps: int | None, cap: str,
         checks.append(("t_err", series(records, "t_err", cap)))
     results = [(name, *check_series(pts, n_steps, tol)) for name, pts in checks]
     ok = all(good for _, good, _ in results)
-    return ok, "; ".join(f"{name}: {why}" for name, good, why in results if ok or not good)
+    why = "; ".join(f"{name}: {why}" for name, good, why in results if ok or not good)
+    if not ok:
+        context = loss_context(records, n_steps)
+        if context:
+            why += "; " + context
+    return ok, why
+
+
+def loss_context(records: list[dict], n_steps: int) -> str | None:
+    """The held-out loss's fitted change over the same last quarter, as context for a run that
+    has not converged (not part of the rule): whether the objective still moves where a metric
+    does. ``None`` when the records hold too few ``"loss"`` points for a fitted line."""
+    by_step = {int(r["step"]): float(r["loss"]) for r in records
+               if isinstance(r.get("loss"), (int, float)) and math.isfinite(r["loss"])}
+    good, text = check_series(sorted(by_step.items()), n_steps)
+    if text.startswith("too few"):
+        return None
+    return "held-out loss (not part of the rule): " + text.removeprefix("still changing: ")
