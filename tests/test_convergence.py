@@ -81,7 +81,7 @@ def _rec(step, abs_rel, t_err=None):
     return rec
 
 
-def why_falling_loss(records):
+def loss_part(records):
     """The held-out-loss part of the reason of a run that has not converged."""
     ok, why = run_convergence(records, N, "cap50")
     assert not ok
@@ -100,9 +100,9 @@ def test_a_run_converges_iff_every_checked_metric_does(tmp_path):
     ok, why = run_convergence([_rec(x, 0.3, t) for x, t in _line(12.1, 12.0)], N, "cap50")
     assert ok and why.startswith("abs rel: ") and "; t_err: " in why and "loss" not in why
     # a run that has not converged also gets its held-out loss's change (context, not the verdict)
-    assert why_falling_loss(vo_falling) == "fitted 0.100 -> 0.100 (+0.0 %) over the last quarter (6 points)"
+    assert loss_part(vo_falling) == "fitted 0.100 -> 0.100 (+0.0 %) over the last quarter (6 points)"
     falling_loss = [{**r, "loss": 2.0 - i / 10} for i, r in enumerate(vo_falling)]
-    assert why_falling_loss(falling_loss) == "fitted 2.000 -> 1.500 (-33.3 %) over the last quarter (6 points)"
+    assert loss_part(falling_loss) == "fitted 2.000 -> 1.500 (-33.3 %) over the last quarter (6 points)"
     assert run_convergence([{k: v for k, v in r.items() if k != "loss"} for r in vo_falling], N, "cap50")[1] == \
         run_convergence(vo_falling, N, "cap50")[1].split("; held-out loss")[0]  # no loss records: no context
     # read back: a line cut short is skipped, a step validated twice keeps its last record

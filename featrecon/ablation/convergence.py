@@ -134,7 +134,7 @@ def run_convergence(records: list[dict] | None, n_steps: int | None, cap: str,
         checks.append(("t_err", series(records, "t_err", cap)))
     results = [(name, *check_series(pts, n_steps, tol)) for name, pts in checks]
     ok = all(good for _, good, _ in results)
-    why = "; ".join(f"{name}: {why}" for name, good, why in results if ok or not good)
+    why = "; ".join(f"{name}: {text}" for name, good, text in results if ok or not good)
     if not ok:
         context = loss_context(records, n_steps)
         if context:
@@ -148,7 +148,7 @@ def loss_context(records: list[dict], n_steps: int) -> str | None:
     does. ``None`` when the records hold too few ``"loss"`` points for a fitted line."""
     by_step = {int(r["step"]): float(r["loss"]) for r in records
                if isinstance(r.get("loss"), (int, float)) and math.isfinite(r["loss"])}
-    good, text = check_series(sorted(by_step.items()), n_steps)
+    _, text = check_series(sorted(by_step.items()), n_steps)
     if text.startswith("too few"):
         return None
     return "held-out loss (not part of the rule): " + text.removeprefix("still changing: ")
