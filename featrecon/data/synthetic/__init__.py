@@ -28,6 +28,7 @@ and left_t <-> left_t+1, both directions).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -192,10 +193,17 @@ def _frame_paths(out: Path, fmt: str, name: str, i: int) -> dict:
     return {}
 
 
+@functools.lru_cache(maxsize=8)
+def _sequence(seed: int, k: int, frames: int, width: int, height: int, config: SynthConfig) -> SynthSequence:
+    """:func:`build_sequence`, kept for the chunks and the sequence files of one render (about 10 MB
+    each; rendering only reads it): building a scene's textures costs 0.2-0.3 s a time."""
+    return build_sequence(seed, k, frames, width, height, config)
+
+
 def _render_chunk(out: Path, fmt: str, seed: int, k: int, frames: int, width: int, height: int,
                   config: SynthConfig, lo: int, hi: int, bar=None) -> list:
     """Render and write frames lo..hi-1 of sequence k; returns posed-RGB-D records (empty for KITTI)."""
-    seq = build_sequence(seed, k, frames, width, height, config)
+    seq = _sequence(seed, k, frames, width, height, config)
     name, records = f"{k:02d}", []
     for i in range(lo, hi):
         fr = render_frame(seq, i)
@@ -327,7 +335,7 @@ def render_dataset(out_dir, sequences: int = 2, frames: int = 100, width: int = 
                     bar.update(hi - lo)
     for k in range(sequences):
         recs = [r for lo in range(0, frames, chunk) for r in results[(k, lo)]]
-        _write_sequence_files(out, format, build_sequence(seed, k, frames, width, height, config), f"{k:02d}", recs)
+        _write_sequence_files(out, format, _sequence(seed, k, frames, width, height, config), f"{k:02d}", recs)
     if format == "posed_rgbd":
         posed_rgbd.write_format_marker(out)
     atomic_write_text(out / "synth.json", json.dumps(_meta(seed, sequences, frames, width, height, config, format),
