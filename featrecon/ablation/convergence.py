@@ -66,6 +66,8 @@ def read_val(path) -> list[dict] | None:
 
 
 def _value(rec: dict, metric: str, cap: str):
+    if metric == "loss":
+        return rec.get("loss")
     if metric == "t_err":
         return (rec.get("vo") or {}).get("t_err")
     return ((rec.get("depth") or {}).get(cap) or {}).get(metric)
@@ -73,8 +75,8 @@ def _value(rec: dict, metric: str, cap: str):
 
 def series(records: list[dict], metric: str = "abs_rel", cap: str = "cap50") -> list[tuple[int, float]]:
     """``[(step, value), ...]`` of one metric, sorted by step, one point per step (the last record
-    of a step wins), finite values only. ``metric``: a depth metric at ``cap`` (``"abs_rel"``) or
-    ``"t_err"`` (VO)."""
+    of a step wins), finite values only. ``metric``: a depth metric at ``cap`` (``"abs_rel"``),
+    ``"t_err"`` (VO) or ``"loss"`` (the held-out loss)."""
     by_step = {}
     for rec in records:
         v = _value(rec, metric, cap)
@@ -146,9 +148,7 @@ def loss_context(records: list[dict], n_steps: int) -> str | None:
     """The held-out loss's fitted change over the same last quarter, as context for a run that
     has not converged (not part of the rule): whether the objective still moves where a metric
     does. ``None`` when the records hold too few ``"loss"`` points for a fitted line."""
-    by_step = {int(r["step"]): float(r["loss"]) for r in records
-               if isinstance(r.get("loss"), (int, float)) and math.isfinite(r["loss"])}
-    _, text = check_series(sorted(by_step.items()), n_steps)
+    _, text = check_series(series(records, "loss"), n_steps)
     if text.startswith("too few"):
         return None
     return "held-out loss (not part of the rule): " + text.removeprefix("still changing: ")
