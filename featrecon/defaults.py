@@ -145,7 +145,9 @@ class TrainConfig:
     lr: float = positive(1e-3)  # Adam learning rate
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam betas
     eps: float = positive(1e-8)  # Adam epsilon
-    weight_decay: float = non_negative(0.0)  # L2 weight decay (released code: 1e-4)
+    # L2 weight decay, times each parameter's decay_mult (biases 0); the released code's 1e-4
+    # (experiments/*/solver.prototxt; the paper names none); 0 = none
+    weight_decay: float = non_negative(1e-4)
     # per-layer learning-rate multipliers the networks declare (released code: VO pose layer 0.1 / 0.2,
     # decoder skip scales 0.01) and the bias rule below; false = every parameter at train.lr
     lr_mult: bool = True

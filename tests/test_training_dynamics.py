@@ -86,6 +86,20 @@ def test_trainer_adam_uses_the_groups(tmp_path):
     assert [g["lr"] for g in Trainer(cfg, tmp_path / "b", quiet=True).optimizer.param_groups] == [1e-3]
 
 
+
+def test_weight_decay_is_the_released_solvers_by_default(tmp_path):
+    """experiments/*/solver.prototxt: ``weight_decay: 0.0001``, times each blob's decay_mult (conv /
+    FC biases 0); ``train.weight_decay=0`` is the other reading (the paper names none)."""
+    cfg = load_config("configs/rows/temporal.yaml", ["model.encoder=resnet18"])
+    assert cfg.train.weight_decay == pytest.approx(1e-4)
+    tr = Trainer(cfg, tmp_path, quiet=True)
+    decay = {id(p): g["weight_decay"] for g in tr.optimizer.param_groups for p in g["params"]}
+    vo = tr.system.vo_net
+    assert decay[id(vo.fc1.weight)] == pytest.approx(1e-4) and decay[id(vo.fc3.weight)] == pytest.approx(1e-4)
+    assert decay[id(vo.fc1.bias)] == 0.0 and decay[id(vo.fc3.bias)] == 0.0
+    cfg = load_config("configs/rows/temporal.yaml", ["model.encoder=resnet18", "train.weight_decay=0"])
+    assert {g["weight_decay"] for g in Trainer(cfg, tmp_path / "b", quiet=True).optimizer.param_groups} == {0.0}
+
 def test_first_adam_step_of_the_pose_layer_is_a_tenth():
     """Zero-initialised pose layer fed by ReLU activations a: Adam's first step moves every pose
     component by lr_w * sum(a) + lr_b (the sign of each gradient is shared by all its weights)."""

@@ -45,6 +45,16 @@ def trained(posed, tmp_path_factory):
     return out, summary
 
 
+
+def test_descriptor_training_has_its_own_weight_decay(posed, tmp_path):
+    """``descriptor.weight_decay`` (default 0) replaces ``train.weight_decay`` (the depth / VO nets'
+    1e-4) in the descriptor's Adam, as its ``steps`` and ``lr`` do."""
+    for extra, expect in (([], 0.0), (["descriptor.weight_decay=0.01"], 0.01)):
+        cfg = load_config(None, SMALL + ["descriptor.steps=0", f"data.root={posed}", *extra])
+        assert cfg.train.weight_decay == pytest.approx(1e-4)
+        run = DescriptorTrainer(cfg, tmp_path / str(expect), quiet=True)
+        assert {g["weight_decay"] for g in run.optimizer.param_groups} == {expect}
+
 def _stereo_batch(depth: torch.Tensor) -> dict:
     K = torch.tensor([[FX, 0, CX], [0, FX, CY], [0, 0, 1.0]])
     T = torch.eye(4)

@@ -42,6 +42,12 @@
 #   the report's learning curves and the points its convergence rule fits a line through (6 per
 #   200-iteration stage, 16 for a 600-iteration run). Cost: a validation round takes 5-8 s at 1 thread,
 #   so the tail adds 4 rounds to each stage and 12 to each 600-iteration run.
+# * No weight decay (train.weight_decay=0): the value the reports of this file were run at, before the
+#   default became the released code's 1e-4. Measured (2026-12-24, Baseline and the Temporal chain,
+#   seeds 0-2, 1e-4 against 0): Baseline abs rel 0.602 / 0.613 / 0.596 against 0.622 / 0.614 / 0.595;
+#   Temporal 0.513 / 0.512 / 0.480 against 0.505 / 0.485 / 0.501, t_err 20.1 / 17.8 / 21.0 against
+#   21.2 / 13.2 / 21.7 %; not converged (Temporal and its stage 2) 3 of 6 against 4 of 6: within the
+#   seed spread, so the file keeps 0 and its reports stay what it reproduces (docs/results.md).
 # Wall time and per-step times of a run of this file: docs/results.md.
 # ImageNet Feat. runs only with local weights: --set artifacts.imagenet.path=W.pt
 suite: synthetic_converged
@@ -66,6 +72,7 @@ set:
   - train.batch_size=4
   - train.schedule=step
   - train.lr_step_fraction=0.375
+  - train.weight_decay=0
   - train.log_every=10
   - train.ckpt_every=100
   - train.val_every=50

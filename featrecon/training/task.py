@@ -69,8 +69,8 @@ class Task:
 
     def with_own(self, section, **fixed):
         """``cfg.train`` with ``steps``, ``batch_size``, ``lr`` and ``seed`` of the task's own config
-        ``section`` (and ``schedule`` when it has one), plus ``fixed`` values."""
-        own = {k: getattr(section, k) for k in ("steps", "batch_size", "lr", "seed", "schedule")
+        ``section`` (and ``schedule`` and ``weight_decay`` when it has them), plus ``fixed`` values."""
+        own = {k: getattr(section, k) for k in ("steps", "batch_size", "lr", "seed", "schedule", "weight_decay")
                if hasattr(section, k)}
         return dataclasses.replace(self.cfg.train, **own, **fixed)
 

@@ -6,7 +6,7 @@ come from the core ``data:`` section (the training split of ``data.dataset`` at
 ``data.width x data.height``: the same images ``featrecon train`` uses). Everything else of a run
 (cadence, device, AMP, clipping, non-finite steps, the schedule's decay) is ``train:``'s, as for
 every task of the run loop (:mod:`featrecon.training.run`); ``steps``, ``batch_size``, ``lr``,
-``seed`` and ``schedule`` here replace those of ``train:``.
+``seed``, ``schedule`` and ``weight_decay`` here replace those of ``train:``.
 """
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ class FeatDepthConfig:
     lr: float = positive(1e-3)
     # learning-rate schedule (the decay and plateau settings are train.*'s): none (constant) | step | plateau
     schedule: str = one_of("none", ("none", "step", "plateau"))
+    weight_decay: float = non_negative(0.0)  # L2 weight decay of this training (train.weight_decay: the depth / VO nets')
     channels: int = positive(32)  # feature channels C
     reconstruction: float = non_negative(1.0)  # weight of L_rec
     discriminative: float = non_negative(1e-3)  # weight of L_dis (FeatDepth's alpha)

@@ -2,8 +2,8 @@
 
 Registered through the ``featrecon_register_config_sections`` hook, so that YAML files,
 ``--set descriptor.KEY=VALUE`` and ``cfg.descriptor`` work as for the core sections, and
-stored in every checkpoint's config. ``steps``, ``batch_size``, ``lr``, ``seed`` and ``schedule``
-replace those of ``train:``; the rest of ``train:`` (cadence, ``val_every``, device, AMP,
+stored in every checkpoint's config. ``steps``, ``batch_size``, ``lr``, ``seed``, ``schedule`` and
+``weight_decay`` replace those of ``train:``; the rest of ``train:`` (cadence, ``val_every``, device, AMP,
 clipping, non-finite steps, the schedule's decay) applies as to every task of the run loop
 (:mod:`featrecon.training.run`), and so do ``data.root`` and ``data.num_workers``.
 """
@@ -26,6 +26,7 @@ class DescriptorConfig:
     lr: float = positive(1e-3)
     # learning-rate schedule (the decay and plateau settings are train.*'s): none (constant) | step | plateau
     schedule: str = one_of("none", ("none", "step", "plateau"))
+    weight_decay: float = non_negative(0.0)  # L2 weight decay of this training (train.weight_decay: the depth / VO nets')
     width: int = positive(256)  # training resolution
     height: int = positive(80)
     hypotheses: int = positive(32)  # depth hypotheses sampled along the epipolar line
