@@ -38,6 +38,11 @@ data:
   synthetic:
     frames: 150  # about 150 m per sequence: long enough for KITTI's 100 m segments
 train:
+  # No weight decay (the released code's 1e-4 is featrecon's default): measured on the demo's main job
+  # (2026-12-24, 1 thread, seeds 0-2, and seed 0 of make demo at 2 threads), 1e-4 gave abs rel +0.002 ...
+  # +0.007 on all four pairs and a VO within the seed spread (docs/results.md, make demo); 0 is also what
+  # the converged suite runs at.
+  weight_decay: 0
   steps: 500
   batch_size: 4
   schedule: step
