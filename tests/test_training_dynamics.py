@@ -86,7 +86,6 @@ def test_trainer_adam_uses_the_groups(tmp_path):
     assert [g["lr"] for g in Trainer(cfg, tmp_path / "b", quiet=True).optimizer.param_groups] == [1e-3]
 
 
-
 def test_weight_decay_is_the_released_solvers_by_default(tmp_path):
     """experiments/*/solver.prototxt: ``weight_decay: 0.0001``, times each blob's decay_mult (conv /
     FC biases 0); ``train.weight_decay=0`` is the other reading (the paper names none)."""
@@ -99,6 +98,7 @@ def test_weight_decay_is_the_released_solvers_by_default(tmp_path):
     assert decay[id(vo.fc1.bias)] == 0.0 and decay[id(vo.fc3.bias)] == 0.0
     cfg = load_config("configs/rows/temporal.yaml", ["model.encoder=resnet18", "train.weight_decay=0"])
     assert {g["weight_decay"] for g in Trainer(cfg, tmp_path / "b", quiet=True).optimizer.param_groups} == {0.0}
+
 
 def test_first_adam_step_of_the_pose_layer_is_a_tenth():
     """Zero-initialised pose layer fed by ReLU activations a: Adam's first step moves every pose

@@ -45,7 +45,6 @@ def trained(posed, tmp_path_factory):
     return out, summary
 
 
-
 def test_descriptor_training_has_its_own_weight_decay(posed, tmp_path):
     """``descriptor.weight_decay`` (default 0) replaces ``train.weight_decay`` (the depth / VO nets'
     1e-4) in the descriptor's Adam, as its ``steps`` and ``lr`` do."""
@@ -54,6 +53,7 @@ def test_descriptor_training_has_its_own_weight_decay(posed, tmp_path):
         assert cfg.train.weight_decay == pytest.approx(1e-4)
         run = DescriptorTrainer(cfg, tmp_path / str(expect), quiet=True)
         assert {g["weight_decay"] for g in run.optimizer.param_groups} == {expect}
+
 
 def _stereo_batch(depth: torch.Tensor) -> dict:
     K = torch.tensor([[FX, 0, CX], [0, FX, CY], [0, 0, 1.0]])

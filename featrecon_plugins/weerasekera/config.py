@@ -3,8 +3,8 @@
 Registered through the ``featrecon_register_config_sections`` hook, so that YAML files,
 ``--set descriptor.KEY=VALUE`` and ``cfg.descriptor`` work as for the core sections, and
 stored in every checkpoint's config. ``steps``, ``batch_size``, ``lr``, ``seed``, ``schedule`` and
-``weight_decay`` replace those of ``train:``; the rest of ``train:`` (cadence, ``val_every``, device, AMP,
-clipping, non-finite steps, the schedule's decay) applies as to every task of the run loop
+``weight_decay`` replace those of ``train:``; the rest of ``train:`` (cadence, ``val_every``,
+device, AMP, clipping, non-finite steps, the schedule's decay) applies as to every task of the run loop
 (:mod:`featrecon.training.run`), and so do ``data.root`` and ``data.num_workers``.
 """
 from __future__ import annotations

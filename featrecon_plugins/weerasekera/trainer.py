@@ -32,9 +32,9 @@ Run directory as ``featrecon train`` (the one run loop, :class:`~featrecon.train
 config.yaml, run.json, metrics.jsonl, val.jsonl, atomic ``latest.pt`` (``kind="descriptor"``,
 ``models["descriptor"]``, with the pixel-sampling generator's state; ``resume=True`` continues
 exactly), summary.json + summary.md. ``descriptor.steps``, ``batch_size``, ``lr``, ``seed``,
-``schedule`` and ``weight_decay`` replace those of ``train:``, whose other settings (cadence, ``train.val_every`` with
-0 = off, AMP, clipping, non-finite steps, device) apply as to every task. Held-out pairs:
-``val_root``, else the last scene when there are two or more, else none.
+``schedule`` and ``weight_decay`` replace those of ``train:``, whose other settings (cadence,
+``train.val_every`` with 0 = off, AMP, clipping, non-finite steps, device) apply as to every task.
+Held-out pairs: ``val_root``, else the last scene when there are two or more, else none.
 """
 from __future__ import annotations
 
