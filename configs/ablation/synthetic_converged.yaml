@@ -20,6 +20,10 @@
 #   (2026-12-23, stage 2 of Temporal2, seeds 0 / 1, validated every 10 iterations): with 0.4 the last
 #   quarter's first point lies inside the 1e-4 phase, where VO t_err jumps by up to 7 points in 10
 #   iterations (34.9 -> 28.8, 31.8 -> 24.6), and that one point decided the fitted trend.
+#   With 0.3 (2026-12-24, Temporal and Temporal2 chains, seeds 0-2) the fall that follows the step
+#   to 1e-5 ends before the window: 17 of 18 runs converged against 11 of 18 at 0.375, the metrics
+#   the same within the seed spread (docs/results.md, "Convergence"); the reports beside this file
+#   were run at 0.375, which the file keeps until the whole suite is re-run at 0.3.
 # * VO translation x10 on every row with a VO net (model.vo_translation_scale=10, featrecon's own;
 #   the default 1 is the paper's and the code's raw pose vector). Measured (2026-12-24, stage 2 from
 #   this suite's stage-1 models, seed 0): at 1 the VO's translation was 0.02 / 0.09 m at step 40
