@@ -96,26 +96,35 @@ def fit_line(points) -> tuple[float, float]:
     return slope, my - slope * mx
 
 
-def check_series(points, n_steps: int, tol: float = TOL) -> tuple[bool, str]:
-    """The rule on one series ``[(step, value), ...]`` of a run with ``n_steps`` own iterations ->
-    ``(converged, reason)``; the reason gives the fitted values at ``0.75 N`` and at the last
-    point and their change in % of the end value, or why the curve is too short to tell."""
+def _tail_fit(points, n_steps: int) -> tuple[float | None, str]:
+    """The fitted line through the last quarter of ``points`` -> ``(change, text)``: its change over
+    the quarter as a fraction of the end value and ``"fitted a -> b (x %) over the last quarter (n
+    points)"``, or ``(None, why the curve is too short to tell)``."""
     pts = sorted(points)
     if not pts or not n_steps or n_steps <= 0:
-        return False, "too few validation points"
+        return None, "too few validation points"
     tail = [p for p in pts if p[0] >= QUARTER * n_steps]
     if len(tail) < MIN_POINTS:
-        return False, (f"too few validation points ({len(tail)} at step >= {math.ceil(QUARTER * n_steps)}, "
-                       f"{MIN_POINTS} needed)")
+        return None, (f"too few validation points ({len(tail)} at step >= {math.ceil(QUARTER * n_steps)}, "
+                      f"{MIN_POINTS} needed)")
     end = tail[-1][0]
     if end < END * n_steps:
-        return False, f"too few validation points (the last at step {end}, before {END:g} x {n_steps})"
+        return None, f"too few validation points (the last at step {end}, before {END:g} x {n_steps})"
     slope, intercept = fit_line(tail)
     start_step = QUARTER * n_steps
     v0, ve = slope * start_step + intercept, slope * end + intercept
     delta = slope * (n_steps - start_step)
     change = delta / abs(ve) if ve != 0 else (0.0 if delta == 0 else math.copysign(math.inf, delta))
-    text = f"fitted {v0:.3f} -> {ve:.3f} ({100 * change:+.1f} %) over the last quarter ({len(tail)} points)"
+    return change, f"fitted {v0:.3f} -> {ve:.3f} ({100 * change:+.1f} %) over the last quarter ({len(tail)} points)"
+
+
+def check_series(points, n_steps: int, tol: float = TOL) -> tuple[bool, str]:
+    """The rule on one series ``[(step, value), ...]`` of a run with ``n_steps`` own iterations ->
+    ``(converged, reason)``; the reason gives the fitted values at ``0.75 N`` and at the last
+    point and their change in % of the end value, or why the curve is too short to tell."""
+    change, text = _tail_fit(points, n_steps)
+    if change is None:
+        return False, text
     if abs(change) < tol:
         return True, text
     return False, "still changing: " + text
@@ -148,7 +157,5 @@ def loss_context(records: list[dict], n_steps: int) -> str | None:
     """The held-out loss's fitted change over the same last quarter, as context for a run that
     has not converged (not part of the rule): whether the objective still moves where a metric
     does. ``None`` when the records hold too few ``"loss"`` points for a fitted line."""
-    _, text = check_series(series(records, "loss"), n_steps)
-    if text.startswith("too few"):
-        return None
-    return "held-out loss (not part of the rule): " + text.removeprefix("still changing: ")
+    change, text = _tail_fit(series(records, "loss"), n_steps)
+    return None if change is None else "held-out loss (not part of the rule): " + text
