@@ -22,7 +22,7 @@ prerequisites:
 # iterations the released bilinear decoder, whose fine skip scales start at 0.01 ... 1e-6 with
 # lr multiplier 0.01, still gives a smooth gradient, the learnable one shows the boxes and the road's
 # edge (docs/results.md, make demo). Schedule: the released code's step decay (x0.1 at 40 % and 80 %,
-# its 80k of 200k; the converged suite's period is 0.375). Validation and panels at 250 and 500 only.
+# its 80k of 200k; the converged suite's period is 0.3). Validation and panels at 250 and 500 only.
 # VO input: the released code's (BGR in 0..255 minus its mean). Measured on the demo's data
 # (2026-12-23): with the ImageNet-normalised input (one run) the VO predicted an almost constant
 # yaw on the held-out sequences (spread 0.008-0.016 degrees against the truth's 0.34-0.49; slope

@@ -14,16 +14,20 @@
 #   control of "more training"), Baseline-Temporal-Temporal (Temporal), Baseline-Baseline-Feature
 #   (NYUv2 / KITTI Feat.), Baseline-Temporal-Full (Full-NYUv2); the learnable rows likewise.
 #   Baseline itself trains the whole budget in one run.
-# * Schedule: the released code's step decay (x0.1), its period 0.375 of each run's own iterations
-#   (train.lr_step_fraction; the code: 80k of 200k, 0.4), so every run ends at 1e-5 after 1e-3 and 1e-4
-#   and its final rate spans exactly the last quarter, the window of the convergence rule. Measured
-#   (2026-12-23, stage 2 of Temporal2, seeds 0 / 1, validated every 10 iterations): with 0.4 the last
-#   quarter's first point lies inside the 1e-4 phase, where VO t_err jumps by up to 7 points in 10
-#   iterations (34.9 -> 28.8, 31.8 -> 24.6), and that one point decided the fitted trend.
-#   With 0.3 (2026-12-24, Temporal and Temporal2 chains, seeds 0-2) the fall that follows the step
-#   to 1e-5 ends before the window: 17 of 18 runs converged against 11 of 18 at 0.375, the metrics
-#   the same within the seed spread (docs/results.md, "Convergence"); the reports beside this file
-#   were run at 0.375, which the file keeps until the whole suite is re-run at 0.3.
+# * Schedule: the released code's step decay (x0.1), at 0.3 and 0.6 of each run's own iterations
+#   (train.lr_step_fraction=0.3; the code: 80k of 200k, 0.4), so every run ends at 1e-5 after 1e-3
+#   and 1e-4, and its final rate starts at 0.6 N, before the last quarter, the window of the
+#   convergence rule. Measured: after the step to 1e-5 the VO's t_err falls for 20-40 iterations and
+#   then stays flat (2026-12-24, Temporal seed 0 stage 2: 23.7, 22.7, 21.8, 21.0, 20.5, 20.5 % every
+#   10 from step 350). With 0.375 (1e-5 over exactly the last quarter) that fall decided the fitted
+#   line: over the whole suite (5 seeds of the bilinear rows, 3 of the learnable ones) 60 of 69 runs
+#   converged at 0.375 and 66 of 69 at 0.3, every flag left a VO of the learnable rows; the cost is
+#   about 0.01 of the bilinear rows' abs rel (Baseline +0.012 on every seed) and, under
+#   loss.out_of_view=live, 4.5 points of Temporal's t_err (3 of 3 seeds); most other paired
+#   differences are within the seed spread. With 0.4 the window's first point lay in the 1e-4 phase,
+#   where t_err jumps by up to 7 points in 10 iterations (2026-12-23); 0.25 passed the rule by
+#   settling earlier at a worse VO and loss (docs/results.md). The reports beside this file were
+#   run at 0.3 (2026-12-24); those at 0.375 are kept beside them.
 # * VO translation x10 on every row with a VO net (model.vo_translation_scale=10, featrecon's own;
 #   the default 1 is the paper's and the code's raw pose vector). Measured (2026-12-24, stage 2 from
 #   this suite's stage-1 models, seed 0): at 1 the VO's translation was 0.02 / 0.09 m at step 40
@@ -75,7 +79,7 @@ set:
   - model.encoder=resnet50_1by2
   - train.batch_size=4
   - train.schedule=step
-  - train.lr_step_fraction=0.375
+  - train.lr_step_fraction=0.3
   - train.weight_decay=0
   - train.log_every=10
   - train.ckpt_every=100
