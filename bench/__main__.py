@@ -1,7 +1,7 @@
 """``python -m bench [--device cpu|cuda] [--quick]``: every benchmark of the project, one summary table.
 
-Runs bench/warp.py, bench/loader.py, bench/train_step.py, bench/memory.py, bench/eval_vo.py and
-bench/render.py in this
+Runs bench/warp.py, bench/loader.py, bench/train_step.py, bench/memory.py, bench/eval_vo.py,
+bench/feature_cache.py and bench/render.py in this
 process, each measuring its own ratios within one run, then prints one table of the
 headline ratios and writes ``bench_results.json`` (or ``--json PATH``).
 """
@@ -22,7 +22,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="bench_results.json")
     args = ap.parse_args(argv)
     reps = "2" if args.quick else "5"
-    from bench import eval_vo, loader, memory, render, train_step, warp
+    from bench import eval_vo, feature_cache, loader, memory, render, train_step, warp
 
     results, rows = {}, []
     t0 = time.time()
@@ -50,6 +50,10 @@ def main(argv=None) -> int:
     print("\n== eval_vo", flush=True)
     results["eval_vo"] = eval_vo.main(2 if args.quick else 3)
     rows.append(("kitti_odometry_errors 4541 frames: loop / vectorised", results["eval_vo"]["speedup"], ">= 20"))
+    print("\n== feature cache", flush=True)
+    results.update(feature_cache.main(["--steps", "200" if args.quick else "500"]))
+    rows.append(("feature loss extractor, demo pattern: every step / loss.options.fr.cache_mb",
+                 results["feature_cache"]["speedup"], "> 2"))
     if args.device == "cpu":
         print("\n== render", flush=True)
         results.update(render.main(["--frames", "100" if args.quick else "200"]))

@@ -37,6 +37,14 @@ data:
   num_workers: 1
   synthetic:
     frames: 150  # about 150 m per sequence: long enough for KITTI's 100 m segments
+# The frozen descriptor's maps, computed once per distinct frame instead of every step (the frames
+# repeat: no augmentation; featrecon/feature_cache.py): 2.5 MiB per 256x80 map, so the 1200
+# training images (left and right) and the validation frames take about 3.1 GB of memory.
+# bench/feature_cache.py measures the extractor's time on this pattern.
+loss:
+  options:
+    fr:
+      cache_mb: 3400
 train:
   # No weight decay (the released code's 1e-4 is featrecon's default): measured on the demo's main job
   # (2026-12-24, 1 thread, seeds 0-2, and seed 0 of make demo at 2 threads), 1e-4 gave abs rel +0.002 ...

@@ -207,3 +207,6 @@ class FeatureReconstructionOptions:
     views: str = one_of("mean", ("mean", "sum"))  # each view's term weighs l_fr / 2 (mean) or l_fr (sum)
     fill: str = one_of("zeros", ("zeros", "mean"))  # what an out-of-view feature tap compares with
     combine: str = one_of("sum", ("sum", "min"))  # min: the per-pixel minimum over the views
+    # MiB for a frozen feature's maps, computed once per distinct image (featrecon/feature_cache.py);
+    # 0 = off (every step runs the extractor, as the released code)
+    cache_mb: int = non_negative(0)

@@ -44,6 +44,7 @@ import torch.nn.functional as F
 from featrecon.config import field_constraints, typed_options
 from featrecon.defaults import FeatureReconstructionOptions
 from featrecon.errors import ConfigError
+from featrecon.feature_cache import FeatureCache
 from featrecon.geometry import scale_intrinsics
 from featrecon.objective import LossTerm, StepData, TermContext
 
@@ -163,6 +164,10 @@ class FeatureReconstruction(LossTerm):
     the features): per pixel the smaller channel-summed error of the views instead of their
     sum (a pixel occluded in one live view is explained by the other) -> ``{"fr": value}``.
     (An SSIM error is not offered for features: its constants assume values in [0, 1].)
+
+    ``cache_mb`` > 0 (``loss.options.fr.cache_mb``): a frozen feature's maps are computed once per
+    distinct image and kept in that many MiB (:class:`~featrecon.feature_cache.FeatureCache`);
+    the same values as computing them every step, up to the batch's float rounding.
     """
 
     COMBINES = _FR_CHOICES["combine"]
@@ -170,7 +175,7 @@ class FeatureReconstruction(LossTerm):
     FILLS = _FR_CHOICES["fill"]
 
     def __init__(self, feature, detach: bool, reduction: str = "sum", combine: str = "sum",
-                 views: str = "mean", fill: str = "zeros") -> None:
+                 views: str = "mean", fill: str = "zeros", cache_mb: int = 0) -> None:
         super().__init__()
         object.__setattr__(self, "_feature", feature)  # the system owns it: not a submodule here
         for name, value, allowed in (("combine", combine, self.COMBINES), ("views", views, self.VIEWS),
@@ -180,11 +185,19 @@ class FeatureReconstruction(LossTerm):
         self.detach = bool(detach)
         self.reduction = reduction
         self.combine, self.views, self.fill = combine, views, fill
+        self.cache = None
+        if cache_mb > 0:
+            if feature is None or feature.trainable:
+                raise ConfigError("loss.options.fr.cache_mb: needs a frozen feature; this run's feature "
+                                  "trains with the depth net, so its maps change every step (set 0)")
+            self.cache = FeatureCache(cache_mb * 2 ** 20)
 
     def _features(self, images: torch.Tensor) -> torch.Tensor:
         fx = self._feature
         if fx.trainable and not self.detach:
             return fx(images)
+        if self.cache is not None:
+            return self.cache(fx, images)
         with torch.no_grad():  # frozen, or trainable but detached: no graph to keep
             return fx(images)
 

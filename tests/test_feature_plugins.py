@@ -282,6 +282,33 @@ def test_depth_decoder_reuses_reference_features(plugins, synth_kitti):
     assert results["reuse"][0] > 0
 
 
+def test_fr_cache_serves_a_frozen_feature_and_refuses_a_trainable_one(plugins, weights, synth_kitti):
+    """loss.options.fr.cache_mb: the same feature term, the second step on the same frames
+    without running the extractor; refused for the depth decoder's features, which train."""
+    torch.manual_seed(0)
+    fx = _build(plugins, "imagenet_conv1", weights=str(weights["dir"] / "r50half.pt"))
+    batch = torch.utils.data.default_collate([KittiOdometry(synth_kitti, ["00"], W, H)[0]])
+    seen = []
+    fx.register_forward_hook(lambda m, i, o: seen.append(i[0].shape[0]))
+    terms = {}
+    for mb in (0, 16):
+        cfg = load_config(overrides=[*TINY, "loss.weights=[0, 1, 0]", f"loss.options.fr.cache_mb={mb}"],
+                          updates={"feature": {"name": "imagenet_conv1"}})
+        torch.manual_seed(0)
+        system = DepthVOSystem(cfg, DepthNet(encoder="resnet18"), VONet(), fx).eval()
+        seen.clear()
+        terms[mb] = [system(batch)[1]["fr"] for _ in range(2)]
+        assert seen == ([3, 3] if mb == 0 else [3])
+    torch.testing.assert_close(terms[16], terms[0])
+    net = DepthNet(encoder="resnet18", decoder="learnable")
+    cfg = load_config(overrides=[*TINY, "loss.options.fr.cache_mb=16"], updates={"feature": {"name": "depth_decoder"}})
+    with pytest.raises(ConfigError, match="loss.options.fr.cache_mb: needs a frozen feature"):
+        DepthVOSystem(cfg, net, VONet(), _build(plugins, "depth_decoder", depth_net=net))
+    cfg = load_config(overrides=[*TINY, "loss.options.fr.cache_mb=-1"], updates={"feature": {"name": "imagenet_conv1"}})
+    with pytest.raises(ConfigError, match="loss.options.fr.cache_mb"):
+        DepthVOSystem(cfg, DepthNet(encoder="resnet18"), VONet(), fx)
+
+
 # ---------------------------------------------------------------- end to end
 
 

@@ -23,7 +23,8 @@ PLUGINS = ROOT / "featrecon_plugins"
 LAYERS = [
     # the floor
     ("featrecon", "featrecon.errors", "featrecon.io", "featrecon.defaults", "featrecon.config", "featrecon.geometry",
-     "featrecon.runtime", "featrecon.checkpoint", "featrecon.objective", "featrecon.features", "featrecon.plugins", "featrecon.commands"),
+     "featrecon.runtime", "featrecon.checkpoint", "featrecon.objective", "featrecon.features", "featrecon.feature_cache", "featrecon.plugins",
+     "featrecon.commands"),
     ("featrecon.data", "featrecon.models"),
     ("featrecon.losses", "featrecon.loss_terms"),
     ("featrecon.evaluation",),
