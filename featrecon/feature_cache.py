@@ -5,8 +5,9 @@ and over, and a frozen extractor maps each to the same features: ``FeatureCache(
 computes each image's map once and serves it again while it fits. Keys are the image's bytes
 (a 128-bit BLAKE2b digest with its shape and dtype), so any change of an image (an augmentation,
 a new frame) is a miss, never a stale map. Least recently used maps are dropped beyond
-``max_bytes``. Only for extractors whose output depends on the image alone: not trainable, in
-eval mode (the caller checks ``trainable``).
+``max_bytes``, held where the maps are computed (GPU memory for a run on a GPU). Only for
+extractors whose output depends on the image alone: not trainable, in eval mode (the caller
+checks ``trainable``).
 """
 from __future__ import annotations
 
