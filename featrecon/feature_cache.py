@@ -19,10 +19,11 @@ import torch
 __all__ = ["FeatureCache"]
 
 
-def image_key(image: torch.Tensor) -> tuple:
-    """(C, H, W) image -> a key of its content, shape and dtype."""
-    raw = image.detach().contiguous().cpu().reshape(-1).view(torch.uint8).numpy().tobytes()
-    return (tuple(image.shape), str(image.dtype), hashlib.blake2b(raw, digest_size=16).digest())
+def image_keys(images: torch.Tensor) -> list[tuple]:
+    """(N, C, H, W) images -> N keys of their content, shape and dtype (one copy to the host)."""
+    raw = images.detach().cpu().contiguous().reshape(len(images), -1).view(torch.uint8).numpy()
+    shape, dtype = tuple(images.shape[1:]), str(images.dtype)
+    return [(shape, dtype, hashlib.blake2b(row.tobytes(), digest_size=16).digest()) for row in raw]
 
 
 class FeatureCache:
@@ -44,10 +45,13 @@ class FeatureCache:
 
     @torch.no_grad()
     def __call__(self, extractor, images: torch.Tensor) -> torch.Tensor:
-        keys = [image_key(img) for img in images]
+        keys = image_keys(images)
         fresh: dict[tuple, torch.Tensor] = {}
-        # each missing image once, even if the batch holds it twice
-        todo = [i for i, k in enumerate(keys) if k not in self._maps and keys.index(k) == i]
+        todo, queued = [], set()  # each missing image once, even if the batch holds it twice
+        for i, k in enumerate(keys):
+            if k not in self._maps and k not in queued:
+                todo.append(i)
+                queued.add(k)
         if todo:
             computed = extractor(images[todo])
             for i, fmap in zip(todo, computed):
