@@ -13,7 +13,8 @@ docs/results.md ("What the VO learns").
       training pairs five times, and the share of fc1 units alive (also after steps 1, 2, 5, 10
       and 20). Variants: --warmup N (linear learning-rate warm-up over N steps), --lr-scale F
       (every layer's rate x F), --fc-lr-scale F (fc1 and fc2 only), --pose-lr-scale F (the pose
-      layer fc3 only). 1 torch thread, seed 0.
+      layer fc3 only), --rot-weight W (the 10 of the loss), --conv-bn (a BatchNorm
+      between every conv and its ReLU; not an option of featrecon). 1 torch thread, seed 0.
   python docs/probes/vo_rotation.py alive CHECKPOINT DATA_ROOT SEQ [SEQ ...]   (or CHECKPOINT = init:caffe|init:imagenet)
       the share of the VO net's last conv channels and fc1 / fc2 units that are active (> 0)
       on at least one of the first 128 frame pairs of SEQ: a ReLU unit that is 0 on every
@@ -92,6 +93,9 @@ def cmd_supervised(a) -> None:
     train = KittiOdometry(a.root, a.train, 256, 80, depth_gt=False)
     test = KittiOdometry(a.root, a.test, 256, 80, depth_gt=False)
     net = VONet(input_norm=a.vo_input)
+    if a.conv_bn:  # probe-only variant: a BatchNorm between every conv and its ReLU
+        net.convs = torch.nn.Sequential(*[m for layer in net.convs for m in (
+            (layer, torch.nn.BatchNorm2d(layer.out_channels)) if isinstance(layer, torch.nn.Conv2d) else (layer,))])
     convs = [p for n, p in net.named_parameters() if n.startswith("convs.")]
     fcs = [p for n, p in net.named_parameters() if n.startswith(("fc1.", "fc2."))]
     groups = [{"params": convs, "lr": 1e-3}, {"params": fcs, "lr": 1e-3 * a.fc_lr_scale},
@@ -126,7 +130,7 @@ def cmd_supervised(a) -> None:
             g["lr"] = lr * warm * 0.1 ** int(step / (0.375 * a.steps))
         live, ref, T = batch(train, rng.integers(0, len(train), 4))
         P = net(live, ref)["T"]
-        loss = 10 * (P[:, :3, :3] - T[:, :3, :3]).abs().sum() + (P[:, :3, 3] - T[:, :3, 3]).abs().sum()
+        loss = a.rot_weight * (P[:, :3, :3] - T[:, :3, :3]).abs().sum() + (P[:, :3, 3] - T[:, :3, 3]).abs().sum()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -155,6 +159,8 @@ def main() -> None:
     s.add_argument("--lr-scale", type=float, default=1.0)
     s.add_argument("--fc-lr-scale", type=float, default=1.0)
     s.add_argument("--pose-lr-scale", type=float, default=1.0)
+    s.add_argument("--rot-weight", type=float, default=10.0)
+    s.add_argument("--conv-bn", action="store_true")
     al = sub.add_parser("alive")
     al.add_argument("checkpoint")
     al.add_argument("root")
