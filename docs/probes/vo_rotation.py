@@ -14,7 +14,8 @@ docs/results.md ("What the VO learns").
       and 20). Variants: --warmup N (linear learning-rate warm-up over N steps), --lr-scale F
       (every layer's rate x F), --fc-lr-scale F (fc1 and fc2 only), --pose-lr-scale F (the pose
       layer fc3 only), --rot-weight W (the 10 of the loss), --conv-bn (a BatchNorm
-      between every conv and its ReLU; not an option of featrecon). 1 torch thread, seed 0.
+      between every conv and its ReLU; not an option of featrecon), --max-frame N (train on the
+      pairs of frames 0 .. N-1 of each training sequence only). 1 torch thread, seed 0.
   python docs/probes/vo_rotation.py alive CHECKPOINT DATA_ROOT SEQ [SEQ ...]   (or CHECKPOINT = init:caffe|init:imagenet)
       the share of the VO net's last conv channels and fc1 / fc2 units that are active (> 0)
       on at least one of the first 128 frame pairs of SEQ: a ReLU unit that is 0 on every
@@ -123,12 +124,13 @@ def cmd_supervised(a) -> None:
         net.train()
         return yaw_fit(yaw_deg(np.concatenate(gt)), yaw_deg(np.concatenate(est)))["slope"]
 
+    pairs = [i for i, (_, f) in enumerate(train.index) if f < a.max_frame]  # f: the pair's later frame
     rng, t0 = np.random.default_rng(0), time.time()
     for step in range(1, a.steps + 1):
         for g, lr in zip(groups, base):
             warm = min(1.0, step / a.warmup) if a.warmup else 1.0
             g["lr"] = lr * warm * 0.1 ** int(step / (0.375 * a.steps))
-        live, ref, T = batch(train, rng.integers(0, len(train), 4))
+        live, ref, T = batch(train, [pairs[j] for j in rng.integers(0, len(pairs), 4)])
         P = net(live, ref)["T"]
         loss = a.rot_weight * (P[:, :3, :3] - T[:, :3, :3]).abs().sum() + (P[:, :3, 3] - T[:, :3, 3]).abs().sum()
         opt.zero_grad()
@@ -161,6 +163,7 @@ def main() -> None:
     s.add_argument("--pose-lr-scale", type=float, default=1.0)
     s.add_argument("--rot-weight", type=float, default=10.0)
     s.add_argument("--conv-bn", action="store_true")
+    s.add_argument("--max-frame", type=int, default=10 ** 9)
     al = sub.add_parser("alive")
     al.add_argument("checkpoint")
     al.add_argument("root")
