@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench install clean
+.PHONY: demo demo-long test test-fast bench install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,6 +16,10 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m featrecon.demo
+
+# the main job three times as long (configs/demo_long.yaml): its VO follows the turns; about 21 min
+demo-long: $(STAMP)
+	$(PY) -m featrecon.demo --config configs/demo_long.yaml
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -8,12 +8,15 @@
 3. evaluate depth (both caps, no median scaling) and VO on the held-out sequences;
 4. print the tables and the paths of the pictures.
 
-Re-running skips finished steps and resumes interrupted ones. Output: ``runs/demo`` (or
-``$FEATRECON_DEMO_OUT``); ``FEATRECON_DEMO_STEPS`` overrides every training budget (``train.steps``
-and each prerequisite's ``steps`` key; a smoke test).
+``python -m featrecon.demo [--config FILE]``: ``configs/demo.yaml`` by default (``make demo``);
+``configs/demo_long.yaml`` (``make demo-long``) trains the main job three times as long. Re-running
+skips finished steps and resumes interrupted ones. Output: ``runs/<the config's file name>``
+(``runs/demo``, ``runs/demo_long``) or ``$FEATRECON_DEMO_OUT``; ``FEATRECON_DEMO_STEPS`` overrides
+every training budget (``train.steps`` and each prerequisite's ``steps`` key; a smoke test).
 """
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -22,9 +25,9 @@ from pathlib import Path
 import yaml
 
 from featrecon.commands import run_command
-from featrecon.config import load_config, set_value
+from featrecon.config import load_config, resolve_config_path, set_value
 from featrecon.data.builtin import synthetic_root
-from featrecon.errors import ConfigError
+from featrecon.errors import ConfigError, FeatreconError
 from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
 from featrecon.evaluation.depth_metrics import metrics_markdown
 from featrecon.evaluation.vo_eval import evaluate_vo_checkpoint
@@ -44,10 +47,34 @@ def _finished(run: Path) -> bool:
     return (run / "summary.json").exists()
 
 
+def _prerequisites_doc(path: Path) -> tuple[Path, object]:
+    """``(the file that holds it, its prerequisites: value)``: the file's own, else its ``base:``
+    chain's nearest (None where no file of the chain has one)."""
+    seen = set()
+    path = Path(path)
+    while True:
+        path = path.resolve()
+        if path in seen:
+            raise ConfigError(f"{path}: circular 'base:' reference")
+        seen.add(path)
+        try:
+            doc = yaml.safe_load(path.read_text()) or {}
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: config file not found") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: invalid YAML ({getattr(exc, 'problem', exc)})") from None
+        if not isinstance(doc, dict):
+            raise ConfigError(f"{path}: expected a mapping of config sections, got {type(doc).__name__}")
+        if "prerequisites" in doc or not doc.get("base"):
+            return path, doc.get("prerequisites")
+        path = path.parent / str(doc["base"])
+
+
 def prerequisites(path: Path = CONFIG) -> list[dict]:
-    """The ``prerequisites:`` list of a config file (see configs/demo.yaml), checked."""
-    doc = yaml.safe_load(Path(path).read_text()) or {}
-    items = doc.get("prerequisites") or []
+    """The ``prerequisites:`` list of a config file (see configs/demo.yaml), checked; a file
+    without one inherits its ``base:`` file's."""
+    path, items = _prerequisites_doc(path)
+    items = items or []
     if not isinstance(items, list):
         raise ConfigError(f"{path}: prerequisites: expected a list of commands, got {items!r}")
     out = []
@@ -74,9 +101,9 @@ def _render_ground_truth(cfg, layout: str) -> Path:
     return synthetic_root(cfg.data, sequences=sc.sequences - sc.test_sequences, format=layout)
 
 
-def _run_prerequisite(p: dict, run: Path, data: Path | None, overrides: list[str]) -> int:
-    """``featrecon COMMAND ...`` for prerequisite ``p`` in ``run``; its exit status."""
-    argv = ["--config", str(CONFIG), "--out", str(run)]
+def _run_prerequisite(p: dict, config: Path, run: Path, data: Path | None, overrides: list[str]) -> int:
+    """``featrecon COMMAND --config CONFIG ...`` for prerequisite ``p`` in ``run``; its exit status."""
+    argv = ["--config", str(config), "--out", str(run)]
     if data is not None:
         argv += ["--data-root", str(data)]
     argv += [str(a) for a in p["args"]]
@@ -101,14 +128,39 @@ def _print_results(depth: dict, vo: dict, run: Path, out: Path) -> None:
         print(f"  {p}")
 
 
+def _steps_from_env() -> int:
+    text = os.environ["FEATRECON_DEMO_STEPS"]
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ConfigError(f"FEATRECON_DEMO_STEPS: expected a positive whole number of steps, got {text!r}")
+    return n
+
+
 def main(argv=None) -> int:
-    out = Path(os.environ.get("FEATRECON_DEMO_OUT", "runs/demo"))
-    prereqs = prerequisites(CONFIG)
+    parser = argparse.ArgumentParser(prog="python -m featrecon.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=str(CONFIG),
+                        help="the demo's config (default configs/demo.yaml; configs/demo_long.yaml trains longer)")
+    args = parser.parse_args(argv)
+    try:
+        return _demo(args.config)
+    except FeatreconError as exc:  # a bad config, data or checkpoint: one line, no traceback
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+
+
+def _demo(config_arg: str) -> int:
+    """:func:`main` after its arguments; its exit status."""
+    config = resolve_config_path(config_arg)
+    prereqs = prerequisites(config)
     overrides = []
     if os.environ.get("FEATRECON_DEMO_STEPS"):
-        n = int(os.environ["FEATRECON_DEMO_STEPS"])
+        n = _steps_from_env()
         overrides += [f"train.steps={n}"] + [f"{p['steps']}={n}" for p in prereqs if p["steps"]]
-    cfg = load_config(CONFIG, overrides)
+    cfg = load_config(config, overrides)
+    out = Path(os.environ.get("FEATRECON_DEMO_OUT") or Path("runs") / config.stem)
     t0 = time.time()
     sc = cfg.data.synthetic
     n_stages = sum(2 if p["data"] else 1 for p in prereqs) + 2
@@ -128,7 +180,7 @@ def main(argv=None) -> int:
         next_stage(p["title"].format(cfg=cfg))
         run = out / p["out"]
         if not _finished(run):
-            rc = _run_prerequisite(p, run, data, overrides)
+            rc = _run_prerequisite(p, config, run, data, overrides)
             if rc != 0:
                 print(f"featrecon {p['command']} stopped (status {rc}); run the demo again to resume it",
                       file=sys.stderr)
