@@ -39,7 +39,9 @@ def test_frame_yaw_recovers_the_turns_and_reads_kitti_files(tmp_path):
 
 def test_yaw_fit_slope_tells_a_follower_from_a_constant():
     gt = np.array([0.0, 0.5, -1.2, 2.0, 0.1])
-    assert probe.yaw_fit(gt, 0.5 * gt + 0.2)["slope"] == pytest.approx(0.5)
+    fit = probe.yaw_fit(gt, 0.5 * gt + 0.2)
+    assert fit["slope"] == pytest.approx(0.5)
+    assert fit["gt_total"] == pytest.approx(1.4) and fit["est_total"] == pytest.approx(0.5 * 1.4 + 5 * 0.2)
     noisy_constant = 0.2 + 1e-3 * np.array([1.0, -1.0, 1.0, -1.0, 0.0])
     assert abs(probe.yaw_fit(gt, noisy_constant)["slope"]) < 1e-3
 

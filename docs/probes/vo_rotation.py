@@ -4,7 +4,8 @@ docs/results.md ("What the VO learns").
   python docs/probes/vo_rotation.py yaw GT_POSES_DIR PRED_POSES_DIR SEQ [SEQ ...]
       per-frame yaw (degrees, about the camera's y axis) of the estimate against the truth:
       its spread and the least-squares slope of estimate on truth (1 = the turns are followed,
-      0 = a constant rotation); poses are KITTI odometry files (N lines of 3x4 T_world<-cam).
+      0 = a constant rotation), and the sum over the sequence (the whole turn); poses are KITTI
+      odometry files (N lines of 3x4 T_world<-cam).
   python docs/probes/vo_rotation.py supervised DATA_ROOT STEPS {imagenet,caffe} [--train 00 01 ..] [--test 04 05]
       trains featrecon's VONet from random init on the ground-truth relative poses of a
       synthetic (KITTI odometry layout) dataset, batch 4, Adam 1e-3 on the suite's step
@@ -45,14 +46,16 @@ def frame_yaw(T_world_cam: np.ndarray) -> np.ndarray:
 def yaw_fit(gt_deg: np.ndarray, est_deg: np.ndarray) -> dict:
     slope = float(np.polyfit(gt_deg, est_deg, 1)[0])
     return {"gt_std": float(gt_deg.std()), "est_mean": float(est_deg.mean()), "est_std": float(est_deg.std()),
-            "slope": slope, "corr": float(np.corrcoef(gt_deg, est_deg)[0, 1])}
+            "slope": slope, "corr": float(np.corrcoef(gt_deg, est_deg)[0, 1]),
+            "gt_total": float(gt_deg.sum()), "est_total": float(est_deg.sum())}
 
 
 def cmd_yaw(a) -> None:
     for seq in a.seqs:
         f = yaw_fit(frame_yaw(read_poses(f"{a.gt}/{seq}.txt")), frame_yaw(read_poses(f"{a.pred}/{seq}.txt")))
         print(f"{seq}: true yaw std {f['gt_std']:.3f} deg | estimate mean {f['est_mean']:+.3f} std "
-              f"{f['est_std']:.3f} deg | slope {f['slope']:+.2f} corr {f['corr']:+.2f}")
+              f"{f['est_std']:.3f} deg | slope {f['slope']:+.2f} corr {f['corr']:+.2f} | whole turn "
+              f"{f['est_total']:+.1f} deg (truth {f['gt_total']:+.1f})")
 
 
 def alive_shares(net, ds, n: int = 128) -> dict:
