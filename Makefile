@@ -17,7 +17,7 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m featrecon.demo
 
-# the main job three times as long (configs/demo_long.yaml): its VO follows the turns; about 21 min
+# the main job three times as long (configs/demo_long.yaml): its VO follows the turns; about 23 min
 demo-long: $(STAMP)
 	$(PY) -m featrecon.demo --config configs/demo_long.yaml
 
