@@ -16,7 +16,8 @@ round trip, ``cfg.NAME``); a section that no installed plugin registers is an er
 or ``--set``, and dropped from a stored config (:func:`from_dict`).
 
 Besides ``base:``, a file may hold ``prerequisites:``, a list of commands that a driver runs
-before the job the file configures (read by :mod:`featrecon.demo`); it is not part of the config.
+before the job the file configures, inherited through ``base:`` like any key (:func:`read_prerequisites`,
+read by :mod:`featrecon.demo`); it is not part of the config.
 """
 from __future__ import annotations
 
@@ -415,12 +416,18 @@ def _read_yaml(path: Path, chain: tuple = ()) -> dict:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of config sections, got {type(data).__name__}")
-    data.pop("prerequisites", None)  # read by drivers (featrecon.demo), not config
     base = data.pop("base", None)
     if base:
         parent = _read_yaml((path.parent / str(base)).resolve(), chain + (path,))
         data = _deep_merge(parent, data)
     return data
+
+
+def read_prerequisites(path: str | os.PathLike):
+    """The ``prerequisites:`` value of a config file, inherited through its ``base:`` chain as any
+    other key is (a file's own wins; None where no file of the chain has one). Read by drivers
+    (:mod:`featrecon.demo`); not part of the config."""
+    return _read_yaml(Path(path).resolve()).get("prerequisites")
 
 
 def _deep_merge(a: dict, b: dict) -> dict:
@@ -594,7 +601,9 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
     explicit: set = set()
     if path:
         p = resolve_config_path(path)
-        _merge(cfg, _read_yaml(p.resolve()), "", f"{p}: ", explicit)
+        doc = _read_yaml(p.resolve())
+        doc.pop("prerequisites", None)  # read by drivers (read_prerequisites), not config
+        _merge(cfg, doc, "", f"{p}: ", explicit)
     if updates:
         _merge(cfg, updates, "", "", explicit)
     for text in overrides or []:

@@ -22,10 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
 from featrecon.commands import run_command
-from featrecon.config import load_config, resolve_config_path, set_value
+from featrecon.config import load_config, read_prerequisites, resolve_config_path, set_value
 from featrecon.data.builtin import synthetic_root
 from featrecon.errors import ConfigError, FeatreconError
 from featrecon.evaluation.depth_eval import evaluate_depth_checkpoint
@@ -47,34 +45,10 @@ def _finished(run: Path) -> bool:
     return (run / "summary.json").exists()
 
 
-def _prerequisites_doc(path: Path) -> tuple[Path, object]:
-    """``(the file that holds it, its prerequisites: value)``: the file's own, else its ``base:``
-    chain's nearest (None where no file of the chain has one)."""
-    seen = set()
-    path = Path(path)
-    while True:
-        path = path.resolve()
-        if path in seen:
-            raise ConfigError(f"{path}: circular 'base:' reference")
-        seen.add(path)
-        try:
-            doc = yaml.safe_load(path.read_text()) or {}
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: invalid YAML ({getattr(exc, 'problem', exc)})") from None
-        if not isinstance(doc, dict):
-            raise ConfigError(f"{path}: expected a mapping of config sections, got {type(doc).__name__}")
-        if "prerequisites" in doc or not doc.get("base"):
-            return path, doc.get("prerequisites")
-        path = path.parent / str(doc["base"])
-
-
 def prerequisites(path: Path = CONFIG) -> list[dict]:
     """The ``prerequisites:`` list of a config file (see configs/demo.yaml), checked; a file
     without one inherits its ``base:`` file's."""
-    path, items = _prerequisites_doc(path)
-    items = items or []
+    items = read_prerequisites(path) or []
     if not isinstance(items, list):
         raise ConfigError(f"{path}: prerequisites: expected a list of commands, got {items!r}")
     out = []
