@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-long test test-fast bench install clean
+.PHONY: demo demo-quick test test-fast bench install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,9 +17,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m featrecon.demo
 
-# the main job three times as long (configs/demo_long.yaml): its VO follows the turns; about 23 min
-demo-long: $(STAMP)
-	$(PY) -m featrecon.demo --config configs/demo_long.yaml
+# a third of the main job's training (configs/demo_quick.yaml), for a slower CPU: the depth's
+# structure, but its VO misses most of the turns
+demo-quick: $(STAMP)
+	$(PY) -m featrecon.demo --config configs/demo_quick.yaml
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -18,11 +18,15 @@ prerequisites:
     steps: descriptor.steps
     output: latest.pt
     into: feature.weights
-# The learnable decoder (its 32-channel map and skip connections at every scale): at the demo's 500
+# Steps: 1500 of the main job. At 500 (configs/demo_quick.yaml) the depth shows its structure but
+# the VO follows little of sequence 04's turn; at 1500 it follows the turn (three seeds, 2026-12-24,
+# docs/results.md, make demo). The whole demo takes 7-9 min on a 2-core CPU that runs a step in
+# 0.27 s, and about 23 min on one that needs 0.73 s (both measured 2026-12-24).
+# The learnable decoder (its 32-channel map and skip connections at every scale): at 500
 # iterations the released bilinear decoder, whose fine skip scales start at 0.01 ... 1e-6 with
 # lr multiplier 0.01, still gives a smooth gradient, the learnable one shows the boxes and the road's
 # edge (docs/results.md, make demo). Schedule: the released code's step decay (x0.1 at 40 % and 80 %,
-# its 80k of 200k; the converged suite's period is 0.3). Validation and panels at 250 and 500 only.
+# its 80k of 200k). Validation and panels every 250 steps.
 # VO input: the released code's (BGR in 0..255 minus its mean). Measured on the demo's data
 # (2026-12-23): with the ImageNet-normalised input (one run) the VO predicted an almost constant
 # yaw on the held-out sequences (spread 0.008-0.016 degrees against the truth's 0.34-0.49; slope
@@ -51,7 +55,7 @@ train:
   # +0.007 on all four pairs and a VO within the seed spread (docs/results.md, make demo); 0 is also what
   # the converged suite runs at.
   weight_decay: 0
-  steps: 500
+  steps: 1500
   batch_size: 4
   schedule: step
   lr_step_fraction: 0.4

@@ -9,9 +9,9 @@
 4. print the tables and the paths of the pictures.
 
 ``python -m featrecon.demo [--config FILE]``: ``configs/demo.yaml`` by default (``make demo``);
-``configs/demo_long.yaml`` (``make demo-long``) trains the main job three times as long. Re-running
+``configs/demo_quick.yaml`` (``make demo-quick``) trains the main job a third as long. Re-running
 skips finished steps and resumes interrupted ones. Output: ``runs/<the config's file name>``
-(``runs/demo``, ``runs/demo_long``) or ``$FEATRECON_DEMO_OUT``; ``FEATRECON_DEMO_STEPS`` overrides
+(``runs/demo``, ``runs/demo_quick``) or ``$FEATRECON_DEMO_OUT``; ``FEATRECON_DEMO_STEPS`` overrides
 every training budget (``train.steps`` and each prerequisite's ``steps`` key; a smoke test).
 """
 from __future__ import annotations
@@ -116,7 +116,7 @@ def _steps_from_env() -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m featrecon.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(CONFIG),
-                        help="the demo's config (default configs/demo.yaml; configs/demo_long.yaml trains longer)")
+                        help="the demo's config (default configs/demo.yaml; configs/demo_quick.yaml trains a third as long)")
     args = parser.parse_args(argv)
     try:
         return _demo(args.config)

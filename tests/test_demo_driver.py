@@ -6,9 +6,9 @@ from featrecon.config import load_config
 from featrecon.errors import ConfigError
 
 
-def test_demo_long_inherits_the_demos_prerequisites_and_trains_three_times_as_long():
-    assert demo.prerequisites(demo.ROOT / "configs" / "demo_long.yaml") == demo.prerequisites(demo.CONFIG)
-    short, long = load_config(demo.CONFIG), load_config(demo.ROOT / "configs" / "demo_long.yaml")
+def test_demo_quick_inherits_the_demos_prerequisites_and_trains_a_third_as_long():
+    assert demo.prerequisites(demo.ROOT / "configs" / "demo_quick.yaml") == demo.prerequisites(demo.CONFIG)
+    long, short = load_config(demo.CONFIG), load_config(demo.ROOT / "configs" / "demo_quick.yaml")
     assert long.train.steps == 3 * short.train.steps
     assert long.descriptor == short.descriptor and long.data == short.data and long.model == short.model
 
@@ -45,12 +45,12 @@ def test_bad_demo_input_is_one_line_and_writes_nothing(tmp_path, monkeypatch, ca
 
 @pytest.mark.slow
 def test_a_demo_config_runs_end_to_end_into_runs_of_its_name_and_resumes(tmp_path, monkeypatch, capsys):
-    """A tiny config on top of configs/demo_long.yaml: its prerequisite (the descriptor) comes from
+    """A tiny config on top of configs/demo_quick.yaml: its prerequisite (the descriptor) comes from
     the base chain, every stage runs with the file's own values, and a second run redoes nothing."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("FEATRECON_DEMO_OUT", raising=False)
     monkeypatch.delenv("FEATRECON_DEMO_STEPS", raising=False)
-    (tmp_path / "tiny.yaml").write_text(f"""base: {demo.ROOT / 'configs' / 'demo_long.yaml'}
+    (tmp_path / "tiny.yaml").write_text(f"""base: {demo.ROOT / 'configs' / 'demo_quick.yaml'}
 data: {{width: 64, height: 32, num_workers: 0, cache_dir: {tmp_path / 'cache'},
         synthetic: {{sequences: 3, test_sequences: 1, frames: 6}}}}
 loss: {{options: {{fr: {{cache_mb: 16}}}}}}
