@@ -68,7 +68,7 @@ description: >-
 dataset: synthetic, 256x80
 device: cpu
 seeds: [0, 1, 2]
-budget: 600
+budget: 1200
 set:
   - data.width=256
   - data.height=80
@@ -79,24 +79,24 @@ set:
   - model.encoder=resnet50_1by2
   - train.batch_size=4
   - train.schedule=step
-  - train.lr_step_fraction=0.3
+  - train.lr_step_fraction=0.25
   - train.weight_decay=0
   - train.log_every=10
   - train.ckpt_every=100
   - train.val_every=50
-  - train.val_tail_every=10
+  - train.val_tail_every=20
   - train.val_batches=8
   - train.panel_every=0
 rows:
   baseline: {set: [model.bilinear_score_lr_mult=0.01]}
   baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true,
-                set: [train.steps=200, model.bilinear_score_lr_mult=0.01]}
+                set: [train.steps=400, model.bilinear_score_lr_mult=0.01]}
   baseline_s2: {config: ../rows/baseline.yaml, label: "Baseline (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=200, model.bilinear_score_lr_mult=0.01]}
+                set: [train.steps=400, model.bilinear_score_lr_mult=0.01]}
   baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2,
                         set: [model.bilinear_score_lr_mult=0.01]}
   temporal_s2: {config: ../rows/temporal.yaml, label: "Temporal (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=200, model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
+                set: [train.steps=400, model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   temporal: {init_from: temporal_s2, reference: baseline_continued,
              set: [model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued,
@@ -108,13 +108,13 @@ rows:
   full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal,
                set: [model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   baseline2: {}
-  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=200]}
+  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=400]}
   baseline2_s2: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=200]}
+                 set: [train.steps=400]}
   baseline2_continued: {config: ../rows/baseline2.yaml, label: "Baseline2, continued", init_from: baseline2_s2,
                         reference: baseline2}
   temporal2_s2: {config: ../rows/temporal2.yaml, label: "Temporal2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=200, model.vo_translation_scale=10]}
+                 set: [train.steps=400, model.vo_translation_scale=10]}
   temporal2: {init_from: temporal2_s2, reference: baseline2_continued, set: [model.vo_translation_scale=10]}
   depth_feat: {init_from: baseline2_s2, reference: baseline2_continued}
   full_depth: {init_from: temporal2_s2, reference: temporal2, set: [model.vo_translation_scale=10]}
