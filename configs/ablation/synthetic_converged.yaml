@@ -14,20 +14,20 @@
 #   control of "more training"), Baseline-Temporal-Temporal (Temporal), Baseline-Baseline-Feature
 #   (NYUv2 / KITTI Feat.), Baseline-Temporal-Full (Full-NYUv2); the learnable rows likewise.
 #   Baseline itself trains the whole budget in one run.
-# * Schedule: the released code's step decay (x0.1), at 0.3 and 0.6 of each run's own iterations
-#   (train.lr_step_fraction=0.3; the code: 80k of 200k, 0.4), so every run ends at 1e-5 after 1e-3
-#   and 1e-4, and its final rate starts at 0.6 N, before the last quarter, the window of the
-#   convergence rule. Measured: after the step to 1e-5 the VO's t_err falls for 20-40 iterations and
-#   then stays flat (2026-12-24, Temporal seed 0 stage 2: 23.7, 22.7, 21.8, 21.0, 20.5, 20.5 % every
-#   10 from step 350). With 0.375 (1e-5 over exactly the last quarter) that fall decided the fitted
-#   line: over the whole suite (5 seeds of the bilinear rows, 3 of the learnable ones) 60 of 69 runs
-#   converged at 0.375 and 66 of 69 at 0.3, every flag left a VO of the learnable rows; the cost is
-#   about 0.01 of the bilinear rows' abs rel (Baseline +0.012 on every seed) and, under
-#   loss.out_of_view=live, 4.5 points of Temporal's t_err (3 of 3 seeds); most other paired
-#   differences are within the seed spread. With 0.4 the window's first point lay in the 1e-4 phase,
-#   where t_err jumps by up to 7 points in 10 iterations (2026-12-23); 0.25 passed the rule by
-#   settling earlier at a worse VO and loss (docs/results.md). The reports beside this file were
-#   run at 0.3 (2026-12-24); those at 0.375 are kept beside them.
+# * Budget 1200 (stages of 400), schedule steps at 0.25 and 0.5 of each run's own iterations
+#   (train.lr_step_fraction=0.25; the released code's step decay x0.1, its steps at 80k of 200k, 0.4),
+#   so every run ends at 1e-5 after 1e-3 and 1e-4, and the final rate spans its last half: the last
+#   quarter, the window of the convergence rule, starts 0.25 N after the step to 1e-5. Why: at the
+#   600 of the reports before (stages of 200, steps at 0.3 and 0.6), 3 of 69 runs had not converged,
+#   every one a VO of the learnable rows whose t_err still fell for 30-60 iterations after the step
+#   to 1e-5, inside the window, and then stayed flat (Full-Depth seed 0: 26.0, 25.6, 24.8, 24.3,
+#   24.3, 24.3 % every 10). At 600 a window 100 iterations after the step would have left 40 at 1e-3
+#   per stage (period 0.2); a shorter high-rate phase settled at a worse VO (period 0.25 at 600,
+#   2026-12-23, docs/results.md). Here each stage has 100 iterations at 1e-3 and 100 at 1e-4 (at 600:
+#   60 and 60), then 100 at 1e-5 before the window. Cost: twice the training of 600 per run.
+#   Earlier choices of the period at 600: 0.375 (1e-5 over exactly the last quarter; 60 of 69 runs
+#   converged), 0.3 (66 of 69), 0.4 (the window's first point in the 1e-4 phase, where t_err jumps
+#   by up to 7 points in 10 iterations); their reports are kept beside this file's.
 # * VO translation x10 on every row with a VO net (model.vo_translation_scale=10, featrecon's own;
 #   the default 1 is the paper's and the code's raw pose vector). Measured (2026-12-24, stage 2 from
 #   this suite's stage-1 models, seed 0): at 1 the VO's translation was 0.02 / 0.09 m at step 40
@@ -46,10 +46,11 @@
 #   0.735 / - / 0.564 / 0.603 and 0.246 / - / 0.184 / 0.201 (docs/training.md, "Score layer rate").
 #   Cost: none.
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
-#   sequences for rows with a VO net), and every 10 over each run's last quarter (train.val_tail_every):
+#   sequences for rows with a VO net), and every 20 over each run's last quarter (train.val_tail_every):
 #   the report's learning curves and the points its convergence rule fits a line through (6 per
-#   200-iteration stage, 16 for a 600-iteration run). Cost: a validation round takes 5-8 s at 1 thread,
-#   so the tail adds 4 rounds to each stage and 12 to each 600-iteration run.
+#   400-iteration stage, 16 for a 1200-iteration run). Cost: the tail adds 3 rounds to each stage and
+#   9 to each 1200-iteration run (a round: 5-8 s at 1 thread on a CPU that runs a Baseline step in
+#   0.24 s).
 # * No weight decay (train.weight_decay=0): the value the reports of this file were run at, before the
 #   default became the released code's 1e-4. Measured (2026-12-24, Baseline and the Temporal chain,
 #   seeds 0-2, 1e-4 against 0): Baseline abs rel 0.602 / 0.613 / 0.596 against 0.622 / 0.614 / 0.595;
