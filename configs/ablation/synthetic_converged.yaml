@@ -14,17 +14,19 @@
 #   control of "more training"), Baseline-Temporal-Temporal (Temporal), Baseline-Baseline-Feature
 #   (NYUv2 / KITTI Feat.), Baseline-Temporal-Full (Full-NYUv2); the learnable rows likewise.
 #   Baseline itself trains the whole budget in one run.
-# * Budget 1200 (stages of 400), schedule steps at 0.25 and 0.5 of each run's own iterations
+# * Budget 900 (stages of 300), schedule steps at 0.25 and 0.5 of each run's own iterations
 #   (train.lr_step_fraction=0.25; the released code's step decay x0.1, its steps at 80k of 200k, 0.4),
 #   so every run ends at 1e-5 after 1e-3 and 1e-4, and the final rate spans its last half: the last
 #   quarter, the window of the convergence rule, starts 0.25 N after the step to 1e-5. Why: at the
 #   600 of the reports before (stages of 200, steps at 0.3 and 0.6), 3 of 69 runs had not converged,
-#   every one a VO of the learnable rows whose t_err still fell for 30-60 iterations after the step
-#   to 1e-5, inside the window, and then stayed flat (Full-Depth seed 0: 26.0, 25.6, 24.8, 24.3,
-#   24.3, 24.3 % every 10). At 600 a window 100 iterations after the step would have left 40 at 1e-3
-#   per stage (period 0.2); a shorter high-rate phase settled at a worse VO (period 0.25 at 600,
-#   2026-12-23, docs/results.md). Here each stage has 100 iterations at 1e-3 and 100 at 1e-4 (at 600:
-#   60 and 60), then 100 at 1e-5 before the window. Cost: twice the training of 600 per run.
+#   every one a VO of the learnable rows whose t_err still fell for up to 60 iterations after the
+#   step to 1e-5, inside the window, and then stayed flat (Full-Depth seed 0: 26.0, 25.6, 24.8, 24.3,
+#   24.3, 24.3 % every 10). At 600 a window that late would have left 40 iterations at 1e-3 per
+#   stage (period 0.2); a shorter high-rate phase settled at a worse VO (period 0.25 at 600,
+#   2026-12-23, docs/results.md). Here each stage has 75 iterations at 1e-3 and 75 at 1e-4 (at 600:
+#   60 and 60), then 75 at 1e-5 before the window. Cost: 1.5 times the training of 600 per run; 1200
+#   (stages of 400) was measured at 0.37 s per Baseline2 step (1 thread, 2 jobs; 2026-12-24), which
+#   puts seeds 0-2 at about 90 min, over the goal.
 #   Earlier choices of the period at 600: 0.375 (1e-5 over exactly the last quarter; 60 of 69 runs
 #   converged), 0.3 (66 of 69), 0.4 (the window's first point in the 1e-4 phase, where t_err jumps
 #   by up to 7 points in 10 iterations); their reports are kept beside this file's.
@@ -47,9 +49,9 @@
 #   Cost: none.
 # * Validation every 50 iterations on the held-out sequences (abs rel; VO t_err on the whole
 #   sequences for rows with a VO net), and every 20 over each run's last quarter (train.val_tail_every):
-#   the report's learning curves and the points its convergence rule fits a line through (6 per
-#   400-iteration stage, 16 for a 1200-iteration run). Cost: the tail adds 3 rounds to each stage and
-#   9 to each 1200-iteration run (a round: 5-8 s at 1 thread on a CPU that runs a Baseline step in
+#   the report's learning curves and the points its convergence rule fits a line through (5 per
+#   300-iteration stage, 14 for a 900-iteration run). Cost: the tail adds 3 rounds to each stage and
+#   9 to each 900-iteration run (a round: 5-8 s at 1 thread on a CPU that runs a Baseline step in
 #   0.24 s).
 # * No weight decay (train.weight_decay=0): the value the reports of this file were run at, before the
 #   default became the released code's 1e-4. Measured (2026-12-24, Baseline and the Temporal chain,
@@ -69,7 +71,7 @@ description: >-
 dataset: synthetic, 256x80
 device: cpu
 seeds: [0, 1, 2]
-budget: 1200
+budget: 900
 set:
   - data.width=256
   - data.height=80
@@ -91,13 +93,13 @@ set:
 rows:
   baseline: {set: [model.bilinear_score_lr_mult=0.01]}
   baseline_s1: {config: ../rows/baseline.yaml, label: "Baseline (stage 1)", start: true,
-                set: [train.steps=400, model.bilinear_score_lr_mult=0.01]}
+                set: [train.steps=300, model.bilinear_score_lr_mult=0.01]}
   baseline_s2: {config: ../rows/baseline.yaml, label: "Baseline (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=400, model.bilinear_score_lr_mult=0.01]}
+                set: [train.steps=300, model.bilinear_score_lr_mult=0.01]}
   baseline_continued: {config: ../rows/baseline.yaml, label: "Baseline, continued", init_from: baseline_s2,
                         set: [model.bilinear_score_lr_mult=0.01]}
   temporal_s2: {config: ../rows/temporal.yaml, label: "Temporal (stage 2)", start: true, init_from: baseline_s1,
-                set: [train.steps=400, model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
+                set: [train.steps=300, model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   temporal: {init_from: temporal_s2, reference: baseline_continued,
              set: [model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   imagenet_feat: {weights: imagenet, init_from: baseline_s2, reference: baseline_continued,
@@ -109,13 +111,13 @@ rows:
   full_nyuv2: {weights: gt_descriptor, init_from: temporal_s2, reference: temporal,
                set: [model.vo_translation_scale=10, model.bilinear_score_lr_mult=0.01]}
   baseline2: {}
-  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=400]}
+  baseline2_s1: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 1)", start: true, set: [train.steps=300]}
   baseline2_s2: {config: ../rows/baseline2.yaml, label: "Baseline2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=400]}
+                 set: [train.steps=300]}
   baseline2_continued: {config: ../rows/baseline2.yaml, label: "Baseline2, continued", init_from: baseline2_s2,
                         reference: baseline2}
   temporal2_s2: {config: ../rows/temporal2.yaml, label: "Temporal2 (stage 2)", start: true, init_from: baseline2_s1,
-                 set: [train.steps=400, model.vo_translation_scale=10]}
+                 set: [train.steps=300, model.vo_translation_scale=10]}
   temporal2: {init_from: temporal2_s2, reference: baseline2_continued, set: [model.vo_translation_scale=10]}
   depth_feat: {init_from: baseline2_s2, reference: baseline2_continued}
   full_depth: {init_from: temporal2_s2, reference: temporal2, set: [model.vo_translation_scale=10]}
