@@ -25,8 +25,8 @@
 #   stage (period 0.2); a shorter high-rate phase settled at a worse VO (period 0.25 at 600,
 #   2026-12-23, docs/results.md). Here each stage has 75 iterations at 1e-3 and 75 at 1e-4 (at 600:
 #   60 and 60), then 75 at 1e-5 before the window. Cost: 1.5 times the training of 600 per run; 1200
-#   (stages of 400) was measured at 0.37 s per Baseline2 step (1 thread, 2 jobs; 2026-12-24), which
-#   puts seeds 0-2 at about 90 min, over the goal.
+#   (stages of 400) was started first and stopped: 900 took 92.8 min, so 1200 would take about two
+#   hours.
 #   Earlier choices of the period at 600: 0.375 (1e-5 over exactly the last quarter; 60 of 69 runs
 #   converged), 0.3 (66 of 69), 0.4 (the window's first point in the 1e-4 phase, where t_err jumps
 #   by up to 7 points in 10 iterations); their reports are kept beside this file's.
@@ -59,7 +59,9 @@
 #   Temporal 0.513 / 0.512 / 0.480 against 0.505 / 0.485 / 0.501, t_err 20.1 / 17.8 / 21.0 against
 #   21.2 / 13.2 / 21.7 %; not converged (Temporal and its stage 2) 3 of 6 against 4 of 6: within the
 #   seed spread, so the file keeps 0 and its reports stay what it reproduces (docs/results.md).
-# Wall time and per-step times of a run of this file: docs/results.md.
+# Wall time of seeds 0-2 (2026-12-24, 4b979a2): 92.8 min, over the 90-minute goal; per step (1 thread,
+# 2 jobs) Baseline 0.17 s ... Full-Depth 1.31 s, the learnable rows 145 of 174 run-minutes
+# (docs/results.md). 49 of the 51 runs converged, every VO curve included.
 # ImageNet Feat. runs only with local weights: --set artifacts.imagenet.path=W.pt
 suite: synthetic_converged
 description: >-
