@@ -19,9 +19,9 @@ prerequisites:
     output: latest.pt
     into: feature.weights
 # Steps: 1500 of the main job. At 500 (configs/demo_quick.yaml) the depth shows its structure but
-# the VO follows little of sequence 04's turn; at 1500 it follows the turn (three seeds, 2026-12-24,
+# the VO follows little of sequence 04's turn; at 1500 it follows the turn (four runs, 2026-12-24,
 # docs/results.md, make demo). The whole demo takes 7-9 min on a 2-core CPU that runs a step in
-# 0.27 s, and about 23 min on one that needs 0.73 s (both measured 2026-12-24).
+# 0.26 s, and about 23 min on one that needs 0.73 s (both measured 2026-12-24).
 # The learnable decoder (its 32-channel map and skip connections at every scale): at 500
 # iterations the released bilinear decoder, whose fine skip scales start at 0.01 ... 1e-6 with
 # lr multiplier 0.01, still gives a smooth gradient, the learnable one shows the boxes and the road's
